@@ -1,0 +1,57 @@
+"""jaxgait: statistical human-gait synthesis with trajectory hidden semi-Markov models in JAX.
+
+Implements Tilmanne & Dutoit, "Walker Speed Adaptation in Gait Synthesis": motion capture ->
+exponential-map features with deltas -> step segmentation -> an average HSMM gait model ->
+per subject x speed adapted models -> interpolation / extrapolation of speed -> MLPG synthesis
+of walks with the root trajectory rebuilt from foot contacts.
+
+The public API is what this module re-exports. Sections below follow the data flow; each is
+owned by one module.
+"""
+
+from . import errors as errors
+from .errors import (
+    BVHError as BVHError,
+    ConfigurationError as ConfigurationError,
+    DatabaseError as DatabaseError,
+    JaxgaitError as JaxgaitError,
+    ModelFileError as ModelFileError,
+    SchemaVersionError as SchemaVersionError,
+    ShapeError as ShapeError,
+    TrainingDataError as TrainingDataError,
+)
+
+# --- motion, rotations, kinematics ---------------------------------------------------------
+from ._motion import Motion as Motion, Skeleton as Skeleton
+from ._rotations import (
+    euler_to_matrix as euler_to_matrix,
+    expmap_to_matrix as expmap_to_matrix,
+    expmap_to_quaternion as expmap_to_quaternion,
+    make_expmap_continuous as make_expmap_continuous,
+    matrix_to_euler as matrix_to_euler,
+    matrix_to_expmap as matrix_to_expmap,
+    matrix_to_quaternion as matrix_to_quaternion,
+    quaternion_to_expmap as quaternion_to_expmap,
+    quaternion_to_matrix as quaternion_to_matrix,
+)
+from ._kinematics import forward_kinematics as forward_kinematics
+
+# --- data: BVH, steps, database (issue 3) --------------------------------------------------
+from ._steps import STEP_MODELS as STEP_MODELS
+# (data exports go here)
+
+# --- synthetic walker (issue 4) --------------------------------------------------------------
+# (synthetic exports go here)
+
+# --- core numerics: features, HSMM, MLPG (issue 2) ------------------------------------------
+from ._hsmm import LeftRightHSMM as LeftRightHSMM, concatenate as concatenate
+# (core exports go here)
+
+# --- gait model, training, adaptation (issue 5) --------------------------------------------
+from ._model import HTS_WINDOWS as HTS_WINDOWS, GaitModel as GaitModel
+# (training exports go here)
+
+# --- synthesis, interpolation, control (issue 6) --------------------------------------------
+# (synthesis exports go here)
+
+__version__ = "0.1.0"

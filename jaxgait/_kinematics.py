@@ -1,0 +1,101 @@
+"""Forward kinematics over a static parent tree."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import jax.numpy as jnp
+import numpy as np
+
+from ._rotations import expmap_to_matrix
+from ._types import Array, ArrayLike, Float
+
+if TYPE_CHECKING:
+    from ._motion import Skeleton
+
+__all__ = ["forward_kinematics", "world_transforms", "depth_levels"]
+
+
+def depth_levels(parents: tuple[int, ...]) -> list[np.ndarray]:
+    """Joint indices grouped by depth in the tree (roots first); parents come before children."""
+    depth = np.zeros(len(parents), dtype=int)
+    for j, p in enumerate(parents):
+        depth[j] = 0 if p < 0 else depth[p] + 1
+    return [np.flatnonzero(depth == d) for d in range(int(depth.max(initial=-1)) + 1)]
+
+
+def world_transforms(
+    parents: tuple[int, ...],
+    offsets: Float[ArrayLike, "joints 3"],
+    root_positions: Float[ArrayLike, "frames 3"],
+    rotations: Float[ArrayLike, "frames joints 3"],
+) -> tuple[Float[Array, "frames joints 3 3"], Float[Array, "frames joints 3"]]:
+    """World rotation matrices and positions of every joint.
+
+    ``R_w[j] = R_w[parent] @ R(r_j)`` and ``p_w[j] = p_w[parent] + R_w[parent] @ offset_j``; the
+    root joint (parent -1) sits at ``root_positions`` (its offset is not added). The loop runs
+    over the tree's depth levels (static structure), every level vectorised over joints and
+    frames.
+    """
+    offsets = jnp.asarray(offsets)
+    root_positions = jnp.asarray(root_positions)
+    local = expmap_to_matrix(jnp.asarray(rotations))  # (T, J, 3, 3)
+    n_frames, n_joints = local.shape[0], local.shape[1]
+    rot_w = jnp.zeros((n_frames, n_joints, 3, 3), local.dtype)
+    pos_w = jnp.zeros((n_frames, n_joints, 3), local.dtype)
+    parents_np = np.asarray(parents)
+    for level in depth_levels(tuple(parents)):
+        par = parents_np[level]
+        if np.all(par < 0):
+            rot_w = rot_w.at[:, level].set(local[:, level])
+            pos_w = pos_w.at[:, level].set(
+                jnp.broadcast_to(root_positions[:, None, :], (n_frames, len(level), 3))
+            )
+            continue
+        prot = rot_w[:, par]
+        rot_w = rot_w.at[:, level].set(prot @ local[:, level])
+        pos_w = pos_w.at[:, level].set(
+            pos_w[:, par] + jnp.einsum("tjab,jb->tja", prot, offsets[level])
+        )
+    return rot_w, pos_w
+
+
+def forward_kinematics(
+    skeleton: Skeleton,
+    root_positions: Float[ArrayLike, "frames 3"],
+    rotations: Float[ArrayLike, "frames joints 3"],
+) -> Float[Array, "frames joints 3"]:
+    """World joint positions of a skeleton posed by local exponential-map rotations.
+
+    ``p_w[root] = root_position``; for every other joint
+    ``p_w[j] = p_w[parent] + R_w[parent] @ offset_j`` with ``R_w[j] = R_w[parent] @ exp(r_j)``.
+    Jit-able and differentiable in the root positions, rotations and the skeleton's offsets.
+
+    **Arguments:**
+
+    - `skeleton`: the :class:`jaxgait.Skeleton` (parents are static, offsets may be traced).
+    - `root_positions`: `(frames, 3)` world position of the root joint, metres.
+    - `rotations`: `(frames, joints, 3)` local exponential maps, radians.
+
+    **Returns:** `(frames, joints, 3)` world joint positions, metres.
+
+    ```python
+    positions = jaxgait.forward_kinematics(motion.skeleton, motion.root_positions, motion.rotations)
+    ```
+    """
+    return world_transforms(skeleton.parents, skeleton.offsets, root_positions, rotations)[1]
+
+
+def end_site_positions(
+    skeleton: Skeleton,
+    root_positions: Float[ArrayLike, "frames 3"],
+    rotations: Float[ArrayLike, "frames joints 3"],
+) -> Float[Array, "frames end_sites 3"]:
+    """World positions of the skeleton's End Sites (leaf markers such as toe tips)."""
+    rot_w, pos_w = world_transforms(skeleton.parents, skeleton.offsets, root_positions, rotations)
+    par = np.asarray(skeleton.end_site_parents, dtype=int)
+    if par.size == 0:
+        return jnp.zeros((pos_w.shape[0], 0, 3), pos_w.dtype)
+    return pos_w[:, par] + jnp.einsum(
+        "tjab,jb->tja", rot_w[:, par], jnp.asarray(skeleton.end_site_offsets)
+    )

@@ -1,0 +1,177 @@
+"""The gait model: six step models of five states each, plus what synthesis needs."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ._hsmm import LeftRightHSMM
+from ._motion import Skeleton
+from ._steps import STEP_MODELS
+from ._types import Array, ArrayLike, Float, Int
+from .errors import ShapeError
+
+__all__ = ["GaitModel", "HTS_WINDOWS"]
+
+HTS_WINDOWS: tuple[tuple[float, ...], ...] = ((1.0,), (-0.5, 0.0, 0.5), (1.0, -2.0, 1.0))
+"""HTS's windows: static, delta = [-0.5, 0, 0.5], delta-delta = [1, -2, 1] (centred)."""
+
+
+class GaitModel(eqx.Module):
+    """A trajectory HSMM of gait: one left-to-right HSMM per step model of the grammar.
+
+    Observation features are ``[static | delta | delta-delta]`` of the exponential maps of every
+    joint of ``skeleton`` (``feat = len(windows) * 3 * joints``). Array fields may carry leading
+    ``models`` axes: a bank of models (subjects x styles) is one GaitModel whose arrays are
+    stacked, and interpolation is arithmetic on those arrays.
+
+    **Fields:**
+
+    - `duration_mean`, `duration_variance`: `(*models, step_models, states)` in frames.
+    - `mean`, `variance`: `(*models, step_models, states, feat)`.
+    - `offsets`: `(*models, joints, 3)` bone offsets of the skeleton (metres).
+    - `end_site_offsets`: `(*models, end_sites, 3)`.
+    - static: `step_names`, `joint_names`, `parents`, `end_site_parents`, `fps`, `windows`.
+    """
+
+    duration_mean: Float[Array, "*models step_models states"]
+    duration_variance: Float[Array, "*models step_models states"]
+    mean: Float[Array, "*models step_models states feat"]
+    variance: Float[Array, "*models step_models states feat"]
+    offsets: Float[Array, "*models joints 3"]
+    end_site_offsets: Float[Array, "*models end_sites 3"]
+    step_names: tuple[str, ...] = eqx.field(static=True)
+    joint_names: tuple[str, ...] = eqx.field(static=True)
+    parents: tuple[int, ...] = eqx.field(static=True)
+    end_site_parents: tuple[int, ...] = eqx.field(static=True)
+    fps: float = eqx.field(static=True)
+    windows: tuple[tuple[float, ...], ...] = eqx.field(static=True)
+
+    def __init__(
+        self,
+        duration_mean: Float[ArrayLike, "*models step_models states"],
+        duration_variance: Float[ArrayLike, "*models step_models states"],
+        mean: Float[ArrayLike, "*models step_models states feat"],
+        variance: Float[ArrayLike, "*models step_models states feat"],
+        skeleton: Skeleton | None = None,
+        *,
+        fps: float,
+        step_names: Sequence[str] = STEP_MODELS,
+        windows: Sequence[Sequence[float]] = HTS_WINDOWS,
+        offsets: Float[ArrayLike, "*models joints 3"] | None = None,
+        end_site_offsets: Float[ArrayLike, "*models end_sites 3"] | None = None,
+        joint_names: Sequence[str] | None = None,
+        parents: Sequence[int] | None = None,
+        end_site_parents: Sequence[int] | None = None,
+    ):
+        self.duration_mean = jnp.asarray(duration_mean)
+        self.duration_variance = jnp.asarray(duration_variance)
+        self.mean = jnp.asarray(mean)
+        self.variance = jnp.asarray(variance)
+        if skeleton is not None:
+            joint_names = skeleton.names
+            parents = skeleton.parents
+            end_site_parents = skeleton.end_site_parents
+            offsets = skeleton.offsets if offsets is None else offsets
+            end_site_offsets = skeleton.end_site_offsets if end_site_offsets is None else end_site_offsets
+        if joint_names is None or parents is None or offsets is None:
+            raise ShapeError("GaitModel needs a skeleton (or joint_names, parents and offsets)")
+        self.offsets = jnp.asarray(offsets, dtype=self.mean.dtype)
+        self.end_site_offsets = jnp.asarray(
+            np.zeros((0, 3)) if end_site_offsets is None else end_site_offsets, dtype=self.mean.dtype
+        )
+        self.joint_names = tuple(str(n) for n in joint_names)
+        self.parents = tuple(int(p) for p in parents)
+        self.end_site_parents = tuple(int(p) for p in (end_site_parents or ()))
+        self.step_names = tuple(str(s) for s in step_names)
+        self.fps = float(fps)
+        self.windows = tuple(tuple(float(c) for c in w) for w in windows)
+
+    def __check_init__(self):
+        m, n = len(self.step_names), self.duration_mean.shape[-1]
+        if self.duration_mean.shape[-2:] != (m, n):
+            raise ShapeError(
+                f"duration_mean must end in (step_models={m}, states); got {self.duration_mean.shape}"
+            )
+        if self.duration_variance.shape != self.duration_mean.shape:
+            raise ShapeError("duration_variance and duration_mean shapes differ")
+        feat = len(self.windows) * 3 * len(self.joint_names)
+        if self.mean.shape != self.duration_mean.shape + (feat,):
+            raise ShapeError(
+                f"mean must be {self.duration_mean.shape + (feat,)} ({len(self.windows)} windows x 3 "
+                f"x {len(self.joint_names)} joints); got {self.mean.shape}"
+            )
+        if self.variance.shape != self.mean.shape:
+            raise ShapeError("variance and mean shapes differ")
+
+    # ----------------------------------------------------------------- structure
+    @property
+    def n_step_models(self) -> int:
+        return len(self.step_names)
+
+    @property
+    def n_states(self) -> int:
+        """States per step model (5 in the paper)."""
+        return self.duration_mean.shape[-1]
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def n_static(self) -> int:
+        """Static features per frame (3 per joint)."""
+        return 3 * self.n_joints
+
+    @property
+    def n_features(self) -> int:
+        return self.mean.shape[-1]
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        """Leading ``models`` axes (``()`` for a single model)."""
+        return self.duration_mean.shape[:-2]
+
+    @property
+    def skeleton(self) -> Skeleton:
+        """The host-side :class:`Skeleton` (single models only)."""
+        if self.batch_shape:
+            raise ShapeError(
+                f"a bank of models {self.batch_shape} has one skeleton per model; index it first"
+            )
+        return Skeleton(
+            self.joint_names,
+            self.parents,
+            np.asarray(self.offsets, dtype=np.float64),
+            self.end_site_parents,
+            np.asarray(self.end_site_offsets, dtype=np.float64),
+        )
+
+    def step_index(self, name: str) -> int:
+        try:
+            return self.step_names.index(name)
+        except ValueError:
+            raise ShapeError(f"no step model {name!r}; step models are {self.step_names}") from None
+
+    def chain(self, labels: Int[ArrayLike, " steps"]) -> LeftRightHSMM:
+        """The left-to-right chain of a label sequence (step-model indices), for one model.
+
+        Returns a :class:`LeftRightHSMM` with ``steps * states`` states.
+        """
+        labels = jnp.asarray(labels)
+        n = labels.shape[0] * self.n_states
+        return LeftRightHSMM(
+            self.duration_mean[..., labels, :].reshape(*self.batch_shape, n),
+            self.duration_variance[..., labels, :].reshape(*self.batch_shape, n),
+            self.mean[..., labels, :, :].reshape(*self.batch_shape, n, self.n_features),
+            self.variance[..., labels, :, :].reshape(*self.batch_shape, n, self.n_features),
+        )
+
+    def __getitem__(self, index) -> GaitModel:
+        """Index the leading ``models`` axes of a bank: ``bank[3]``, ``bank[2, 0]``."""
+        import jax
+
+        return jax.tree_util.tree_map(lambda x: x[index], self)
