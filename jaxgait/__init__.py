@@ -46,6 +46,7 @@ from ._steps import STEP_MODELS as STEP_MODELS
 # --- core numerics: features, HSMM, MLPG (issue 2) ------------------------------------------
 from ._hsmm import LeftRightHSMM as LeftRightHSMM, concatenate as concatenate
 # (core exports go here)
+from ._features import delta_features as delta_features, window_valid_mask as window_valid_mask
 
 # --- gait model, training, adaptation (issue 5) --------------------------------------------
 from ._model import HTS_WINDOWS as HTS_WINDOWS, GaitModel as GaitModel
