@@ -37,9 +37,10 @@ def world_transforms(
     over the tree's depth levels (static structure), every level vectorised over joints and
     frames.
     """
-    offsets = jnp.asarray(offsets)
-    root_positions = jnp.asarray(root_positions)
     local = expmap_to_matrix(jnp.asarray(rotations))  # (T, J, 3, 3)
+    # The rotations' dtype wins (a float64 numpy skeleton must not promote float32 motion).
+    offsets = jnp.asarray(offsets, local.dtype)
+    root_positions = jnp.asarray(root_positions, local.dtype)
     n_frames, n_joints = local.shape[0], local.shape[1]
     rot_w = jnp.zeros((n_frames, n_joints, 3, 3), local.dtype)
     pos_w = jnp.zeros((n_frames, n_joints, 3), local.dtype)
@@ -97,5 +98,5 @@ def end_site_positions(
     if par.size == 0:
         return jnp.zeros((pos_w.shape[0], 0, 3), pos_w.dtype)
     return pos_w[:, par] + jnp.einsum(
-        "tjab,jb->tja", rot_w[:, par], jnp.asarray(skeleton.end_site_offsets)
+        "tjab,jb->tja", rot_w[:, par], jnp.asarray(skeleton.end_site_offsets, pos_w.dtype)
     )
