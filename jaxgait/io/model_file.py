@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ import numpy as np
 
 from .._model import GaitModel
 from ..errors import JaxgaitError, ModelFileError, SchemaVersionError
+from ._atomic import atomic_path
 
 __all__ = ["save_model", "load_model", "load_model_metadata", "MODEL_SCHEMA_VERSION"]
 
@@ -42,33 +42,6 @@ def _array_fields() -> list[str]:
 
 def _static_fields() -> list[str]:
     return [f.name for f in dataclasses.fields(GaitModel) if f.metadata.get("static", False)]
-
-
-def _atomic_write(path: Path, write) -> None:
-    """Call ``write(tmp_path)``, fsync the result and rename it onto ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    try:  # make the rename itself durable (best effort: not every platform allows it)
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
 
 
 def save_model(
@@ -118,7 +91,9 @@ def save_model(
                 meta.attrs[k] = v
             f.flush()
 
-    _atomic_write(path, write)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        write(tmp)
     return path
 
 

@@ -1,0 +1,785 @@
+"""Adaptation of the average model: CMLLR / CSMAPLR feature transforms, duration transforms,
+MAP, adaptive training (SAT) and the whole paper pipeline.
+
+Feature transform (CMLLR, per regression class c and block b of the features)
+
+.. math::
+    \\hat o_b = A_{cb}\\, o_b + b_{cb} \\sim \\mathcal N(\\mu_{sb}, \\Sigma_{sb})
+    \\iff o_b \\sim \\mathcal N\\big(A_{cb}^{-1}(\\mu_{sb} - b_{cb}),
+    A_{cb}^{-1}\\Sigma_{sb}A_{cb}^{-\\top}\\big)
+
+fitted on the EM auxiliary function (rows :math:`w_r = [a_r\\, b_r]`, :math:`\\xi = [o; 1]`)
+
+.. math::
+    Q(W) = \\beta \\log|\\det A| - \\tfrac12\\sum_r \\big(w_r G_r w_r^\\top - 2 w_r k_r^\\top\\big)
+           - \\tfrac{\\tau}{2}\\lVert W - W_{\\mathrm{parent}}\\rVert^2,
+
+:math:`G_r = \\sum_s \\sigma^{-2}_{sr}\\sum_t\\gamma_t(s)\\xi_t\\xi_t^\\top`,
+:math:`k_r = \\sum_s \\sigma^{-2}_{sr}\\mu_{sr}\\sum_t\\gamma_t(s)\\xi_t^\\top`,
+:math:`\\beta = \\sum_{s,t}\\gamma_t(s)`. The last term is CSMAPLR's structural prior: the
+root (global) class shrinks towards the identity, each step model's class towards the root.
+The adapted model keeps diagonal variances: :math:`\\mathrm{diag}(A^{-1}\\Sigma A^{-\\top})`.
+
+Durations: :math:`d \\sim \\mathcal N(\\alpha_c m_s + \\delta_c, \\alpha_c^2 v_s)` per class.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from ._em import (
+    GaitStatistics,
+    TakeBatch,
+    TrainingTake,
+    _as_training_takes,
+    fit_average_model,
+    gait_statistics,
+    make_batch,
+    max_duration_for,
+)
+from ._model import GaitModel
+from ._types import Array, Float
+from .errors import ConfigurationError, TrainingDataError
+
+__all__ = [
+    "GaitTransform",
+    "AdaptationConfig",
+    "identity_transform",
+    "apply_transform",
+    "fit_cmllr",
+    "fit_duration_transform",
+    "fit_mllr_mean",
+    "map_update",
+    "adapt",
+    "adapt_all",
+    "adaptive_training",
+    "train_gait_models",
+    "select_model",
+]
+
+BLOCKINGS = ("joint", "window", "full")
+
+
+def block_size_of(model: GaitModel, blocking: str) -> int:
+    """Features per block: 3 (one joint's exp map in one window), static_feat, or feat."""
+    if blocking == "joint":
+        return 3
+    if blocking == "window":
+        return model.n_static
+    if blocking == "full":
+        return model.n_features
+    raise ConfigurationError(f"blocking must be one of {BLOCKINGS}; got {blocking!r}")
+
+
+# --------------------------------------------------------------------------------- transform
+class GaitTransform(eqx.Module):
+    """Per-step-model CMLLR feature transforms and duration transforms of a GaitModel.
+
+    Regression classes are resolved: each step model carries its own transform (equal to the
+    global one for ``regression="global"`` or for a step model with too little data).
+
+    - `A`: `(*models, step_models, n_blocks, block, block)`; `bias`: `(..., n_blocks, block)`.
+    - `duration_scale`, `duration_bias`: `(*models, step_models)`.
+    """
+
+    A: Float[Array, "*models step_models n_blocks block block"]
+    bias: Float[Array, "*models step_models n_blocks block"]
+    duration_scale: Float[Array, "*models step_models"]
+    duration_bias: Float[Array, "*models step_models"]
+
+
+def identity_transform(model: GaitModel, blocking: str = "joint") -> GaitTransform:
+    """The transform that leaves ``model`` unchanged."""
+    b = block_size_of(model, blocking)
+    nb = model.n_features // b
+    dt = model.mean.dtype
+    m = model.n_step_models
+    return GaitTransform(
+        jnp.broadcast_to(jnp.eye(b, dtype=dt), (m, nb, b, b)),
+        jnp.zeros((m, nb, b), dt),
+        jnp.ones((m,), dt),
+        jnp.zeros((m,), dt),
+    )
+
+
+def apply_transform(model: GaitModel, transform: GaitTransform) -> GaitModel:
+    """The model-space equivalent of a transform (ONE model), diagonal variances kept.
+
+    .. math::
+        \\mu' = A^{-1}(\\mu - b),\\quad \\sigma'^2_i = \\sum_k (A^{-1})_{ik}^2\\sigma^2_k,\\quad
+        m' = \\alpha m + \\delta,\\quad v' = \\alpha^2 v
+    """
+    m, n = model.n_step_models, model.n_states
+    b = transform.A.shape[-1]
+    a_inv = jnp.linalg.inv(transform.A)  # (M, nb, B, B)
+    mu = model.mean.reshape(m, n, -1, b)
+    var = model.variance.reshape(m, n, -1, b)
+    mean = jnp.einsum("mbij,mnbj->mnbi", a_inv, mu - transform.bias[:, None])
+    variance = jnp.einsum("mbij,mnbj->mnbi", a_inv**2, var)
+    s = transform.duration_scale[:, None]
+    dmean = jnp.maximum(s * model.duration_mean + transform.duration_bias[:, None], 1.0)
+    dvar = s**2 * model.duration_variance
+    return eqx.tree_at(
+        lambda x: (x.mean, x.variance, x.duration_mean, x.duration_variance),
+        model,
+        (mean.reshape(model.mean.shape), variance.reshape(model.mean.shape), dmean, dvar),
+    )
+
+
+# --------------------------------------------------------------------------------- CMLLR fit
+def _cmllr_objective(w, args):
+    """-Q / scale for ONE block: w (B, B+1) rows [A | b]."""
+    g, k, beta, tau, w_prior, scale = args
+    a = w[:, :-1]
+    _, logdet = jnp.linalg.slogdet(a)
+    quad = jnp.einsum("ri,rij,rj->", w, g, w) - 2 * jnp.sum(w * k)
+    prior = tau * jnp.sum((w - w_prior) ** 2)
+    return -(beta * logdet - 0.5 * quad - 0.5 * prior) / scale
+
+
+def solve_cmllr_block(g, k, beta, tau, w_prior, w_init, *, rtol=1e-7, atol=1e-7, max_steps=256):
+    """Maximise the CMLLR auxiliary function of ONE block with optimistix BFGS.
+
+    **Arguments:** `g`: `(block, block+1, block+1)`; `k`: `(block, block+1)`; `beta`: `()`
+    occupancy; `tau`: `()` prior weight; `w_prior`, `w_init`: `(block, block+1)`.
+
+    **Returns:** `(block, block+1)` the transform rows ``[A | b]``.
+    """
+    scale = jnp.maximum(beta + tau, 1e-6)
+    sol = optx.minimise(
+        _cmllr_objective,
+        optx.BFGS(rtol=rtol, atol=atol),
+        w_init,
+        args=(g, k, beta, tau, w_prior, scale),
+        max_steps=max_steps,
+        throw=False,
+    )
+    return sol.value
+
+
+def cmllr_statistics(model: GaitModel, stats: GaitStatistics):
+    """Per step model (G, k, beta) of the CMLLR auxiliary function, and the global ones."""
+    m, n = model.n_step_models, model.n_states
+    bsz = stats.blocks.shape[-1] - 1
+    prec = (1.0 / model.variance).reshape(m, n, -1, bsz)
+    pm = (model.mean / model.variance).reshape(m, n, -1, bsz)
+    g = jnp.einsum("mnbr,mnbij->mbrij", prec, stats.blocks)
+    k = jnp.einsum("mnbr,mnbi->mbri", pm, stats.blocks[..., :, -1])
+    beta = stats.occupancy.sum(-1)
+    return g, k, beta
+
+
+def fit_cmllr(
+    model: GaitModel,
+    stats: GaitStatistics,
+    *,
+    regression: str = "step",
+    prior_weight: float = 1.0,
+    min_class_occupancy: float = 50.0,
+    init: GaitTransform | None = None,
+    rtol: float = 1e-7,
+    atol: float = 1e-7,
+    max_steps: int = 256,
+) -> tuple[Array, Array]:
+    """Fit CMLLR / CSMAPLR feature transforms of ONE model to statistics (optimistix BFGS).
+
+    ``regression="global"``: one class (prior: identity). ``"step"``: the CSMAPLR tree
+    root -> six step-model classes; the root is fitted first (shrunk towards identity with
+    ``prior_weight``), then each step model (shrunk towards the root); a step model with less
+    than ``min_class_occupancy`` frames of data uses the root's transform.
+
+    **Arguments:** `model`: the model the transform maps the data onto (average model);
+    `stats`: statistics with `blocks`.
+
+    **Returns:** ``(A, bias)`` as in :class:`GaitTransform`.
+    """
+    if stats.blocks is None:
+        raise ConfigurationError("fit_cmllr needs statistics with blocks (block_size=...)")
+    if regression not in ("global", "step"):
+        raise ConfigurationError(f"regression must be 'global' or 'step'; got {regression!r}")
+    g, k, beta = cmllr_statistics(model, stats)  # (M, nb, B, B+1, B+1), (M, nb, B, B+1), (M,)
+    m, nb, bsz = g.shape[0], g.shape[1], g.shape[2]
+    dt = model.mean.dtype
+    eye = jnp.concatenate([jnp.eye(bsz, dtype=dt), jnp.zeros((bsz, 1), dt)], axis=1)
+    eye = jnp.broadcast_to(eye, (nb, bsz, bsz + 1))
+    tau = jnp.asarray(prior_weight, dt)
+    if init is None:
+        w_init = jnp.broadcast_to(eye, (m,) + eye.shape)
+    else:
+        w_init = jnp.concatenate([init.A, init.bias[..., None]], axis=-1)
+    solve = jax.vmap(
+        lambda g_, k_, b_, wp, wi: solve_cmllr_block(
+            g_, k_, b_, tau, wp, wi, rtol=rtol, atol=atol, max_steps=max_steps
+        ),
+        in_axes=(0, 0, None, 0, 0),
+    )
+    root_init = w_init.mean(0) if init is not None else eye
+    w_root = solve(g.sum(0), k.sum(0), beta.sum(), eye, root_init)  # (nb, B, B+1)
+    if regression == "global":
+        w = jnp.broadcast_to(w_root, (m,) + w_root.shape)
+    else:
+        w_child = jax.vmap(lambda g_, k_, b_, wi: solve(g_, k_, b_, w_root, wi))(
+            g, k, beta, w_init
+        )
+        use = (beta > min_class_occupancy)[:, None, None, None]
+        w = jnp.where(use, w_child, w_root[None])
+    return w[..., :-1], w[..., -1]
+
+
+# ------------------------------------------------------------------------------ durations
+def _duration_moments(stats: GaitStatistics):
+    d = jnp.arange(1, stats.duration.shape[-1] + 1, dtype=stats.duration.dtype)
+    return stats.duration.sum(-1), stats.duration @ d, stats.duration @ (d * d)
+
+
+def _duration_objective(p, args):
+    """-Q / scale of the duration transform of one class: p = (log alpha, delta)."""
+    n0, n1, n2, mean, var, tau, p_prior, scale = args
+    alpha = jnp.exp(p[0])
+    mu = alpha * mean + p[1]
+    v = alpha**2 * var
+    q = -0.5 * n0 * jnp.log(v) - (n2 - 2 * n1 * mu + n0 * mu**2) / (2 * v)
+    prior = tau * jnp.sum((p - p_prior) ** 2)
+    return -(jnp.sum(q) - 0.5 * prior) / scale
+
+
+def fit_duration_transform(
+    model: GaitModel,
+    stats: GaitStatistics,
+    *,
+    regression: str = "step",
+    prior_weight: float = 1.0,
+    min_class_occupancy: float = 3.0,
+) -> tuple[Array, Array]:
+    """Fit the duration transform ``(alpha, delta)`` per step model (CSMAPLR tree as features).
+
+    Maximises :math:`\\sum_s\\sum_d \\chi_s(d)\\log\\mathcal N(d;\\alpha m_s + \\delta,
+    \\alpha^2 v_s)` with optimistix BFGS over :math:`(\\log\\alpha, \\delta)`.
+
+    **Returns:** ``(duration_scale, duration_bias)``, each `(step_models,)`.
+    """
+    n0, n1, n2 = _duration_moments(stats)  # (M, N)
+    dt = model.mean.dtype
+    tau = jnp.asarray(prior_weight, dt)
+    zero = jnp.zeros(2, dt)
+
+    def solve(n0_, n1_, n2_, mean, var, p_prior):
+        scale = jnp.maximum(n0_.sum() + tau, 1e-6)
+        sol = optx.minimise(
+            _duration_objective,
+            optx.BFGS(rtol=1e-7, atol=1e-7),
+            p_prior,
+            args=(n0_, n1_, n2_, mean, var, tau, p_prior, scale),
+            max_steps=128,
+            throw=False,
+        )
+        return sol.value
+
+    dm, dv = model.duration_mean, model.duration_variance
+    root = solve(n0.ravel(), n1.ravel(), n2.ravel(), dm.ravel(), dv.ravel(), zero)
+    if regression == "global":
+        p = jnp.broadcast_to(root, (n0.shape[0], 2))
+    else:
+        child = jax.vmap(lambda a, b, c, d, e: solve(a, b, c, d, e, root))(n0, n1, n2, dm, dv)
+        # per step model occupancy in "occurrences" of the step: duration counts per state
+        use = (n0.mean(-1) > min_class_occupancy)[:, None]
+        p = jnp.where(use, child, root[None])
+    return jnp.exp(p[:, 0]), p[:, 1]
+
+
+# ------------------------------------------------------------------------------ MLLR (means)
+def fit_mllr_mean(
+    model: GaitModel, stats: GaitStatistics, *, block_size: int = 3
+) -> tuple[Array, Array]:
+    """Mean-only MLLR of ONE model, one global class: :math:`\\mu' = A\\mu + b` per block.
+
+    Fitted with optimistix (Levenberg-Marquardt) on the weighted least-squares form of the
+    auxiliary function, residuals :math:`\\sqrt{\\gamma_s}\\sigma_{sr}^{-1}(w_r\\xi_s -
+    \\bar o_{sr})`, :math:`\\xi_s = [\\mu_{sb}; 1]`.
+
+    **Returns:** ``(A, bias)``: `(n_blocks, block, block)`, `(n_blocks, block)`.
+    """
+    m, n = model.n_step_models, model.n_states
+    occ = stats.occupancy.reshape(-1)
+    safe = jnp.maximum(occ, 1e-12)
+    obar = (stats.first.reshape(m * n, -1) / safe[:, None]).reshape(m * n, -1, block_size)
+    mu = model.mean.reshape(m * n, -1, block_size)
+    sd = jnp.sqrt(model.variance).reshape(m * n, -1, block_size)
+    xi = jnp.concatenate([mu, jnp.ones(mu.shape[:-1] + (1,), mu.dtype)], axis=-1)
+    sw = jnp.sqrt(occ)[:, None, None]
+    nb = mu.shape[1]
+    dt = model.mean.dtype
+    w0 = jnp.broadcast_to(
+        jnp.concatenate([jnp.eye(block_size, dtype=dt), jnp.zeros((block_size, 1), dt)], 1),
+        (nb, block_size, block_size + 1),
+    )
+
+    def residuals(w, _):
+        pred = jnp.einsum("bri,sbi->sbr", w, xi)
+        return sw * (pred - obar) / sd
+
+    sol = optx.least_squares(
+        residuals, optx.LevenbergMarquardt(rtol=1e-9, atol=1e-9), w0, max_steps=64, throw=False
+    )
+    return sol.value[..., :-1], sol.value[..., -1]
+
+
+# -------------------------------------------------------------------------------------- MAP
+def map_update(
+    model: GaitModel,
+    stats: GaitStatistics,
+    *,
+    tau: float = 10.0,
+    duration_tau: float = 2.0,
+    min_duration_variance: float = 1.0,
+    variance_floor_ratio: float = 0.01,
+) -> GaitModel:
+    """MAP re-estimation of ONE model with itself as prior (weight ``tau`` frames).
+
+    .. math::
+        \\hat\\mu_s = \\frac{\\tau\\mu_s + \\sum_t\\gamma_t(s)o_t}
+        {\\tau + \\sum_t\\gamma_t(s)},\\quad
+        \\hat\\sigma^2_s = \\frac{\\tau(\\sigma^2_s + \\mu_s^2) + \\sum_t\\gamma_t(s)o_t^2}
+        {\\tau + \\sum_t\\gamma_t(s)} - \\hat\\mu_s^2
+
+    and the same for durations with ``duration_tau`` (in step occurrences).
+    """
+    occ = stats.occupancy[..., None]
+    mu, var = model.mean, model.variance
+    mean = (tau * mu + stats.first) / (tau + occ)
+    second = (tau * (var + mu**2) + stats.second) / (tau + occ)
+    variance = jnp.maximum(second - mean**2, variance_floor_ratio * var)
+    n0, n1, n2 = _duration_moments(stats)
+    dm, dv = model.duration_mean, model.duration_variance
+    dmean = (duration_tau * dm + n1) / (duration_tau + n0)
+    dsec = (duration_tau * (dv + dm**2) + n2) / (duration_tau + n0)
+    dvar = jnp.maximum(dsec - dmean**2, min_duration_variance)
+    return eqx.tree_at(
+        lambda x: (x.mean, x.variance, x.duration_mean, x.duration_variance),
+        model,
+        (mean, variance, jnp.maximum(dmean, 1.0), dvar),
+    )
+
+
+# ------------------------------------------------------------------------------- adaptation
+@dataclass(frozen=True)
+class AdaptationConfig:
+    """Options of the adaptation (static: changing one recompiles).
+
+    - `blocking`: feature blocks of the CMLLR transform: "joint" (3x3 per joint and window,
+      the default: cheap and natural for exp maps), "window" (static/delta/delta-delta) or
+      "full".
+    - `regression`: "global" or "step" (CSMAPLR tree root -> step models by occupancy).
+    - `prior_weight`: CSMAPLR prior weight (frames); `duration_prior_weight`: for durations.
+    - `min_class_occupancy`: frames a step-model class needs for its own transform.
+    - `rounds`: EM rounds of transform estimation.
+    - `map_tau`, `map_duration_tau`: MAP prior weights (``None``: no MAP).
+    - `max_duration`: longest state duration (frames).
+    """
+
+    max_duration: int
+    blocking: str = "joint"
+    regression: str = "step"
+    prior_weight: float = 100.0
+    duration_prior_weight: float = 1.0
+    min_class_occupancy: float = 50.0
+    rounds: int = 3
+    map_tau: float | None = 10.0
+    map_duration_tau: float = 2.0
+    min_duration_variance: float = 1.0
+
+
+def _fit_transform(average, stats, config: AdaptationConfig, init):
+    a, bias = fit_cmllr(
+        average,
+        stats,
+        regression=config.regression,
+        prior_weight=config.prior_weight,
+        min_class_occupancy=config.min_class_occupancy,
+        init=init,
+    )
+    ds, db = fit_duration_transform(
+        average, stats, regression=config.regression, prior_weight=config.duration_prior_weight
+    )
+    return GaitTransform(a, bias, ds, db)
+
+
+def _adapt_group(average: GaitModel, batch: TakeBatch, config: AdaptationConfig):
+    """Adapt ONE model to ONE group of takes: transform EM rounds, then MAP."""
+    bsz = block_size_of(average, config.blocking)
+    ident = identity_transform(average, config.blocking)
+
+    def one_round(transform, _):
+        model = apply_transform(average, transform)
+        stats = gait_statistics(model, batch, max_duration=config.max_duration, block_size=bsz)
+        new = _fit_transform(average, stats, config, transform)
+        return new, stats.log_likelihood / jnp.maximum(stats.n_frames, 1)
+
+    transform, lls = jax.lax.scan(one_round, ident, None, length=config.rounds)
+    model = apply_transform(average, transform)
+    stats = gait_statistics(model, batch, max_duration=config.max_duration)
+    if config.map_tau is not None:
+        model = map_update(
+            model,
+            stats,
+            tau=config.map_tau,
+            duration_tau=config.map_duration_tau,
+            min_duration_variance=config.min_duration_variance,
+        )
+    lls = jnp.concatenate([lls, (stats.log_likelihood / jnp.maximum(stats.n_frames, 1))[None]])
+    return model, transform, lls
+
+
+def _bank_of(average: GaitModel, params) -> GaitModel:
+    """A bank sharing ``average``'s skeleton, from stacked (mean, var, dur mean, dur var)."""
+    g = params[0].shape[0]
+    offsets = jnp.broadcast_to(average.offsets, (g,) + average.offsets.shape)
+    es = jnp.broadcast_to(average.end_site_offsets, (g,) + average.end_site_offsets.shape)
+    return eqx.tree_at(
+        lambda x: (x.mean, x.variance, x.duration_mean, x.duration_variance, x.offsets,
+                   x.end_site_offsets),
+        average,
+        (*params, offsets, es),
+    )
+
+
+@eqx.filter_jit
+def _adapt_groups(average, batches: TakeBatch, config: AdaptationConfig, group_chunk: int):
+    def one(b):
+        # only non-empty arrays cross lax.map (zero-size leaves break its batching reshape)
+        model, transform, lls = _adapt_group(average, b, config)
+        return (model.mean, model.variance, model.duration_mean, model.duration_variance), (
+            transform, lls
+        )
+
+    params, (transforms, lls) = jax.lax.map(one, batches, batch_size=group_chunk)
+    return _bank_of(average, params), transforms, lls
+
+
+def _stack_batches(groups: Sequence[Sequence[TrainingTake]], windows, dtype) -> TakeBatch:
+    t = _round_up_all([tk.n_frames for g in groups for tk in g], 32)
+    steps = _round_up_all([len(tk.labels) for g in groups for tk in g], 4)
+    k = max(len(g) for g in groups)
+    batches = [
+        make_batch(g, windows=windows, dtype=dtype, n_frames=t, n_steps=steps, n_takes=k)
+        for g in groups
+    ]
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *batches)
+
+
+def _round_up_all(values, multiple):
+    return int(multiple * math.ceil(max(values) / multiple))
+
+
+def adapt(
+    average_model: GaitModel,
+    takes,
+    *,
+    max_duration: int | None = None,
+    config: AdaptationConfig | None = None,
+    **options,
+) -> GaitModel:
+    """Adapt the average model to one subject x style's takes (CSMAPLR + durations + MAP).
+
+    A few EM rounds: posteriors under the current adapted model, transform re-fitted with
+    optimistix on the auxiliary function, then MAP on top of the transformed model.
+
+    **Arguments:**
+
+    - `average_model`: one GaitModel (the average / canonical model).
+    - `takes`: a sequence of :class:`TrainingTake` or of database ``Take`` objects
+      (``.motion``, ``.steps``).
+    - `max_duration`: longest state duration (default: from the takes, see
+      ``max_duration_for``, and at least 2.5 x the model's longest mean duration).
+    - `config` or keyword `options`: :class:`AdaptationConfig` fields.
+
+    **Returns:** the adapted GaitModel.
+
+    ```python
+    slow = jaxgait.adapt(average, [db.load(k) for k in db.takes(subject="s03", style="slow")])
+    ```
+    """
+    takes = [_to_training_take(t, average_model) for t in takes]
+    config = _config(average_model, [takes], max_duration, config, options)
+    batches = _stack_batches([takes], average_model.windows, average_model.mean.dtype)
+    model, _, _ = _adapt_groups(average_model, batches, config, 1)
+    return model[0]
+
+
+def _config(average, groups, max_duration, config, options) -> AdaptationConfig:
+    if max_duration is None:
+        max_duration = max(
+            max_duration_for([t for g in groups for t in g], average.n_states),
+            _round_up_all([2.5 * float(jnp.max(average.duration_mean))], 4),
+        )
+    if config is None:
+        config = AdaptationConfig(max_duration=int(max_duration), **options)
+    elif options:
+        raise ConfigurationError("give either config= or keyword options, not both")
+    return config
+
+
+def _to_training_take(t, model: GaitModel) -> TrainingTake:
+    if isinstance(t, TrainingTake):
+        return t
+    motion, steps = t.motion, t.steps
+    labels = np.array([model.step_index(n) for n in steps.labels], np.int32)
+    static = np.asarray(motion.rotations).reshape(motion.rotations.shape[0], -1)
+    return TrainingTake(static, labels, np.asarray(steps.boundaries), getattr(t, "key", None))
+
+
+def adapt_all(
+    average_model: GaitModel,
+    database,
+    *,
+    by: Sequence[str] = ("subject", "style"),
+    groups: dict | None = None,
+    max_duration: int | None = None,
+    group_chunk: int = 8,
+    config: AdaptationConfig | None = None,
+    return_details: bool = False,
+    **options,
+):
+    """Adapt the average model to every group (default: subject x style) in one compiled call.
+
+    Groups are padded to a common shape (takes, frames, steps) and mapped in chunks of
+    ``group_chunk`` (vmapped inside a chunk): the adaptation is compiled once, whatever the
+    number of groups.
+
+    **Arguments:**
+
+    - `average_model`: one GaitModel.
+    - `database`: a GaitDatabase or its path (or ``None`` with ``groups`` given).
+    - `by`: the take-key fields that define a group, e.g. ``("subject", "style")`` or
+      ``("style",)``.
+    - `groups`: instead of a database, ``{key: [TrainingTake, ...]}``.
+    - other options: see :func:`adapt` / :class:`AdaptationConfig`.
+
+    **Returns:** ``(bank, keys)``: a GaitModel with a leading `models` axis and the list of
+    group keys (tuples of the ``by`` fields) in bank order: ``bank[keys.index(("s03",
+    "slow"))]``. With ``return_details``: ``(bank, keys, transforms, loglik_per_round)``.
+
+    ```python
+    bank, keys = jaxgait.adapt_all(average, "gait.h5")
+    ```
+    """
+    if groups is None:
+        groups = _group_database(database, by, average_model)
+    keys = list(groups)
+    glist = [[_to_training_take(t, average_model) for t in groups[k]] for k in keys]
+    config = _config(average_model, glist, max_duration, config, options)
+    batches = _stack_batches(glist, average_model.windows, average_model.mean.dtype)
+    bank, transforms, lls = _adapt_groups(
+        average_model, batches, config, max(1, min(group_chunk, len(keys)))
+    )
+    if return_details:
+        return bank, keys, transforms, lls
+    return bank, keys
+
+
+def _group_database(database, by, model) -> dict:
+    takes, _, _ = _as_training_takes(database, style=None, step_names=model.step_names)
+    groups: dict = {}
+    for t in takes:
+        k = tuple(getattr(t.key, f) for f in by)
+        groups.setdefault(k, []).append(t)
+    return groups
+
+
+def select_model(bank: GaitModel, keys: Sequence[tuple], *key) -> GaitModel:
+    """The model of group ``key`` (e.g. ``select_model(bank, keys, "s03", "slow")``)."""
+    key = tuple(key)
+    try:
+        return bank[list(keys).index(key)]
+    except ValueError:
+        raise ConfigurationError(f"no model for {key}; the bank has {list(keys)[:6]}...") from None
+
+
+# ------------------------------------------------------------------------------------- SAT
+def _transformed_statistics(stats: GaitStatistics, transform: GaitTransform) -> GaitStatistics:
+    """Statistics of the transformed features A o + b (per step model) and durations."""
+    w = jnp.concatenate([transform.A, transform.bias[..., None]], axis=-1)  # (M, nb, B, B+1)
+    x = stats.blocks  # (M, N, nb, B+1, B+1)
+    first = jnp.einsum("mbri,mnbi->mnbr", w, x[..., :, -1])
+    second = jnp.einsum("mbri,mnbij,mbrj->mnbr", w, x, w)
+    m, n = first.shape[:2]
+    return GaitStatistics(
+        occupancy=stats.occupancy,
+        first=first.reshape(m, n, -1),
+        second=second.reshape(m, n, -1),
+        blocks=None,
+        duration=stats.duration,
+        log_likelihood=stats.log_likelihood,
+        n_frames=stats.n_frames,
+        n_failed=stats.n_failed,
+    )
+
+
+def _sat_moment_durations(stats, transform):
+    n0, n1, n2 = _duration_moments(stats)
+    a = transform.duration_scale[:, None]
+    c = transform.duration_bias[:, None]
+    return n0, (n1 - c * n0) / a, (n2 - 2 * c * n1 + c * c * n0) / a**2
+
+
+@eqx.filter_jit
+def _sat_step(canonical, batches, config: AdaptationConfig, floor, group_chunk):
+    bsz = block_size_of(canonical, config.blocking)
+
+    def group(b):
+        _, transform, _ = _adapt_group(
+            canonical, b, AdaptationConfig(**{**config.__dict__, "map_tau": None})
+        )
+        model = apply_transform(canonical, transform)
+        stats = gait_statistics(model, b, max_duration=config.max_duration, block_size=bsz)
+        ts = _transformed_statistics(stats, transform)
+        n0, n1, n2 = _sat_moment_durations(stats, transform)
+        return ts, n0, n1, n2
+
+    ts, n0, n1, n2 = jax.lax.map(group, batches, batch_size=group_chunk)
+    ts = jax.tree_util.tree_map(lambda x: x.sum(0), ts)
+    n0, n1, n2 = n0.sum(0), n1.sum(0), n2.sum(0)
+    occ = ts.occupancy[..., None]
+    have = occ > 1.0
+    mean = jnp.where(have, ts.first / jnp.maximum(occ, 1e-12), canonical.mean)
+    var = jnp.where(
+        have,
+        jnp.maximum(ts.second / jnp.maximum(occ, 1e-12) - mean**2, floor),
+        canonical.variance,
+    )
+    okd = n0 > 1.0
+    dm = jnp.where(okd, n1 / jnp.maximum(n0, 1e-12), canonical.duration_mean)
+    dv = jnp.where(
+        okd,
+        jnp.maximum(n2 / jnp.maximum(n0, 1e-12) - dm**2, config.min_duration_variance),
+        canonical.duration_variance,
+    )
+    new = eqx.tree_at(
+        lambda x: (x.mean, x.variance, x.duration_mean, x.duration_variance),
+        canonical,
+        (mean, var, jnp.maximum(dm, 1.0), dv),
+    )
+    return new, ts.log_likelihood / jnp.maximum(ts.n_frames, 1)
+
+
+def adaptive_training(
+    average_model: GaitModel,
+    groups: dict,
+    *,
+    iterations: int = 2,
+    max_duration: int | None = None,
+    variance_floor: Array | None = None,
+    group_chunk: int = 8,
+    config: AdaptationConfig | None = None,
+    callback: Callable[[int, float], None] | None = None,
+    **options,
+) -> GaitModel:
+    """Speaker-adaptive training: re-estimate the canonical model given per-group transforms.
+
+    Each iteration fits every group's CMLLR + duration transforms to the current canonical
+    model, then re-estimates the canonical means/variances from the *transformed* statistics
+    :math:`\\sum\\gamma (A o + b)`, :math:`\\sum\\gamma (A o + b)^2` summed over groups (and
+    the durations from :math:`(d - \\delta)/\\alpha`), so that the canonical model explains
+    what the transforms leave.
+
+    **Arguments:** `groups`: ``{key: [TrainingTake, ...]}``; `iterations`: 0 turns SAT off.
+
+    **Returns:** the canonical GaitModel.
+    """
+    keys = list(groups)
+    glist = [[_to_training_take(t, average_model) for t in groups[k]] for k in keys]
+    config = _config(average_model, glist, max_duration, config, options)
+    batches = _stack_batches(glist, average_model.windows, average_model.mean.dtype)
+    if variance_floor is None:
+        variance_floor = 1e-3 * jnp.min(average_model.variance, axis=(0, 1))
+    model = average_model
+    for it in range(iterations):
+        model, ll = _sat_step(model, batches, config, variance_floor, max(1, min(group_chunk,
+                                                                                len(keys))))
+        if callback is not None:
+            callback(it, float(ll))
+    return model
+
+
+# -------------------------------------------------------------------------------- pipeline
+def train_gait_models(
+    database,
+    *,
+    average_style: str = "normal",
+    by: Sequence[str] = ("subject", "style"),
+    sat_iterations: int = 1,
+    em_iterations: int = 10,
+    max_duration: int | None = None,
+    progress: bool = True,
+    group_chunk: int = 8,
+    **adapt_options,
+):
+    """The paper's training pipeline in one call: average model, SAT, one adapted model per group.
+
+    1. Average model from every subject's ``average_style`` takes (embedded EM).
+    2. ``sat_iterations`` of adaptive training over the same takes grouped by subject (0: off).
+    3. Adaptation (CSMAPLR + durations + MAP) to every group of ``by`` (default subject x
+       style), compiled once and batched over groups.
+
+    **Arguments:**
+
+    - `database`: a GaitDatabase or its path.
+    - `max_duration`: default 2.5 x the longest uniform-split state segment over ALL takes.
+    - `adapt_options`: :class:`AdaptationConfig` fields.
+
+    **Returns:** ``(average_model, bank, keys)``; ``bank[i]`` is the model of ``keys[i]``.
+
+    ```python
+    average, bank, keys = jaxgait.train_gait_models("gait.h5")
+    fast_s01 = jaxgait.select_model(bank, keys, "s01", "fast")
+    ```
+    """
+    from tqdm.auto import tqdm
+
+    takes, skeleton, fps = _as_training_takes(database, style=None)
+    if max_duration is None:
+        max_duration = max_duration_for(takes, 5)
+    fields = ("subject", "style", "take")
+    for f in by:
+        if f not in fields:
+            raise ConfigurationError(f"by fields must be among {fields}; got {f!r}")
+    avg_takes = [t for t in takes if getattr(t.key, "style", None) == average_style]
+    if not avg_takes:
+        raise TrainingDataError(f"no takes of style {average_style!r} for the average model")
+    bar = tqdm(total=3, desc="train_gait_models", disable=not progress)
+    bar.set_postfix_str("average model (EM)")
+    average, _ = fit_average_model(
+        avg_takes, skeleton, fps=fps, max_duration=max_duration, max_iterations=em_iterations,
+        progress=progress,
+    )
+    bar.update(1)
+    if sat_iterations:
+        bar.set_postfix_str("adaptive training")
+        sat_groups: dict = {}
+        for t in avg_takes:
+            sat_groups.setdefault(t.key.subject, []).append(t)
+        average = adaptive_training(
+            average, sat_groups, iterations=sat_iterations, max_duration=max_duration,
+            group_chunk=group_chunk, **adapt_options,
+        )
+    bar.update(1)
+    bar.set_postfix_str("adapting every group")
+    groups: dict = {}
+    for t in takes:
+        groups.setdefault(tuple(getattr(t.key, f) for f in by), []).append(t)
+    bank, keys = adapt_all(
+        average, None, groups=groups, max_duration=max_duration, group_chunk=group_chunk,
+        **adapt_options,
+    )
+    jax.block_until_ready(bank)
+    bar.update(1)
+    bar.close()
+    return average, bank, keys

@@ -1,0 +1,719 @@
+"""Training the average gait model: features, initialisation, embedded HSMM EM (HERest -H).
+
+Data flow: takes (motion + step segmentation) -> :func:`take_features` -> padded
+:class:`TakeBatch` -> initial model from the segmentation (uniform split of each step into the
+model's states, HInit-like) -> embedded EM: every take's label sequence becomes one
+left-to-right chain (:meth:`GaitModel.chain`), its posteriors come from
+:func:`jaxgait.hsmm_posterior`, sufficient statistics are summed over takes
+(:class:`GaitStatistics`) and the closed-form updates give the next model.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from ._duration import duration_log_pmf
+from ._features import delta_features
+from ._forward_backward import hsmm_posterior
+from ._model import HTS_WINDOWS, GaitModel
+from ._motion import Motion, Skeleton
+from ._types import Array, Float, Int
+from .errors import ConfigurationError, TrainingDataError
+
+__all__ = [
+    "take_features",
+    "TrainingTake",
+    "TakeBatch",
+    "GaitStatistics",
+    "EMProgress",
+    "initial_model",
+    "fit_average_model",
+    "train_average_model",
+    "gait_statistics",
+    "model_log_likelihood",
+]
+
+
+# --------------------------------------------------------------------------------- features
+def take_features(
+    motion: Motion, *, windows: Sequence[Sequence[float]] = HTS_WINDOWS, dtype=None
+) -> Float[Array, "frames feat"]:
+    r"""Observation features of a take: joint exponential maps with their deltas.
+
+    :math:`o_t = [x_t \,|\, \Delta x_t \,|\, \Delta^2 x_t]` where :math:`x_t` is the
+    ``(3 * joints,)`` vector of the take's exponential maps (joint-major, xyz minor).
+
+    **Arguments:**
+
+    - `motion`: a :class:`jaxgait.Motion`.
+    - `windows`: window set (default HTS's).
+    - `dtype`: output dtype (default: that of ``motion.rotations`` as JAX holds it).
+
+    **Returns:** `(frames, feat)`.
+
+    ```python
+    obs = jaxgait.take_features(take.motion)   # (frames, 162) for 18 joints
+    ```
+    """
+    rot = jnp.asarray(np.asarray(motion.rotations), dtype=dtype)
+    return delta_features(rot.reshape(rot.shape[0], -1), windows=windows)
+
+
+# ------------------------------------------------------------------------------------ data
+@dataclass(frozen=True)
+class TrainingTake:
+    """One take prepared for training (host side, numpy).
+
+    - `static`: `(frames, static_feat)` exponential maps.
+    - `labels`: `(steps,)` indices into the model's step names.
+    - `boundaries`: `(steps + 1,)` step boundaries (frame indices).
+    - `key`: identifies the take in messages (e.g. a ``TakeKey``).
+    """
+
+    static: np.ndarray
+    labels: np.ndarray
+    boundaries: np.ndarray
+    key: object = None
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.static.shape[0])
+
+
+class TakeBatch(eqx.Module):
+    """Takes padded to a common length, for vmapping: frames and steps are valid prefixes.
+
+    - `observations`: `(takes, frames, feat)`, zero after each take's ``n_frames``.
+    - `n_frames`: `(takes,)`; `labels`: `(takes, steps)`; `n_steps`: `(takes,)`.
+    - `weight`: `(takes,)` 1 for real takes, 0 for padding takes (copies of a real one).
+    """
+
+    observations: Float[Array, "takes frames feat"]
+    n_frames: Int[Array, " takes"]
+    labels: Int[Array, "takes steps"]
+    n_steps: Int[Array, " takes"]
+    weight: Float[Array, " takes"]
+
+    @property
+    def n_takes(self) -> int:
+        return self.observations.shape[0]
+
+
+def _round_up(n: int, multiple: int) -> int:
+    return int(multiple * math.ceil(max(n, 1) / multiple))
+
+
+def make_batch(
+    takes: Sequence[TrainingTake],
+    *,
+    windows=HTS_WINDOWS,
+    dtype=jnp.float32,
+    n_frames: int | None = None,
+    n_steps: int | None = None,
+    n_takes: int | None = None,
+) -> TakeBatch:
+    """Pad takes to ``(n_takes, n_frames, feat)`` (defaults: the longest, rounded up)."""
+    if not takes:
+        raise TrainingDataError("no takes to train on")
+    t_max = max(t.n_frames for t in takes)
+    l_max = max(len(t.labels) for t in takes)
+    n_frames = _round_up(t_max, 32) if n_frames is None else n_frames
+    n_steps = _round_up(l_max, 4) if n_steps is None else n_steps
+    n_takes = len(takes) if n_takes is None else n_takes
+    if n_frames < t_max or n_steps < l_max or n_takes < len(takes):
+        raise ConfigurationError(
+            f"padding ({n_takes} takes, {n_frames} frames, {n_steps} steps) is smaller than the "
+            f"data ({len(takes)} takes, {t_max} frames, {l_max} steps)"
+        )
+    # edge padding leaves the deltas of the valid frames exactly as delta_features gives them
+    static = np.stack(
+        [np.pad(t.static, ((0, n_frames - t.n_frames), (0, 0)), mode="edge") for t in takes]
+    )
+    feats = jax.vmap(lambda x: delta_features(x, windows=windows))(jnp.asarray(static, dtype))
+    nf = np.array([t.n_frames for t in takes])
+    valid = np.arange(n_frames)[None, :] < nf[:, None]
+    feats = jnp.where(jnp.asarray(valid)[..., None], feats, 0)
+    labels = np.zeros((len(takes), n_steps), np.int32)
+    for i, t in enumerate(takes):
+        labels[i, : len(t.labels)] = t.labels
+    ns = np.array([len(t.labels) for t in takes], np.int32)
+    extra = n_takes - len(takes)
+    rep = np.arange(extra) % len(takes)
+    weight = np.concatenate([np.ones(len(takes)), np.zeros(extra)])
+    return TakeBatch(
+        jnp.concatenate([feats, feats[rep]]),
+        jnp.asarray(np.concatenate([nf, nf[rep]]).astype(np.int32)),
+        jnp.asarray(np.concatenate([labels, labels[rep]])),
+        jnp.asarray(np.concatenate([ns, ns[rep]])),
+        jnp.asarray(weight, dtype),
+    )
+
+
+# ------------------------------------------------------------------------------ statistics
+class GaitStatistics(eqx.Module):
+    """Sufficient statistics of takes under a model, per (step model, state).
+
+    - `occupancy`: `(step_models, states)` :math:`\\sum_t \\gamma_t(s)`.
+    - `first`, `second`: `(step_models, states, feat)` :math:`\\sum_t \\gamma_t(s) o_t`,
+      :math:`\\sum_t \\gamma_t(s) o_t^2`.
+    - `blocks`: `(step_models, states, n_blocks, block + 1, block + 1)`
+      :math:`\\sum_t \\gamma_t(s) \\xi_t \\xi_t^\\top` with :math:`\\xi = [o_{block}; 1]`
+      (only for adaptation; ``None`` otherwise).
+    - `duration`: `(step_models, states, max_dur)` posterior duration counts.
+    - `log_likelihood`: total over takes; `n_frames`: frames counted; `n_failed`: takes whose
+      likelihood was not finite under the model (left out of the statistics).
+    """
+
+    occupancy: Array
+    first: Array
+    second: Array
+    blocks: Array | None
+    duration: Array
+    log_likelihood: Array
+    n_frames: Array
+    n_failed: Array
+
+    def __add__(self, other: GaitStatistics) -> GaitStatistics:
+        return jax.tree_util.tree_map(jnp.add, self, other)
+
+    def scale(self, w) -> GaitStatistics:
+        return jax.tree_util.tree_map(lambda x: x * w, self)
+
+
+def _take_statistics(
+    model: GaitModel,
+    obs: Array,
+    n_frames: Array,
+    labels: Array,
+    n_steps: Array,
+    weight: Array,
+    *,
+    max_duration: int,
+    block_size: int | None,
+) -> GaitStatistics:
+    """Statistics of ONE padded take under ``model``."""
+    n_t, n_l = obs.shape[0], labels.shape[0]
+    n_s, n_m = model.n_states, model.n_step_models
+    dtype = obs.dtype
+    chain = model.chain(labels)
+    mask = jnp.arange(n_t) < n_frames
+    state_mask = jnp.arange(n_l * n_s) < n_steps * n_s
+    post = hsmm_posterior(
+        chain, obs, max_duration=max_duration, mask=mask, state_mask=state_mask
+    )
+    ok = jnp.isfinite(post.log_likelihood) & (weight > 0)
+    w = jnp.where(ok, weight, 0).astype(dtype)
+    gamma = jnp.where(mask[:, None] & state_mask[None, :], post.state_occupancy, 0)
+    gamma = jnp.where(ok, gamma, 0).reshape(n_t, n_l, n_s).astype(dtype)
+    step_valid = jnp.arange(n_l) < n_steps
+    onehot = jax.nn.one_hot(labels, n_m, dtype=dtype) * step_valid[:, None]
+    g = jnp.einsum("tln,lm->tmn", gamma, onehot)
+    chi = jnp.where(state_mask[:, None], post.duration_occupancy, 0)
+    chi = jnp.where(ok, chi, 0).reshape(n_l, n_s, max_duration).astype(dtype)
+    blocks = None
+    if block_size is not None:
+        xi = obs.reshape(n_t, -1, block_size)
+        xi = jnp.concatenate([xi, jnp.ones(xi.shape[:-1] + (1,), dtype)], axis=-1)
+        blocks = w * jnp.einsum("tmn,tbi,tbj->mnbij", g, xi, xi)
+    return GaitStatistics(
+        occupancy=w * g.sum(0),
+        first=w * jnp.einsum("tmn,tf->mnf", g, obs),
+        second=w * jnp.einsum("tmn,tf->mnf", g, obs * obs),
+        blocks=blocks,
+        duration=w * jnp.einsum("lnd,lm->mnd", chi, onehot),
+        log_likelihood=jnp.where(ok, post.log_likelihood, 0).astype(dtype) * w,
+        n_frames=jnp.where(ok, n_frames, 0).astype(dtype) * w,
+        n_failed=((~ok) & (weight > 0)).astype(dtype),
+    )
+
+
+def gait_statistics(
+    model: GaitModel,
+    batch: TakeBatch,
+    *,
+    max_duration: int,
+    block_size: int | None = None,
+    chunk: int = 16,
+) -> GaitStatistics:
+    """Sufficient statistics of a batch of takes under one model, summed over takes.
+
+    Takes are processed ``chunk`` at a time (vmapped inside a chunk, scanned over chunks) so
+    that memory stays bounded for hundreds of takes. Not jitted on its own.
+    """
+    k = batch.n_takes
+    chunk = max(1, min(chunk, k))
+    n_chunks = -(-k // chunk)
+    pad = n_chunks * chunk - k
+
+    def pad_and_split(x, fill_weight=False):
+        if pad:
+            x = jnp.concatenate([x, jnp.zeros_like(x[:pad]) if fill_weight else x[:pad]])
+        return x.reshape((n_chunks, chunk) + x.shape[1:])
+
+    xs = (
+        pad_and_split(batch.observations),
+        pad_and_split(batch.n_frames),
+        pad_and_split(batch.labels),
+        pad_and_split(batch.n_steps),
+        pad_and_split(batch.weight, fill_weight=True),
+    )
+    per_take = jax.vmap(
+        lambda o, nf, lab, ns, w: _take_statistics(
+            model, o, nf, lab, ns, w, max_duration=max_duration, block_size=block_size
+        )
+    )
+
+    def body(acc, x):
+        s = per_take(*x)
+        s = jax.tree_util.tree_map(lambda a: a.sum(0), s)
+        return (s if acc is None else acc + s), None
+
+    first = jax.tree_util.tree_map(lambda a: a[0], xs)
+    init, _ = body(None, first)
+    if n_chunks == 1:
+        return init
+    rest = jax.tree_util.tree_map(lambda a: a[1:], xs)
+    out, _ = jax.lax.scan(body, init, rest)
+    return out
+
+
+# ---------------------------------------------------------------------------------- M-step
+def _duration_q(mean, var, hist, max_duration):
+    """sum_d hist[d] log p(d; mean, var) for ONE state."""
+    logp = duration_log_pmf(mean[None], var[None], max_duration)[0]
+    return jnp.sum(hist * logp)
+
+
+def update_durations(
+    duration_mean: Array,
+    duration_variance: Array,
+    hist: Array,
+    *,
+    min_duration_variance: float,
+    min_count: float,
+) -> Array:
+    """Duration M-step for ONE state: the best of {old, moments, optimistix BFGS} by Q.
+
+    The Gaussian moment estimate is HTS's update; because durations are a discretised
+    Gaussian normalised over ``1 .. max_dur``, it is not the exact maximiser, so the exact
+    auxiliary function is maximised with BFGS from there, and the old parameters are kept if
+    neither improves it (a generalised EM step: the likelihood cannot decrease).
+    """
+    max_duration = hist.shape[-1]
+    dtype = duration_mean.dtype
+    d = jnp.arange(1, max_duration + 1, dtype=dtype)
+    count = hist.sum()
+    safe = jnp.maximum(count, 1e-12)
+    m_mom = jnp.sum(hist * d) / safe
+    v_mom = jnp.maximum(jnp.sum(hist * d * d) / safe - m_mom**2, min_duration_variance)
+
+    def neg_q(p, _):
+        m, log_excess = p
+        v = min_duration_variance + jnp.exp(log_excess)
+        return -_duration_q(m, v, hist, max_duration) / safe
+
+    y0 = (m_mom, jnp.log(jnp.maximum(v_mom - min_duration_variance, 1e-3)))
+    sol = optx.minimise(
+        neg_q, optx.BFGS(rtol=1e-6, atol=1e-6), y0, max_steps=64, throw=False
+    )
+    m_opt = sol.value[0]
+    v_opt = min_duration_variance + jnp.exp(sol.value[1])
+    cands_m = jnp.stack([duration_mean, m_mom, m_opt])
+    cands_v = jnp.stack([jnp.maximum(duration_variance, min_duration_variance), v_mom, v_opt])
+    qs = jax.vmap(lambda m, v: _duration_q(m, v, hist, max_duration))(cands_m, cands_v)
+    qs = jnp.where(jnp.isfinite(qs), qs, -jnp.inf)
+    best = jnp.argmax(qs)
+    use = count > min_count
+    return (
+        jnp.where(use, cands_m[best], duration_mean),
+        jnp.where(use, cands_v[best], duration_variance),
+    )
+
+
+def maximise(
+    model: GaitModel,
+    stats: GaitStatistics,
+    variance_floor: Array,
+    *,
+    min_occupancy: float = 1.0,
+    min_duration_variance: float = 1.0,
+) -> GaitModel:
+    """Closed-form EM update of one model from its statistics (states without data unchanged).
+
+    .. math::
+        \\mu_s = \\frac{\\sum_t\\gamma_t(s) o_t}{\\sum_t\\gamma_t(s)},\\quad
+        \\sigma^2_s = \\max\\Big(\\frac{\\sum_t\\gamma_t(s) o_t^2}{\\sum_t\\gamma_t(s)} - \\mu_s^2,
+        \\ \\text{floor}\\Big)
+    """
+    occ = stats.occupancy[..., None]
+    have = occ > min_occupancy
+    safe = jnp.maximum(occ, 1e-12)
+    mean = stats.first / safe
+    var = jnp.maximum(stats.second / safe - mean**2, variance_floor)
+    mean = jnp.where(have, mean, model.mean)
+    var = jnp.where(have, var, model.variance)
+    upd = jax.vmap(
+        jax.vmap(
+            lambda m, v, h: update_durations(
+                m, v, h, min_duration_variance=min_duration_variance, min_count=min_occupancy
+            )
+        )
+    )
+    dm, dv = upd(model.duration_mean, model.duration_variance, stats.duration)
+    return eqx.tree_at(
+        lambda x: (x.mean, x.variance, x.duration_mean, x.duration_variance),
+        model,
+        (mean.astype(model.mean.dtype), var.astype(model.variance.dtype), dm, dv),
+    )
+
+
+@eqx.filter_jit
+def _em_step(model, batch, variance_floor, max_duration, min_occupancy, min_duration_variance):
+    stats = gait_statistics(model, batch, max_duration=max_duration)
+    new = maximise(
+        model,
+        stats,
+        variance_floor,
+        min_occupancy=min_occupancy,
+        min_duration_variance=min_duration_variance,
+    )
+    return new, stats
+
+
+@eqx.filter_jit
+def _log_likelihood(model, batch, max_duration):
+    stats = gait_statistics(model, batch, max_duration=max_duration)
+    return stats.log_likelihood, stats.n_frames, stats.n_failed
+
+
+def model_log_likelihood(
+    model: GaitModel,
+    takes: Sequence[TrainingTake] | TakeBatch,
+    *,
+    max_duration: int,
+) -> tuple[float, float]:
+    """Total and per-frame log-likelihood of takes under a model (forward-backward).
+
+    **Arguments:**
+
+    - `model`: one GaitModel; `takes`: prepared takes or a batch.
+    - `max_duration`: longest state duration (frames).
+
+    **Returns:** ``(total, per_frame)`` as floats; takes impossible under the model count as
+    ``-inf``.
+    """
+    batch = takes if isinstance(takes, TakeBatch) else make_batch(takes, dtype=model.mean.dtype)
+    ll, nf, failed = _log_likelihood(model, batch, int(max_duration))
+    if float(failed) > 0:
+        return -math.inf, -math.inf
+    return float(ll), float(ll) / max(float(nf), 1.0)
+
+
+# ---------------------------------------------------------------------------- initialisation
+def max_duration_for(takes: Sequence[TrainingTake], n_states: int, *, factor: float = 2.5) -> int:
+    """A ``max_duration`` that covers the data: ``factor`` x the longest uniform state segment.
+
+    Uses the longest step of the takes divided by ``n_states`` (the uniform-split state
+    duration), times ``factor``, rounded up to a multiple of 4.
+    """
+    longest = max(int(np.max(np.diff(t.boundaries))) for t in takes)
+    return _round_up(int(math.ceil(factor * longest / n_states)), 4)
+
+
+def initial_model(
+    takes: Sequence[TrainingTake],
+    skeleton: Skeleton,
+    *,
+    fps: float,
+    n_states: int = 5,
+    step_names: Sequence[str] | None = None,
+    windows=HTS_WINDOWS,
+    variance_floor_fraction: float = 0.01,
+    min_duration_variance: float = 1.0,
+    dtype=jnp.float32,
+) -> GaitModel:
+    """Initial model from the step segmentation: each step split uniformly into ``n_states``.
+
+    Frame t of step i (frames ``[b_i, b_{i+1})``, length ``L``) goes to state
+    ``floor(n_states * (t - b_i) / L)``; state means/variances are the moments of their frames
+    (variance floored at ``variance_floor_fraction`` x the global variance), state durations the
+    moments of the segment lengths. A step model without data gets the global mean/variance
+    and the average state duration (and is reported by the EM as empty).
+    """
+    from ._steps import STEP_MODELS
+
+    step_names = tuple(STEP_MODELS if step_names is None else step_names)
+    n_m = len(step_names)
+    feats, states, dur_ids, dur_len = [], [], [], []
+    for t in takes:
+        f = np.asarray(take_features_np(t.static, windows))
+        b = np.asarray(t.boundaries)
+        for i, lab in enumerate(np.asarray(t.labels)):
+            lo, hi = int(b[i]), int(b[i + 1])
+            n = hi - lo
+            if n < n_states:
+                raise TrainingDataError(
+                    f"take {t.key}: step {i} ({step_names[int(lab)]}) has {n} frames, fewer "
+                    f"than the {n_states} states of a step model; fix or drop the take"
+                )
+            s = (n_states * np.arange(n)) // n
+            feats.append(f[lo:hi])
+            states.append(int(lab) * n_states + s)
+            counts = np.bincount(s, minlength=n_states)
+            dur_ids.append(int(lab) * n_states + np.arange(n_states))
+            dur_len.append(counts)
+    x = np.concatenate(feats).astype(np.float64)
+    sid = np.concatenate(states)
+    n_tot = n_m * n_states
+    cnt = np.bincount(sid, minlength=n_tot).astype(np.float64)
+    s1 = np.zeros((n_tot, x.shape[1]))
+    s2 = np.zeros((n_tot, x.shape[1]))
+    np.add.at(s1, sid, x)
+    np.add.at(s2, sid, x * x)
+    gmean, gvar = x.mean(0), x.var(0)
+    floor = np.maximum(variance_floor_fraction * gvar, 1e-10)
+    have = cnt > 1
+    safe = np.maximum(cnt, 1)[:, None]
+    mean = np.where(have[:, None], s1 / safe, gmean)
+    var = np.where(have[:, None], np.maximum(s2 / safe - (s1 / safe) ** 2, floor), gvar + floor)
+    did = np.concatenate(dur_ids)
+    dl = np.concatenate(dur_len).astype(np.float64)
+    dc = np.bincount(did, minlength=n_tot).astype(np.float64)
+    d1 = np.bincount(did, weights=dl, minlength=n_tot)
+    d2 = np.bincount(did, weights=dl * dl, minlength=n_tot)
+    avg = dl.mean()
+    dm = np.where(dc > 0, d1 / np.maximum(dc, 1), avg)
+    dv = np.where(
+        dc > 1, np.maximum(d2 / np.maximum(dc, 1) - dm**2, min_duration_variance),
+        max(dl.var(), min_duration_variance),
+    )
+    shape = (n_m, n_states)
+    return GaitModel(
+        jnp.asarray(dm.reshape(shape), dtype),
+        jnp.asarray(dv.reshape(shape), dtype),
+        jnp.asarray(mean.reshape(shape + (-1,)), dtype),
+        jnp.asarray(var.reshape(shape + (-1,)), dtype),
+        skeleton,
+        fps=fps,
+        step_names=step_names,
+        windows=windows,
+    )
+
+
+def take_features_np(static: np.ndarray, windows=HTS_WINDOWS) -> np.ndarray:
+    """numpy twin of :func:`delta_features` used on the host for initialisation."""
+    static = np.asarray(static, dtype=np.float64)
+    n = static.shape[0]
+    h_max = max(len(w) // 2 for w in windows)
+    padded = np.pad(static, ((h_max, h_max), (0, 0)), mode="edge")
+    outs = []
+    for w in windows:
+        h = len(w) // 2
+        acc = np.zeros_like(static)
+        for j, c in enumerate(w):
+            start = h_max + j - h
+            acc += c * padded[start : start + n]
+        outs.append(acc)
+    return np.concatenate(outs, axis=-1)
+
+
+def global_variance_floor(batch: TakeBatch, fraction: float) -> Array:
+    """``fraction`` x the per-dimension variance of all valid frames of the batch."""
+    valid = (jnp.arange(batch.observations.shape[1])[None] < batch.n_frames[:, None])
+    valid = valid & (batch.weight[:, None] > 0)
+    w = valid[..., None].astype(batch.observations.dtype)
+    n = jnp.maximum(w.sum((0, 1)), 1)
+    m = (w * batch.observations).sum((0, 1)) / n
+    v = (w * (batch.observations - m) ** 2).sum((0, 1)) / n
+    return jnp.maximum(fraction * v, jnp.finfo(batch.observations.dtype).tiny)
+
+
+# ------------------------------------------------------------------------------------- EM
+@dataclass(frozen=True)
+class EMProgress:
+    """What the EM reports after each iteration (given to the ``callback``)."""
+
+    iteration: int
+    log_likelihood: float
+    per_frame: float
+    relative_improvement: float
+    empty_states: tuple[tuple[str, int], ...]
+    failed_takes: int
+
+
+def fit_average_model(
+    takes: Sequence[TrainingTake],
+    skeleton: Skeleton,
+    *,
+    fps: float,
+    max_duration: int | None = None,
+    max_iterations: int = 20,
+    tolerance: float = 1e-4,
+    variance_floor_fraction: float = 0.01,
+    min_duration_variance: float = 1.0,
+    min_occupancy: float = 1.0,
+    n_states: int = 5,
+    init: GaitModel | None = None,
+    dtype=jnp.float32,
+    callback: Callable[[EMProgress], None] | None = None,
+    progress: bool = False,
+) -> tuple[GaitModel, list[EMProgress]]:
+    """Initialise from the segmentation and run embedded EM; returns the model and history.
+
+    Stops when the relative improvement of the total log-likelihood falls below
+    ``tolerance`` or after ``max_iterations``. ``history[k].log_likelihood`` is the likelihood
+    of the model *entering* iteration k (the last entry is the returned model's).
+    """
+    if max_duration is None:
+        max_duration = max_duration_for(takes, n_states)
+    model = init if init is not None else initial_model(
+        takes, skeleton, fps=fps, n_states=n_states,
+        variance_floor_fraction=variance_floor_fraction,
+        min_duration_variance=min_duration_variance, dtype=dtype,
+    )
+    batch = make_batch(takes, windows=model.windows, dtype=model.mean.dtype)
+    floor = global_variance_floor(batch, variance_floor_fraction)
+    history: list[EMProgress] = []
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=max_iterations, desc="EM (average model)", leave=False)
+    prev = None
+    for it in range(max_iterations + 1):
+        if it < max_iterations:
+            new, stats = _em_step(
+                model, batch, floor, int(max_duration), float(min_occupancy),
+                float(min_duration_variance),
+            )
+        else:  # the last model's likelihood
+            ll, nf, failed = _log_likelihood(model, batch, int(max_duration))
+            stats = None
+        if stats is not None:
+            ll, nf, failed = stats.log_likelihood, stats.n_frames, stats.n_failed
+            occ = np.asarray(stats.occupancy)
+        ll = float(ll)
+        rel = math.inf if prev is None else (ll - prev) / max(abs(prev), 1e-30)
+        empty = ()
+        if stats is not None:
+            empty = tuple(
+                (model.step_names[m], int(s))
+                for m, s in zip(*np.nonzero(occ <= min_occupancy))
+            )
+        rep = EMProgress(it, ll, ll / max(float(nf), 1.0), rel, empty, int(failed))
+        history.append(rep)
+        if callback is not None:
+            callback(rep)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loglik_per_frame=f"{rep.per_frame:.3f}")
+        if int(failed) == batch.n_takes and it == 0:
+            raise TrainingDataError(
+                "no take is possible under the initial model: increase max_duration "
+                f"(now {max_duration})"
+            )
+        if stats is None or (prev is not None and rel < tolerance):
+            break
+        prev = ll
+        model = new
+    if bar is not None:
+        bar.close()
+    return model, history
+
+
+# --------------------------------------------------------------------------- from a database
+def _as_training_takes(database, keys=None, *, style=None, subjects=None, step_names=None):
+    """Load takes of a GaitDatabase (or a path to one) as TrainingTakes + skeleton + fps."""
+    from contextlib import nullcontext
+    from pathlib import Path
+
+    from ._steps import STEP_MODELS
+
+    step_names = tuple(STEP_MODELS if step_names is None else step_names)
+    if isinstance(database, (str, Path)):
+        from .io.database import GaitDatabase
+
+        ctx = GaitDatabase.open(database)
+    else:
+        ctx = nullcontext(database)
+    out, skeleton, fps = [], None, None
+    with ctx as db:
+        if keys is None:
+            keys = db.takes(style=style) if subjects is None else [
+                k for s in subjects for k in db.takes(subject=s, style=style)
+            ]
+        if not keys:
+            raise TrainingDataError(
+                f"no takes in the database for style={style!r}, subjects={subjects!r}"
+            )
+        for k in keys:
+            take = db.load(k)
+            motion, steps = take.motion, take.steps
+            labels = np.array([step_names.index(n) for n in steps.labels], np.int32)
+            out.append(
+                TrainingTake(
+                    np.asarray(motion.rotations).reshape(motion.rotations.shape[0], -1),
+                    labels,
+                    np.asarray(steps.boundaries),
+                    k,
+                )
+            )
+            if skeleton is None:
+                skeleton, fps = motion.skeleton, float(motion.fps)
+    return out, skeleton, fps
+
+
+def train_average_model(
+    database,
+    *,
+    style: str | None = "normal",
+    subjects: Sequence[str] | None = None,
+    max_duration: int | None = None,
+    max_iterations: int = 20,
+    tolerance: float = 1e-4,
+    variance_floor_fraction: float = 0.01,
+    min_duration_variance: float = 1.0,
+    dtype=jnp.float32,
+    callback: Callable[[EMProgress], None] | None = None,
+    progress: bool = True,
+) -> GaitModel:
+    """Train the average (reference) gait model on all subjects' takes of one style.
+
+    HTS's HInit/HRest/HERest -H equivalent: uniform-segmentation initialisation from the step
+    labels, then embedded EM over whole takes until the relative log-likelihood improvement is
+    below ``tolerance`` or ``max_iterations`` is reached.
+
+    **Arguments:**
+
+    - `database`: a :class:`jaxgait.GaitDatabase` (open) or the path of one.
+    - `style`: which style's takes to use (the paper: "normal"); ``None`` for all takes.
+    - `subjects`: restrict to these subjects (default all).
+    - `max_duration`: longest state duration in frames (default: 2.5 x the longest
+      uniform-split state segment of the data, see ``max_duration_for``).
+    - `variance_floor_fraction`: variance floor per dimension as a fraction of the global
+      variance; `min_duration_variance`: in frames^2.
+    - `callback`: called with an :class:`EMProgress` after every iteration;
+      `progress`: show a tqdm bar.
+
+    **Returns:** a GaitModel (no leading ``models`` axes).
+
+    ```python
+    average = jaxgait.train_average_model("gait.h5", style="normal")
+    ```
+    """
+    takes, skeleton, fps = _as_training_takes(database, style=style, subjects=subjects)
+    model, _ = fit_average_model(
+        takes, skeleton, fps=fps, max_duration=max_duration, max_iterations=max_iterations,
+        tolerance=tolerance, variance_floor_fraction=variance_floor_fraction,
+        min_duration_variance=min_duration_variance, dtype=dtype, callback=callback,
+        progress=progress,
+    )
+    return model

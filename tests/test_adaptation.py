@@ -1,0 +1,192 @@
+"""Adaptation: CMLLR/CSMAPLR (optimistix) vs closed forms, recovery of known transforms,
+duration transforms, MAP, adapted-vs-average on held-out takes, no recompilation per subject."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from _gait_fakes import M, N, hard_statistics, model_from_statistics, sample_take, skeleton
+
+from jaxgait import _adaptation as ad
+
+J = 3
+
+
+@pytest.fixture(scope="module")
+def truth():
+    rng = np.random.default_rng(7)
+    return dict(
+        rng=rng,
+        skel=skeleton(J, rng),
+        mean=0.5 * rng.normal(size=(M, N, 3 * J)),
+        dur=rng.uniform(3, 7, size=(M, N)),
+    )
+
+
+def _samples(truth, n, **kw):
+    return [sample_take(truth["rng"], truth["mean"], truth["dur"], **kw) for _ in range(n)]
+
+
+# ------------------------------------------------------------------- closed-form oracles
+def row_by_row_cmllr(g, k, beta, sweeps=400):
+    """Gales (1998) row-by-row CMLLR update for one block, numpy float64 (the oracle)."""
+    b = g.shape[0]
+    w = np.concatenate([np.eye(b), np.zeros((b, 1))], 1)
+    for _ in range(sweeps):
+        for r in range(b):
+            a = w[:, :-1]
+            cof = np.linalg.det(a) * np.linalg.inv(a).T
+            p = np.concatenate([cof[r], [0.0]])
+            gi = np.linalg.inv(g[r])
+            e1, e2 = p @ gi @ p, p @ gi @ k[r]
+            roots = np.roots([e1, e2, -beta])
+            best, q_best = None, -np.inf
+            for alpha in roots.real:
+                cand = (alpha * p + k[r]) @ gi
+                q = beta * np.log(abs(cand @ p)) - 0.5 * cand @ g[r] @ cand + cand @ k[r]
+                if q > q_best:
+                    best, q_best = cand, q
+            w[r] = best
+    return w
+
+
+@pytest.mark.parametrize("block", [3, 9])
+def test_cmllr_bfgs_matches_row_by_row(block):
+    rng = np.random.default_rng(3)
+    skel = skeleton(1, rng)
+    truth = dict(rng=rng, mean=0.5 * rng.normal(size=(M, N, 3)), dur=rng.uniform(3, 7, (M, N)))
+    stats0 = hard_statistics(_samples(truth, 6), block_size=block)
+    model = model_from_statistics(stats0, skel)
+    # data = transformed takes; the first block of one class ('full' blocking for block=9)
+    p = np.eye(3)[None] + 0.3 * rng.normal(size=(1, 3, 3))
+    q = 0.2 * rng.normal(size=(1, 3))
+    stats = hard_statistics(_samples(truth, 4, transform=(p, q)), block_size=block)
+    g, k, beta = ad.cmllr_statistics(model, stats)
+    g, k, beta = np.asarray(g.sum(0)[0]), np.asarray(k.sum(0)[0]), float(beta.sum())
+    w_oracle = row_by_row_cmllr(g, k, beta)
+    a, bias = ad.fit_cmllr(model, stats, regression="global", prior_weight=0.0, rtol=1e-12,
+                           atol=1e-12, max_steps=4000)
+    w = np.concatenate([np.asarray(a[0, 0]), np.asarray(bias[0, 0])[:, None]], 1)
+    np.testing.assert_allclose(w, w_oracle, rtol=1e-6, atol=1e-6)
+
+
+def test_mllr_mean_matches_closed_form(truth):
+    samples = _samples(truth, 6)
+    stats = hard_statistics(samples)
+    model = model_from_statistics(hard_statistics(_samples(truth, 6)), truth["skel"])
+    a, bias = ad.fit_mllr_mean(model, stats, block_size=3)
+    occ = np.asarray(stats.occupancy).reshape(-1)
+    prec = 1 / np.asarray(model.variance).reshape(M * N, -1, 3)
+    mu = np.asarray(model.mean).reshape(M * N, -1, 3)
+    first = np.asarray(stats.first).reshape(M * N, -1, 3)
+    xi = np.concatenate([mu, np.ones(mu.shape[:-1] + (1,))], -1)
+    for b in range(mu.shape[1]):
+        for r in range(3):
+            lhs = np.einsum("s,s,si,sj->ij", occ, prec[:, b, r], xi[:, b], xi[:, b])
+            rhs = np.einsum("s,s,si->i", prec[:, b, r], first[:, b, r], xi[:, b])
+            w = np.linalg.solve(lhs, rhs)
+            np.testing.assert_allclose(np.asarray(a[b, r]), w[:3], rtol=1e-7, atol=1e-8)
+            np.testing.assert_allclose(float(bias[b, r]), w[3], rtol=1e-7, atol=1e-8)
+
+
+def test_cmllr_recovers_known_transform(truth):
+    """Data x' = P x + q: the fitted feature transform is P^-1 (and -P^-1 q on statics)."""
+    rng = truth["rng"]
+    model = model_from_statistics(hard_statistics(_samples(truth, 40)), truth["skel"])
+    p = np.eye(3) + 0.25 * rng.normal(size=(J, 3, 3))
+    q = 0.3 * rng.normal(size=(J, 3))
+    stats = hard_statistics(_samples(truth, 40, transform=(p, q)))
+    a, bias = ad.fit_cmllr(model, stats, regression="global", prior_weight=0.0)
+    pinv = np.linalg.inv(p)
+    a = np.asarray(a[0]).reshape(3, J, 3, 3)  # windows x joints
+    err = np.abs(a[0] - pinv).max() / np.abs(pinv).max()
+    assert err < 0.05, err
+    # (the delta windows of iid-noise data carry the transform only through covariances
+    # that a diagonal model does not pin down; only the static window is identifiable)
+    b_static = np.asarray(bias[0]).reshape(3, J, 3)[0]
+    np.testing.assert_allclose(b_static, -np.einsum("jab,jb->ja", pinv, q), atol=0.05)
+
+
+def test_duration_transform_recovers_scale(truth):
+    model = model_from_statistics(hard_statistics(_samples(truth, 40)), truth["skel"])
+    stats = hard_statistics(_samples(truth, 40, dur_scale=1.6))
+    scale, bias = ad.fit_duration_transform(model, stats, regression="global", prior_weight=0.0)
+    # durations drawn as 1.6 x (the base model's draws): alpha = 1.6, delta = 0
+    assert abs(float(scale[0]) - 1.6) < 0.08, float(scale[0])
+    assert abs(float(bias[0])) < 0.4, float(bias[0])
+
+
+def test_csmaplr_prior_shrinks(truth):
+    model = model_from_statistics(hard_statistics(_samples(truth, 10)), truth["skel"])
+    p = np.eye(3) + 0.25 * truth["rng"].normal(size=(J, 3, 3))
+    stats = hard_statistics(_samples(truth, 4, transform=(p, np.zeros((J, 3)))))
+    eye = np.broadcast_to(np.eye(3), (M, 9 * J // 3, 3, 3))
+    a_free, _ = ad.fit_cmllr(model, stats, regression="step", prior_weight=0.0,
+                             min_class_occupancy=0.0)
+    a_root, _ = ad.fit_cmllr(model, stats, regression="global", prior_weight=0.0)
+    a_mid, _ = ad.fit_cmllr(model, stats, regression="step", prior_weight=300.0,
+                            min_class_occupancy=0.0)
+    a_mid_root, _ = ad.fit_cmllr(model, stats, regression="global", prior_weight=300.0)
+    a_id, _ = ad.fit_cmllr(model, stats, regression="global", prior_weight=1e9)
+    # the prior pulls every child towards its parent (the root) and the root to the identity
+    spread_free = np.abs(np.asarray(a_free) - np.asarray(a_root)).max(axis=(1, 2, 3))
+    spread_mid = np.abs(np.asarray(a_mid) - np.asarray(a_mid_root)).max(axis=(1, 2, 3))
+    assert np.all(spread_mid < spread_free), (spread_mid, spread_free)
+    assert spread_free.min() > 1e-2  # the classes really differ without the prior
+    np.testing.assert_allclose(np.asarray(a_id), eye, atol=1e-4)
+    # a class below the occupancy threshold uses the root's transform exactly
+    a_thr, _ = ad.fit_cmllr(model, stats, regression="step", prior_weight=0.0,
+                            min_class_occupancy=1e9)
+    np.testing.assert_allclose(np.asarray(a_thr), np.asarray(a_root), atol=1e-12)
+
+
+def test_apply_transform_is_the_feature_transform(truth):
+    """log N(A o + b; mu, S) + log|A| == log N(o; mu', S') for a diagonal A (exact case),
+    and the mean is A^-1 (mu - b) for any A."""
+    rng = truth["rng"]
+    model = model_from_statistics(hard_statistics(_samples(truth, 4)), truth["skel"])
+    ident = ad.identity_transform(model)
+    diag = rng.uniform(0.5, 2, size=ident.bias.shape)
+    a = jnp.asarray(np.einsum("...i,ij->...ij", diag, np.eye(3)))
+    t = ad.GaitTransform(a, jnp.asarray(rng.normal(size=ident.bias.shape)),
+                         jnp.full(M, 1.3), jnp.full(M, 0.5))
+    out = ad.apply_transform(model, t)
+    o = rng.normal(size=model.n_features)
+    m_, s_ = 2, 3
+    mu, var = np.asarray(model.mean[m_, s_]), np.asarray(model.variance[m_, s_])
+    av = np.asarray(a[m_]).reshape(-1, 3, 3)
+    bv = np.asarray(t.bias[m_]).reshape(-1)
+    big = np.zeros((model.n_features,) * 2)
+    for i in range(av.shape[0]):
+        big[3 * i:3 * i + 3, 3 * i:3 * i + 3] = av[i]
+    ot = big @ o + bv
+
+    def logn(x, m, v):
+        return -0.5 * np.sum(np.log(2 * np.pi * v) + (x - m) ** 2 / v)
+
+    lhs = logn(ot, mu, var) + np.log(abs(np.linalg.det(big)))
+    rhs = logn(o, np.asarray(out.mean[m_, s_]), np.asarray(out.variance[m_, s_]))
+    np.testing.assert_allclose(lhs, rhs, rtol=1e-10)
+    np.testing.assert_allclose(np.asarray(out.duration_mean),
+                               np.maximum(1.3 * np.asarray(model.duration_mean) + 0.5, 1.0))
+    np.testing.assert_allclose(np.asarray(out.duration_variance),
+                               1.69 * np.asarray(model.duration_variance))
+
+
+def test_map_update_oracle(truth):
+    model = model_from_statistics(hard_statistics(_samples(truth, 4)), truth["skel"])
+    stats = hard_statistics(_samples(truth, 3, dur_scale=1.3))
+    tau = 7.0
+    out = ad.map_update(model, stats, tau=tau, duration_tau=2.0)
+    occ = np.asarray(stats.occupancy)[..., None]
+    mu = np.asarray(model.mean)
+    expect = (tau * mu + np.asarray(stats.first)) / (tau + occ)
+    np.testing.assert_allclose(np.asarray(out.mean), expect, rtol=1e-10)
+    # tau -> 0: the ML estimate; tau -> inf: the prior
+    ml = ad.map_update(model, stats, tau=1e-9)
+    np.testing.assert_allclose(np.asarray(ml.mean), np.asarray(stats.first) / occ, rtol=1e-6)
+    pr = ad.map_update(model, stats, tau=1e12, duration_tau=1e12)
+    np.testing.assert_allclose(np.asarray(pr.mean), mu, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(pr.duration_mean), np.asarray(model.duration_mean),
+                               rtol=1e-6)
