@@ -38,6 +38,7 @@ from ._kinematics import forward_kinematics as forward_kinematics
 
 # --- data: BVH, steps, database (issue 3) --------------------------------------------------
 from ._steps import STEP_MODELS as STEP_MODELS
+from .io.bvh import read_bvh as read_bvh, write_bvh as write_bvh
 # (data exports go here)
 
 # --- synthetic walker (issue 4) --------------------------------------------------------------
@@ -47,6 +48,15 @@ from ._steps import STEP_MODELS as STEP_MODELS
 from ._hsmm import LeftRightHSMM as LeftRightHSMM, concatenate as concatenate
 # (core exports go here)
 from ._features import delta_features as delta_features, window_valid_mask as window_valid_mask
+from ._duration import duration_log_pmf as duration_log_pmf
+from ._forward_backward import (
+    HSMMPosterior as HSMMPosterior,
+    ViterbiPath as ViterbiPath,
+    hsmm_log_likelihood as hsmm_log_likelihood,
+    hsmm_posterior as hsmm_posterior,
+    hsmm_viterbi as hsmm_viterbi,
+    observation_log_likelihood as observation_log_likelihood,
+)
 
 # --- gait model, training, adaptation (issue 5) --------------------------------------------
 from ._model import HTS_WINDOWS as HTS_WINDOWS, GaitModel as GaitModel
