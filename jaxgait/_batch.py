@@ -1,0 +1,160 @@
+"""Batch synthesis: a bank of model pairs x a grid of interp values in one compiled call.
+
+:func:`synthesize_batch` vmaps the synthesis core (:func:`jaxgait.synthesize_arrays`) over a
+bank of model pairs ``(a_i, b_i)`` (e.g. slow and fast of 41 subjects, or 123 subject x style
+models against a reference) and over a grid of interp values, so that ``models x interps``
+walks cost one compilation and one dispatch. Walks have different lengths; all are padded to one
+static ``n_frames`` (the longest walk of the grid, rounded up), and padding never changes a walk
+(see :mod:`jaxgait._synthesis`), so every row equals the single call.
+
+**Several devices.** Pass ``mesh=jax.sharding.Mesh(jax.devices(), ("models",))``: the bank is
+padded to a multiple of the device count, laid out with ``NamedSharding(mesh,
+PartitionSpec("models"))`` and the same jitted function runs with each device synthesizing its
+slice of the models (the computation is embarrassingly parallel, so XLA's sharding propagation
+inserts no communication); results are identical to one device. On one machine with several
+GPUs, ``jax.devices()`` lists them all. On several machines (multi-host), start every process
+with ``jax.distributed.initialize(coordinator_address="host0:1234", num_processes=N,
+process_id=i)`` (on SLURM or Cloud TPU the arguments are found automatically), build the mesh
+from ``jax.devices()`` (which then lists the devices of every host), and run the same program
+on every host (SPMD): each host passes the full bank (or builds its shard with
+``jax.make_array_from_process_local_data``) and reads its part of the result through
+``out.rotations.addressable_shards``. On CPU, test with
+``XLA_FLAGS=--xla_force_host_platform_device_count=4`` set before JAX is imported.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from ._interpolation import interpolate
+from ._model import GaitModel
+from ._synthesis import (
+    SynthesisArrays,
+    integer_durations,
+    state_durations,
+    synthesize_arrays,
+    walk_labels,
+)
+from ._types import ArrayLike, Float
+from .errors import ShapeError
+
+__all__ = ["synthesize_batch", "batch_frames"]
+
+FRAME_BUCKET = 32
+"""Static frame counts are rounded up to a multiple of this (fewer recompilations)."""
+
+
+def _one(model_a, model_b, interp, labels, n_frames, relaxed, temperature):
+    m = interpolate(model_a, model_b, interp)
+    d = state_durations(m, labels)
+    return synthesize_arrays(m, labels, d, n_frames=n_frames, relaxed=relaxed,
+                             temperature=temperature)
+
+
+@eqx.filter_jit
+def _batch_core(bank_a, bank_b, interps, labels, n_frames, relaxed, temperature):
+    over_interps = jax.vmap(_one, in_axes=(None, None, 0, None, None, None, None))
+    over_models = jax.vmap(over_interps, in_axes=(0, 0, None, None, None, None, None))
+    return over_models(bank_a, bank_b, interps, labels, n_frames, relaxed, temperature)
+
+
+@eqx.filter_jit
+def _walk_lengths(bank_a, bank_b, interps, labels):
+    def length(a, b, t):
+        m = interpolate(a, b, t)
+        return jnp.sum(integer_durations(state_durations(m, labels)))
+
+    return jax.vmap(jax.vmap(length, (None, None, 0)), (0, 0, None))(bank_a, bank_b, interps)
+
+
+def batch_frames(bank_a: GaitModel, bank_b: GaitModel, interps, labels) -> int:
+    """The static frame count that holds every walk of the grid (rounded up to 32)."""
+    n = int(jnp.max(_walk_lengths(bank_a, bank_b, jnp.asarray(interps, bank_a.mean.dtype),
+                                  jnp.asarray(labels))))
+    return int(np.ceil(n / FRAME_BUCKET) * FRAME_BUCKET)
+
+
+def _pad_models(bank: GaitModel, n: int) -> GaitModel:
+    extra = n - bank.batch_shape[0]
+    if extra == 0:
+        return bank
+    return jax.tree_util.tree_map(
+        lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], extra, axis=0)], axis=0), bank
+    )
+
+
+def synthesize_batch(
+    bank_a: GaitModel,
+    bank_b: GaitModel,
+    interps: Float[ArrayLike, " interps"],
+    *,
+    n_steps: int = 6,
+    first_foot: str = "left",
+    n_frames: int | None = None,
+    relaxed: bool = False,
+    temperature: float = 1.0,
+    mesh: Mesh | None = None,
+) -> SynthesisArrays:
+    """Synthesize ``interpolate(bank_a[i], bank_b[i], interps[k])`` for every ``i, k`` at once.
+
+    One ``eqx.filter_jit``-compiled, doubly vmapped call of the synthesis core (mean
+    durations, integer path by default). Row ``[i, k]`` equals
+    ``synthesize_arrays(interpolate(a_i, b_i, t_k), labels, durations, n_frames=n_frames)``.
+
+    **Arguments:**
+
+    - `bank_a`, `bank_b`: banks with one leading ``models`` axis of equal size (pass the same
+      reference model stacked ``models`` times to interpolate a bank against one model).
+    - `interps`: `(interps,)` interp values.
+    - `n_steps`, `first_foot`: the walk (:func:`jaxgait.walk_labels`).
+    - `n_frames`: static padded length; default :func:`batch_frames` of the grid.
+    - `relaxed`, `temperature`: the differentiable relaxation (see :func:`jaxgait.synthesize`).
+    - `mesh`: a 1-D :class:`jax.sharding.Mesh` whose axis shards the ``models`` axis over
+      devices (see the module docstring); None runs on the default device.
+
+    **Returns:** :class:`SynthesisArrays` with leading ``(models, interps)`` axes; per walk,
+    ``n_valid`` frames are the walk and the rest hold its last pose.
+
+    ```python
+    out = synthesize_batch(slow_bank, fast_bank, jnp.linspace(-1, 2, 7), n_steps=8)
+    ```
+    """
+    for name, bank in (("bank_a", bank_a), ("bank_b", bank_b)):
+        if len(bank.batch_shape) != 1:
+            raise ShapeError(f"{name} must have one leading models axis; got {bank.batch_shape}")
+    if bank_a.batch_shape != bank_b.batch_shape:
+        raise ShapeError(f"bank_a {bank_a.batch_shape} and bank_b {bank_b.batch_shape} differ")
+    interps = jnp.asarray(interps, bank_a.mean.dtype)
+    if interps.ndim != 1:
+        raise ShapeError(f"interps must be (interps,), got {interps.shape}")
+    labels = jnp.asarray(walk_labels(n_steps, first_foot, bank_a.step_names))
+    if n_frames is None:
+        n_frames = batch_frames(bank_a, bank_b, interps, labels)
+        if relaxed:
+            n_frames += FRAME_BUCKET
+    n_models = bank_a.batch_shape[0]
+    if mesh is None:
+        return _batch_core(bank_a, bank_b, interps, labels, int(n_frames), relaxed,
+                           float(temperature))
+    if len(mesh.axis_names) != 1:
+        raise ShapeError(f"mesh must be one-dimensional (its axis shards models); got "
+                         f"{mesh.axis_names}")
+    n_dev = mesh.devices.size
+    padded = int(np.ceil(n_models / n_dev) * n_dev)
+    sharding = NamedSharding(mesh, PartitionSpec(mesh.axis_names[0]))
+    replicated = NamedSharding(mesh, PartitionSpec())
+
+    def place(bank):
+        bank = _pad_models(bank, padded)
+        arrays, static = eqx.partition(bank, eqx.is_array)
+        arrays = jax.tree_util.tree_map(lambda x: jax.device_put(x, sharding), arrays)
+        return eqx.combine(arrays, static)
+
+    out = _batch_core(place(bank_a), place(bank_b), jax.device_put(interps, replicated),
+                      jax.device_put(labels, replicated), int(n_frames), relaxed,
+                      float(temperature))
+    return jax.tree_util.tree_map(lambda x: x[:n_models], out)

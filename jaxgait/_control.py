@@ -1,0 +1,384 @@
+"""Speed control: measure walking speed, fit interp to a target speed, estimate interp / weights.
+
+- :func:`walking_speed`: horizontal root speed over the steady part of a walk (every step but
+  the first and the last), metres per second; :func:`step_duration_statistics` likewise for
+  step durations.
+- :func:`fit_interp_to_speed`: the interp whose synthesized walk has a target speed, by a Newton
+  root find (optimistix) on ``speed(interp) - target`` through the relaxed, differentiable
+  synthesis path (:func:`relaxed_speed`). The speed of the relaxed path is smooth in interp,
+  the integer path's is piecewise constant in the durations, so Newton needs the relaxation.
+- :func:`estimate_interp` / :func:`estimate_mix`: the interp (weights) that best explain an
+  observed walk, by maximum likelihood under the HSMM of the interpolated model,
+
+      interp_hat = argmax_t log p(O | labels, interpolate(a, b, t)),
+
+  where ``log p`` is the HSMM likelihood summed over every state segmentation (the core's
+  ``hsmm_log_likelihood``), so durations and poses both count and no alignment has to be chosen.
+  This is the objective counterpart of the paper's interpolation-recognition test (7.2): the
+  model family is exactly the one the walks were made from, and ML is consistent there. The 1-D
+  objective is scanned on a coarse grid (vmapped, one compiled call) to find the basin and then
+  refined with BFGS (optimistix); the weights of :func:`estimate_mix` are parametrised as
+  ``w = (1 - sum(u), u)`` so that they always sum to one, and BFGS starts from uniform weights.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from ._features import delta_features
+from ._interpolation import interpolate, mix
+from ._model import GaitModel
+from ._motion import Motion
+from ._synthesis import _soft_durations, state_durations, synthesize_arrays, walk_labels
+from ._types import Array, ArrayLike, Float, Int
+from .errors import ConfigurationError, ShapeError
+
+__all__ = [
+    "walking_speed",
+    "step_durations",
+    "step_duration_statistics",
+    "relaxed_speed",
+    "fit_interp_to_speed",
+    "estimate_interp",
+    "estimate_mix",
+    "SpeedFit",
+]
+
+
+def _boundaries_of(motion: Motion, steps) -> np.ndarray:
+    if steps is None:
+        try:
+            from ._steps import detect_steps  # the data engineer's step detector
+        except ImportError:
+            raise ConfigurationError(
+                "walking_speed needs the step boundaries of the motion (steps=...); "
+                "automatic step detection (jaxgait.detect_steps) is not available"
+            ) from None
+        steps = detect_steps(motion)
+    b = np.asarray(getattr(steps, "boundaries", steps), dtype=np.int64)
+    if b.ndim != 1 or b.shape[0] < 4:
+        raise ShapeError(
+            f"step boundaries must be (steps + 1,) with at least 3 steps (start, one steady step, "
+            f"stop); got {b.shape}"
+        )
+    if np.any(np.diff(b) < 0) or b[0] < 0 or b[-1] > motion.n_frames:
+        raise ShapeError(f"step boundaries must increase within 0 .. {motion.n_frames}; got {b}")
+    return b
+
+
+def walking_speed(motion: Motion, steps=None) -> float:
+    """Walking speed over the steady part of a walk, metres per second.
+
+    ``speed = |root_xz[b_{n-1}] - root_xz[b_1]| * fps / (b_{n-1} - b_1)``, with ``b`` the step
+    boundaries (``b_1`` ends the start step, ``b_{n-1}`` starts the stop step) and the
+    horizontal plane x, z.
+
+    **Arguments:**
+
+    - `motion`: a :class:`Motion`.
+    - `steps`: its step segmentation (anything with ``.boundaries``) or the boundaries
+      `(steps + 1,)`; default: ``jaxgait.detect_steps(motion)``.
+
+    **Returns:** a float, m/s.
+
+    ```python
+    walking_speed(take.motion, take.steps)
+    ```
+    """
+    b = _boundaries_of(motion, steps)
+    lo, hi = int(b[1]), int(b[-2])
+    if hi <= lo:
+        raise ShapeError(f"the steady part of the walk is empty (boundaries {b})")
+    d = motion.root_positions[hi] - motion.root_positions[lo]
+    return float(np.hypot(d[0], d[2]) * motion.fps / (hi - lo))
+
+
+def step_durations(boundaries: Int[ArrayLike, " steps_plus_1"], fps: float) -> np.ndarray:
+    """Duration of every step in seconds, ``diff(boundaries) / fps``."""
+    b = np.asarray(getattr(boundaries, "boundaries", boundaries), dtype=np.float64)
+    return np.diff(b) / float(fps)
+
+
+def step_duration_statistics(boundaries, fps: float) -> dict[str, float]:
+    """Mean, standard deviation, min and max of the steady steps' durations (seconds)."""
+    d = step_durations(boundaries, fps)[1:-1]
+    if d.size == 0:
+        raise ShapeError("no steady steps (need at least 3 steps)")
+    return {"mean": float(d.mean()), "std": float(d.std()), "min": float(d.min()),
+            "max": float(d.max()), "n_steps": int(d.size)}
+
+
+# ------------------------------------------------------------------ relaxed speed
+def _relaxed_speed(model_a, model_b, interp, labels, n_frames, temperature):
+    m = interpolate(model_a, model_b, interp)
+    d = state_durations(m, labels)
+    return synthesize_arrays(m, labels, d, n_frames=n_frames, relaxed=True,
+                             temperature=temperature).speed
+
+
+def _relaxed_frames(model_a, model_b, labels, lo, hi) -> int:
+    # durations are affine in interp, so the longest walk on [lo, hi] is at an end.
+    lengths = [float(jnp.sum(_soft_durations(state_durations(interpolate(model_a, model_b, t),
+                                                             labels)))) for t in (lo, hi)]
+    return int(np.ceil(max(lengths))) + 8
+
+
+@eqx.filter_jit
+def relaxed_speed(
+    model_a: GaitModel,
+    model_b: GaitModel,
+    interp: Float[ArrayLike, ""],
+    labels: Int[ArrayLike, " steps"],
+    *,
+    n_frames: int,
+    temperature: float = 1.0,
+) -> Float[Array, ""]:
+    """Steady walking speed (m/s) of the relaxed synthesis of ``interpolate(a, b, interp)``.
+
+    Smooth in ``interp`` (durations enter through soft state boundaries), so ``jax.grad``
+    gives ``d speed / d interp``. ``n_frames`` must cover the walk (a few frames more are fine:
+    the walker stands after the last step).
+    """
+    return _relaxed_speed(model_a, model_b, interp, labels, n_frames, temperature)
+
+
+@dataclass(frozen=True)
+class SpeedFit:
+    """Result of :func:`fit_interp_to_speed`: `interp`, the relaxed `speed` reached, `steps`."""
+
+    interp: float
+    speed: float
+    n_steps_taken: int
+
+
+def fit_interp_to_speed(
+    model_a: GaitModel,
+    model_b: GaitModel,
+    target_speed: float,
+    *,
+    n_steps: int = 6,
+    first_foot: str = "left",
+    init: float = 0.5,
+    bounds: tuple[float, float] = (-2.0, 3.0),
+    temperature: float = 1.0,
+    rtol: float = 1e-6,
+    atol: float = 1e-6,
+    max_steps: int = 50,
+) -> SpeedFit:
+    """The interp at which the synthesized walk of ``interpolate(a, b, interp)`` has a speed.
+
+    Solves ``relaxed_speed(a, b, interp) = target_speed`` by Newton's method
+    (``optimistix.root_find``, derivative by autodiff through the relaxed path), with iterates
+    clipped to ``bounds``.
+
+    **Arguments:**
+
+    - `model_a`, `model_b`: the two single models (e.g. slow and fast of one subject).
+    - `target_speed`: m/s.
+    - `n_steps`, `first_foot`: the walk used to measure the speed.
+    - `init`, `bounds`: start and clipping box of the search.
+    - `temperature`: softness (frames) of the relaxed state boundaries.
+
+    **Returns:** :class:`SpeedFit` (raises optimistix's error if Newton does not converge).
+
+    ```python
+    fit = fit_interp_to_speed(slow, fast, 1.4)
+    motion = synthesize(interpolate(slow, fast, fit.interp), n_steps=8)
+    ```
+    """
+    if model_a.batch_shape or model_b.batch_shape:
+        raise ShapeError("fit_interp_to_speed takes two single models (vmap for banks)")
+    labels = jnp.asarray(walk_labels(n_steps, first_foot, model_a.step_names))
+    n_frames = _relaxed_frames(model_a, model_b, labels, *bounds)
+    dtype = model_a.mean.dtype
+    target = jnp.asarray(target_speed, dtype)
+
+    def fn(t, args):
+        a, b = args
+        return _relaxed_speed(a, b, t, labels, n_frames, temperature) - target
+
+    sol = _root_find(fn, (model_a, model_b), jnp.asarray(init, dtype), bounds, rtol, atol,
+                     max_steps)
+    t = sol.value
+    speed = relaxed_speed(model_a, model_b, t, labels, n_frames=n_frames, temperature=temperature)
+    return SpeedFit(float(t), float(speed), int(sol.stats["num_steps"]))
+
+
+@eqx.filter_jit
+def _root_find(fn, args, y0, bounds, rtol, atol, max_steps):
+    lo, hi = bounds
+    return optx.root_find(
+        fn, optx.Newton(rtol=rtol, atol=atol), y0, args,
+        options={"lower": jnp.asarray(lo, y0.dtype), "upper": jnp.asarray(hi, y0.dtype)},
+        max_steps=max_steps,
+    )
+
+
+# ------------------------------------------------------------------ estimation
+def _observations_and_labels(model: GaitModel, motion: Motion, labels, steps):
+    if labels is None:
+        if steps is None:
+            try:
+                from ._steps import detect_steps
+            except ImportError:
+                raise ConfigurationError(
+                    "estimate_* needs the step labels of the motion (labels=... or steps=...)"
+                ) from None
+            steps = detect_steps(motion)
+        labels = getattr(steps, "labels", steps)
+    idx = np.asarray([model.step_index(s) if isinstance(s, str) else int(s) for s in labels],
+                     dtype=np.int32)
+    if motion.skeleton.n_joints != model.n_joints:
+        raise ShapeError(
+            f"the motion has {motion.skeleton.n_joints} joints and the model {model.n_joints}; "
+            "select the model's joints first (Motion.select_joints)"
+        )
+    static = jnp.asarray(motion.rotations.reshape(motion.n_frames, -1), model.mean.dtype)
+    obs = delta_features(static, windows=model.windows)
+    # pad to a multiple of 64 frames (masked), so walks of similar length share one compilation
+    n = obs.shape[0]
+    padded = int(np.ceil(n / _PAD) * _PAD)
+    obs = jnp.concatenate([obs, jnp.zeros((padded - n, obs.shape[1]), obs.dtype)], axis=0)
+    mask = jnp.arange(padded) < n
+    return obs, mask, jnp.asarray(idx)
+
+
+_PAD = 64
+
+
+def _log_likelihood(model: GaitModel, labels, obs, mask, max_duration):
+    from ._forward_backward import hsmm_log_likelihood
+
+    return hsmm_log_likelihood(model.chain(labels), obs, max_duration=max_duration, mask=mask)
+
+
+def _max_duration(model_list, labels) -> int:
+    longest = max(float(jnp.max(m.chain(labels).duration_mean + 4 * jnp.sqrt(
+        m.chain(labels).duration_variance))) for m in model_list)
+    return int(max(np.ceil(longest / 8) * 8, 8))
+
+
+class _InterpObjective(eqx.Module):
+    """``-log p(O | interpolate(a, b, t)) / scale`` (max_duration static: one compilation)."""
+
+    max_duration: int = eqx.field(static=True)
+
+    def __call__(self, t, args):
+        a, b, labels, obs, mask, scale = args
+        return -_log_likelihood(interpolate(a, b, t), labels, obs, mask, self.max_duration) / scale
+
+
+class _MixObjective(eqx.Module):
+    max_duration: int = eqx.field(static=True)
+
+    def __call__(self, u, args):
+        bank, labels, obs, mask, scale = args
+        return -_log_likelihood(mix(bank, _affine(u), check_sum=False), labels, obs, mask,
+                                self.max_duration) / scale
+
+
+def _affine(u):
+    return jnp.concatenate([1.0 - jnp.sum(u, keepdims=True), u])
+
+
+@eqx.filter_jit
+def _interp_grid(objective, grid, args):
+    return jax.vmap(lambda t: objective(t, args))(grid)
+
+
+@eqx.filter_jit
+def _minimise(fn, y0, args, max_steps):
+    return optx.minimise(fn, optx.BFGS(rtol=1e-7, atol=1e-7), y0, args, max_steps=max_steps,
+                         throw=False)
+
+
+def estimate_interp(
+    model_a: GaitModel,
+    model_b: GaitModel,
+    motion: Motion,
+    *,
+    labels: Sequence[str] | Int[ArrayLike, " steps"] | None = None,
+    steps=None,
+    bounds: tuple[float, float] = (-2.0, 3.0),
+    grid_points: int = 21,
+    max_duration: int | None = None,
+) -> float:
+    """The interp that best explains an observed walk: ``argmax_t log p(O | interpolate(a, b, t))``.
+
+    ``O`` are the delta features of the motion's exponential maps; the HSMM likelihood sums
+    over every segmentation of the walk's label sequence. A grid over ``bounds`` finds the
+    basin, BFGS (optimistix) refines it.
+
+    **Arguments:**
+
+    - `model_a`, `model_b`: single models.
+    - `motion`: the observed walk, on the models' joints.
+    - `labels` / `steps`: its step labels (names or indices), or a segmentation with
+      ``.labels``; default ``detect_steps(motion)``.
+    - `bounds`, `grid_points`: the coarse scan.
+    - `max_duration`: longest state duration the HSMM considers (default from the models).
+
+    **Returns:** the estimated interp (float).
+
+    ```python
+    t = estimate_interp(slow, fast, synthesize(interpolate(slow, fast, 0.5), n_steps=6))
+    ```
+    """
+    obs, mask, lab = _observations_and_labels(model_a, motion, labels, steps)
+    objective = _InterpObjective(max_duration or _max_duration([model_a, model_b], lab))
+    dtype = model_a.mean.dtype
+    grid = jnp.linspace(bounds[0], bounds[1], grid_points, dtype=dtype)
+    one = jnp.ones((), dtype)
+    vals = _interp_grid(objective, grid, (model_a, model_b, lab, obs, mask, one))
+    best = int(jnp.nanargmin(vals))
+    t0 = grid[best]
+    scale = jnp.abs(vals[best]) + 1.0
+    sol = _minimise(objective, t0, (model_a, model_b, lab, obs, mask, scale), 64)
+    t = float(sol.value)
+    return t if np.isfinite(t) else float(t0)
+
+
+def estimate_mix(
+    model_bank: GaitModel,
+    motion: Motion,
+    *,
+    labels: Sequence[str] | Int[ArrayLike, " steps"] | None = None,
+    steps=None,
+    max_duration: int | None = None,
+) -> np.ndarray:
+    """The mixing weights that best explain an observed walk (maximum HSMM likelihood).
+
+    ``w_hat = argmax_w log p(O | mix(bank, w))`` over affine weights ``w = (1 - sum(u), u)``
+    (so they sum to one; extrapolation allowed), by BFGS (optimistix) from uniform weights.
+
+    **Arguments:**
+
+    - `model_bank`: a bank with one ``models`` axis.
+    - `motion`, `labels`, `steps`, `max_duration`: as in :func:`estimate_interp`.
+
+    **Returns:** `(models,)` weights summing to one.
+
+    ```python
+    w = estimate_mix(bank, motion, labels=walk.labels)
+    ```
+    """
+    if len(model_bank.batch_shape) != 1:
+        raise ShapeError(f"estimate_mix needs a bank with one models axis; got "
+                         f"{model_bank.batch_shape}")
+    n = model_bank.batch_shape[0]
+    obs, mask, lab = _observations_and_labels(model_bank[0], motion, labels, steps)
+    objective = _MixObjective(
+        max_duration or _max_duration([model_bank[i] for i in range(n)], lab)
+    )
+    dtype = model_bank.mean.dtype
+    u0 = jnp.full((n - 1,), 1.0 / n, dtype)
+    scale = jnp.abs(objective(u0, (model_bank, lab, obs, mask, jnp.ones((), dtype)))) + 1.0
+    sol = _minimise(objective, u0, (model_bank, lab, obs, mask, scale), 128)
+    return np.asarray(_affine(sol.value))

@@ -1,0 +1,281 @@
+"""Root trajectory from foot contacts (paper section 4), and stance-foot slip.
+
+The models describe joint rotations only; the root's translation is rebuilt afterwards. The
+step boundaries say which foot is in stance: in a step named after its swinging foot, the other
+foot is on the ground and is the fixed reference until the swinging foot lands (the next step
+boundary) and takes over. Forward kinematics on the model's skeleton, with the root at the
+origin, gives every foot point relative to the root; the root moves so that the stance foot's
+contact point stays where it is:
+
+    root_xz[t] = root_xz[t-1] - sum_f stance[t-1, f] * (a_f[t] - a_f[t-1])_xz,
+
+where ``a_f`` is foot ``f``'s contact point relative to the root and ``stance`` are the stance
+weights of the interval (one-hot on the integer path, soft on the relaxed path). The contact
+point of a foot is the soft-minimum-height blend of its candidate points (a virtual heel under
+the ankle, the toe joint, the toe tip), so that the foot rolls heel -> ball -> toe without
+sliding. The vertical position puts the lowest foot point of the body on the ground (y = 0):
+
+    root_y[t] = -softmin_{f, k} (a_{f,k}[t])_y,
+
+which cannot drift over steps (no stair climbing from accumulated errors) and is continuous at
+foot switches. Everything is differentiable in the rotations, the offsets and the stance
+weights.
+"""
+
+from __future__ import annotations
+
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._kinematics import depth_levels
+from ._rotations import expmap_to_matrix
+from ._types import Array, ArrayLike, Bool, Float, Int
+from .errors import ShapeError
+
+__all__ = ["foot_joints", "foot_points", "root_trajectory", "stance_foot_slip", "FootJoints"]
+
+FootJoints = tuple[tuple[int, int | None, int | None], tuple[int, int | None, int | None]]
+"""((left ankle, left toe or None, left toe-tip end site or None), (right ...))."""
+
+_CONTACT_SOFTNESS = 0.005  # metres: temperature of the soft minimum over foot points
+
+
+def _side(name: str) -> str | None:
+    low = name.lower()
+    if "left" in low or re.search(r"(^l_|_l$|^l(?=[A-Z]))", name) or low.endswith(".l"):
+        return "left"
+    if "right" in low or re.search(r"(^r_|_r$|^r(?=[A-Z]))", name) or low.endswith(".r"):
+        return "right"
+    return None
+
+
+def foot_joints(
+    joint_names: tuple[str, ...], parents: tuple[int, ...], end_site_parents: tuple[int, ...]
+) -> FootJoints:
+    """Find the ankle, toe joint and toe-tip End Site of each foot from joint names.
+
+    Ankles are joints named like ``LeftFoot`` / ``Foot_L`` / ``LeftAnkle``; toes like
+    ``LeftToe`` / ``Toes_L`` / ``LeftToeBase`` (a child of the ankle). The toe tip is the first
+    End Site below the toe (or below the ankle when there is no toe joint).
+    """
+    out = []
+    for side in ("left", "right"):
+        ankle = [j for j, n in enumerate(joint_names)
+                 if _side(n) == side and ("foot" in n.lower() or "ankle" in n.lower())
+                 and "toe" not in n.lower()]
+        if not ankle:
+            raise ShapeError(
+                f"no {side} ankle joint found among {list(joint_names)}; name it like "
+                f"'{side.capitalize()}Foot' or pass feet= explicitly"
+            )
+        a = ankle[0]
+        toes = [j for j, n in enumerate(joint_names)
+                if parents[j] == a and "toe" in n.lower()]
+        t = toes[0] if toes else None
+        leaf = t if t is not None else a
+        tips = [k for k, p in enumerate(end_site_parents) if p == leaf]
+        out.append((a, t, tips[0] if tips else None))
+    return (out[0], out[1])
+
+
+def _world_transforms(parents, offsets, rotations):
+    """World rotations and positions (root at the origin), written without ``dot_general``.
+
+    Same maths as :func:`jaxgait._kinematics.world_transforms`, but the 3x3 products are
+    broadcast multiply-adds: under ``vmap`` (batch synthesis) XLA 0.10's CPU dot decomposition
+    rejects the batched matmul of gathered parent rotations (an HLO verifier error), and 3x3
+    products gain nothing from a dot kernel anyway.
+    """
+    local = expmap_to_matrix(rotations)  # (T, J, 3, 3)
+    n_frames, n_joints = local.shape[0], local.shape[1]
+    rot_w = jnp.zeros((n_frames, n_joints, 3, 3), local.dtype)
+    pos_w = jnp.zeros((n_frames, n_joints, 3), local.dtype)
+    parents_np = np.asarray(parents)
+    for level in depth_levels(tuple(parents)):
+        par = parents_np[level]
+        if np.all(par < 0):
+            rot_w = rot_w.at[:, level].set(local[:, level])
+            continue
+        prot = rot_w[:, par]
+        rot_w = rot_w.at[:, level].set(
+            jnp.sum(prot[..., :, :, None] * local[:, level][..., None, :, :], axis=-2))
+        pos_w = pos_w.at[:, level].set(
+            pos_w[:, par] + jnp.sum(prot * offsets[level][None, :, None, :], axis=-1))
+    return rot_w, pos_w
+
+
+def _apply(rot, v):
+    return jnp.sum(rot * v[..., None, :], axis=-1)
+
+
+def foot_points(
+    parents: tuple[int, ...],
+    offsets: Float[ArrayLike, "joints 3"],
+    end_site_parents: tuple[int, ...],
+    end_site_offsets: Float[ArrayLike, "end_sites 3"],
+    rotations: Float[ArrayLike, "frames joints 3"],
+    feet: FootJoints,
+) -> Float[Array, "frames 2 3 3"]:
+    """Candidate contact points of each foot relative to the root: heel, toe, toe tip.
+
+    The virtual heel lies under the ankle, ``heel = p_ankle + R_ankle @ (0, -h, 0)``, with ``h``
+    the ankle's rest height above the lowest rest point of that foot (the rest pose stands on
+    flat feet). A missing toe or tip repeats the last available point.
+
+    **Returns:** `(frames, 2, 3, 3)`: [left, right] x [heel, toe, tip] x xyz, root at the origin.
+    """
+    offsets = jnp.asarray(offsets)
+    rotations = jnp.asarray(rotations)
+    es_off = jnp.asarray(end_site_offsets, dtype=rotations.dtype).reshape(-1, 3)
+    offsets = offsets.astype(rotations.dtype)
+    rot_w, pos_w = _world_transforms(parents, offsets, rotations)
+    rest_rot, rest_pos = _world_transforms(parents, offsets, jnp.zeros_like(rotations[:1]))
+    sides = []
+    for ankle, toe, tip in feet:
+        pts, rest = [], []
+        if toe is not None:
+            pts.append(pos_w[:, toe])
+            rest.append(rest_pos[0, toe])
+        if tip is not None:
+            par = end_site_parents[tip]
+            pts.append(pos_w[:, par] + _apply(rot_w[:, par], es_off[tip]))
+            rest.append(rest_pos[0, par] + _apply(rest_rot[0, par], es_off[tip]))
+        lowest = jnp.min(jnp.stack([r[1] for r in rest])) if rest else rest_pos[0, ankle, 1]
+        h = rest_pos[0, ankle, 1] - lowest
+        heel_local = jnp.stack([jnp.zeros_like(h), -h, jnp.zeros_like(h)])
+        heel = pos_w[:, ankle] + _apply(rot_w[:, ankle], heel_local)
+        pts = [heel] + pts
+        while len(pts) < 3:
+            pts.append(pts[-1])
+        sides.append(jnp.stack(pts, axis=1))
+    return jnp.stack(sides, axis=1)
+
+
+def _contact_weights(points: Float[Array, "frames 2 3 3"]) -> Float[Array, "frames 2 3"]:
+    return jax.nn.softmax(-points[..., 1] / _CONTACT_SOFTNESS, axis=-1)
+
+
+def root_trajectory(
+    points: Float[ArrayLike, "frames 2 3 3"],
+    stance: Float[ArrayLike, "frames 2"],
+) -> Float[Array, "frames 3"]:
+    """The root's world position from the feet's contact points and the stance weights.
+
+    ``root_xz[0] = 0``; ``root_xz[t] = root_xz[t-1] - sum_f stance[t-1, f] * delta a_f[t]`` with
+    ``a_f`` the contact point of foot ``f`` (soft-min-height blend of its candidate points, the
+    blend weights taken at frame ``t-1``), and ``root_y[t] = -softmin(all foot point heights)``.
+
+    **Arguments:**
+
+    - `points`: `(frames, 2, 3, 3)` foot points relative to the root (:func:`foot_points`).
+    - `stance`: `(frames, 2)` stance weight of [left, right] (rows sum to one); row ``t`` is the
+      stance during the interval from frame ``t`` to ``t + 1``.
+
+    **Returns:** `(frames, 3)` root positions in metres.
+
+    ```python
+    root = root_trajectory(foot_points(...), stance_weights)
+    ```
+    """
+    points = jnp.asarray(points)
+    stance = jnp.asarray(stance, dtype=points.dtype)
+    if points.ndim != 4 or points.shape[1:3] != (2, 3) or stance.shape != points.shape[:1] + (2,):
+        raise ShapeError(
+            f"root_trajectory needs points (frames, 2, 3, 3) and stance (frames, 2); got "
+            f"{points.shape} and {stance.shape}"
+        )
+    w = _contact_weights(points)  # (T, 2, 3)
+    delta = points[1:] - points[:-1]  # (T-1, 2, 3, 3)
+    anchor_step = jnp.einsum("tfk,tfkc->tfc", w[:-1], delta)  # contact-point motion per foot
+    root_step = -jnp.einsum("tf,tfc->tc", stance[:-1], anchor_step)
+    horizontal = jnp.concatenate(
+        [jnp.zeros((1, 3), points.dtype), jnp.cumsum(root_step, axis=0)], axis=0
+    )
+    heights = points[..., 1].reshape(points.shape[0], -1)
+    lowest = -_CONTACT_SOFTNESS * jax.nn.logsumexp(-heights / _CONTACT_SOFTNESS, axis=-1)
+    return horizontal.at[:, 1].set(-lowest)
+
+
+def stance_from_boundaries(
+    step_ends: Float[ArrayLike, " steps"],
+    swing_is_left: Bool[ArrayLike, " steps"],
+    n_frames: int,
+    temperature: float | None = None,
+) -> Float[Array, "frames 2"]:
+    """Stance weights ``(frames, 2)`` [left, right] of a walk from its step end times.
+
+    Step ``i`` covers times ``[step_ends[i-1], step_ends[i])`` (``step_ends[-1]`` is open: frames
+    after the walk stay in the last step); its stance foot is the one that does not swing. Row
+    ``t`` describes the interval ``[t, t + 1)``, evaluated at its middle ``t + 0.5``: with
+    ``temperature=None`` it is one-hot, otherwise the step memberships are
+    ``sigmoid((t + 0.5 - start) / T) - sigmoid((t + 0.5 - end) / T)`` (soft boundaries).
+    """
+    ends = jnp.asarray(step_ends)
+    dtype = ends.dtype if jnp.issubdtype(ends.dtype, jnp.floating) else jnp.float32
+    resp = boundary_responsibilities(ends.astype(dtype), n_frames, temperature, offset=0.5)
+    left_stance = jnp.where(jnp.asarray(swing_is_left), 0.0, 1.0).astype(dtype)
+    left = resp @ left_stance
+    return jnp.stack([left, 1.0 - left], axis=-1)
+
+
+def boundary_responsibilities(
+    ends: Float[Array, " segments"], n_frames: int, temperature: float | None, offset: float = 0.5
+) -> Float[Array, "frames segments"]:
+    """Frame-to-segment memberships for segments ending at cumulative times ``ends``.
+
+    Segment ``s`` covers ``[ends[s-1], ends[s])`` (the first starts at 0, the last is open
+    ended), evaluated at ``t + offset``. Hard (one-hot) when ``temperature`` is None; otherwise
+    ``sigmoid((t + offset - ends[s-1]) / T) - sigmoid((t + offset - ends[s]) / T)``, which sums
+    to one over segments exactly (the sum telescopes).
+    """
+    t = jnp.arange(n_frames, dtype=ends.dtype)[:, None] + offset
+    inner = ends[:-1][None, :]
+    if temperature is None:
+        above = (t >= inner).astype(ends.dtype)  # (T, S-1): has passed the end of segment s
+    else:
+        above = jax.nn.sigmoid((t - inner) / temperature)
+    ones = jnp.ones((n_frames, 1), ends.dtype)
+    zeros = jnp.zeros((n_frames, 1), ends.dtype)
+    start = jnp.concatenate([ones, above], axis=1)  # started segment s
+    finished = jnp.concatenate([above, zeros], axis=1)
+    return start - finished
+
+
+def stance_foot_slip(
+    candidates: Float[ArrayLike, "frames 2 points 3"],
+    boundaries: Int[ArrayLike, " steps_plus_1"],
+    swing_is_left: Bool[ArrayLike, " steps"],
+) -> np.ndarray:
+    """Horizontal slip of the stance foot in each step, metres (host side, numpy).
+
+    For every frame of step ``i`` the stance foot's lowest candidate point (world coordinates,
+    e.g. heel, toe joint and toe tip) is found, and the horizontal distance that same point moves
+    to the next frame is summed over the step. A foot that rolls on the ground without sliding
+    gives ~0; a skating foot gives its skating distance.
+
+    **Arguments:**
+
+    - `candidates`: `(frames, 2, points, 3)` world positions of [left, right] foot points.
+    - `boundaries`: `(steps + 1,)` step boundaries.
+    - `swing_is_left`: `(steps,)` True where the left foot swings (the right one is in stance).
+
+    **Returns:** `(steps,)` slip per step.
+    """
+    pts = np.asarray(candidates, dtype=np.float64)
+    b = np.asarray(boundaries, dtype=int)
+    swing = np.asarray(swing_is_left, dtype=bool)
+    slips = []
+    for i in range(len(b) - 1):
+        f = 1 if swing[i] else 0
+        seg = pts[b[i]: min(b[i + 1] + 1, pts.shape[0]), f]
+        if seg.shape[0] < 2:
+            slips.append(0.0)
+            continue
+        k = np.argmin(seg[:-1, :, 1], axis=1)
+        idx = np.arange(seg.shape[0] - 1)
+        move = seg[idx + 1, k] - seg[idx, k]
+        slips.append(float(np.sum(np.hypot(move[:, 0], move[:, 2]))))
+    return np.asarray(slips)

@@ -1,0 +1,518 @@
+"""Synthesis of walks from a gait model (paper section 4): durations, MLPG, root trajectory.
+
+A walk of ``n_steps`` steps reads ``start_<first>, <other>, <first>, ..., stop_<last>``: the
+step models' 5-state chains are concatenated, every state gets a duration, the frame-level
+sequence of Gaussian means and variances is built, ONE maximum-likelihood parameter generation
+(MLPG) over the whole walk turns it into a smooth static trajectory (so steps join smoothly,
+the deltas tie neighbouring frames together), the static features are the joints' exponential
+maps, and the root's translation is rebuilt from the feet (:mod:`jaxgait._root`).
+
+Durations (:func:`state_durations`):
+
+- ``"mean"`` (default): the duration pdf means.
+- ``"rate"``: HTS's rate control ``d_s = m_s + rho * v_s`` with
+  ``rho = (total_frames - sum m) / sum v``; ``speed_factor`` ``f`` sets
+  ``total_frames = sum(m) / f`` (``f > 1`` is quicker).
+- explicit: an array of ``steps * states`` durations.
+
+Two paths share one jittable core, :func:`synthesize_arrays`:
+
+- the **integer path** (default, for rendering): ``d = max(round(d), 1)`` frames; frame ``t``
+  belongs to state ``s`` when ``ends[s-1] <= t < ends[s]`` with ``ends = cumsum(d)``. The walk
+  may be padded to a static ``n_frames`` (for jit and batches): frames past the walk's end are
+  decoupled from it (every window row with a tap there gets precision zero), so padding never
+  changes the walk, and hold the last pose.
+- the **relaxed path** (``relaxed=True``, for gradients): continuous durations
+  ``d = 1 + softplus(4 (d - 1)) / 4``, and soft state boundaries: frame ``t``'s responsibility
+  for state ``s`` is
+  ``r_ts = sigmoid((t + 1/2 - ends[s-1]) / tau) - sigmoid((t + 1/2 - ends[s]) / tau)``
+  (the last state is open ended: the walker stands after the walk), and the frame-level mean and
+  variance are ``sum_s r_ts mu_s`` and ``sum_s r_ts v_s``. With integer durations and
+  ``tau -> 0`` it is the integer path; for ``tau ~ 1`` frame every output (poses, root, speed)
+  is smooth in the durations and so in ``interp``.
+
+Variability: with a ``key``, state durations are drawn from their Gaussians (clipped at one
+frame) and the trajectory is drawn from the trajectory model: MLPG is linear in the means, so
+``mlpg(mu + sqrt(v) * z, v)`` with ``z ~ N(0, I)`` is a sample of ``N(c_bar, (W^T P W)^-1)``,
+the trajectory HMM's distribution of static trajectories. Repeated steps then differ.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._features import window_valid_mask
+from ._limits import JointLimits, apply_joint_limits
+from ._model import GaitModel
+from ._motion import Motion
+from ._root import (
+    boundary_responsibilities,
+    foot_joints,
+    foot_points,
+    root_trajectory,
+    stance_foot_slip,
+    stance_from_boundaries,
+)
+from ._types import Array, ArrayLike, Float, Int, PRNGKeyArray
+from .errors import ConfigurationError, ShapeError
+
+__all__ = [
+    "walk_labels",
+    "state_durations",
+    "integer_durations",
+    "synthesize_arrays",
+    "synthesize_walk",
+    "synthesize",
+    "SynthesisArrays",
+    "SynthesizedWalk",
+]
+
+_SOFT_MIN_SHARPNESS = 4.0
+
+
+# ----------------------------------------------------------------------------- labels
+def walk_labels(
+    n_steps: int, first_foot: str = "left", step_names: Sequence[str] | None = None
+) -> np.ndarray:
+    """Step-model indices of a walk: ``start_<first>``, alternating cyclic steps, ``stop_<last>``.
+
+    ``walk_labels(4)`` is ``start_left, right, left, stop_right`` as indices into
+    :data:`jaxgait.STEP_MODELS` (or ``step_names``). ``n_steps >= 2``.
+    """
+    from ._steps import STEP_MODELS
+
+    names = tuple(step_names) if step_names is not None else STEP_MODELS
+    if first_foot not in ("left", "right"):
+        raise ConfigurationError(f"first_foot must be 'left' or 'right', got {first_foot!r}")
+    if int(n_steps) != n_steps or n_steps < 2:
+        raise ConfigurationError(f"n_steps must be an integer >= 2 (start + stop), got {n_steps}")
+    other = "right" if first_foot == "left" else "left"
+    feet = [first_foot if i % 2 == 0 else other for i in range(int(n_steps))]
+    seq = [f"start_{feet[0]}"] + feet[1:-1] + [f"stop_{feet[-1]}"]
+    try:
+        return np.asarray([names.index(s) for s in seq], dtype=np.int32)
+    except ValueError as e:
+        raise ShapeError(f"the model's step names {names} lack a step of {seq}: {e}") from None
+
+
+def _swing_is_left(labels: Int[ArrayLike, " steps"], step_names: tuple[str, ...]) -> Array:
+    table = jnp.asarray([n.endswith("left") for n in step_names])
+    return table[jnp.asarray(labels)]
+
+
+# -------------------------------------------------------------------------- durations
+def state_durations(
+    model: GaitModel,
+    labels: Int[ArrayLike, " steps"],
+    *,
+    rule: str = "mean",
+    total_frames: Float[ArrayLike, ""] | None = None,
+    speed_factor: Float[ArrayLike, ""] | None = None,
+) -> Float[Array, " states"]:
+    """Continuous state durations (frames) of a walk's chain: pdf means, or HTS rate control.
+
+    ``rule="mean"``: ``d_s = m_s``. ``rule="rate"``: ``d_s = m_s + rho v_s`` with
+    ``rho = (total_frames - sum_s m_s) / sum_s v_s``; ``speed_factor`` ``f`` gives
+    ``total_frames = sum_s m_s / f``. Jit-able and differentiable; round with
+    :func:`integer_durations` for the integer path.
+
+    **Arguments:**
+
+    - `model`: a single :class:`GaitModel`.
+    - `labels`: `(steps,)` step-model indices (:func:`walk_labels`).
+    - `rule`: ``"mean"`` or ``"rate"``.
+    - `total_frames` / `speed_factor`: the target of ``"rate"`` (exactly one).
+
+    **Returns:** `(states,)` durations, ``states = steps * model.n_states``.
+
+    ```python
+    d = state_durations(model, walk_labels(6), rule="rate", speed_factor=1.2)
+    ```
+    """
+    chain = model.chain(labels)
+    m, v = chain.duration_mean, chain.duration_variance
+    if rule == "mean":
+        if total_frames is not None or speed_factor is not None:
+            raise ConfigurationError("total_frames / speed_factor need rule='rate'")
+        return m
+    if rule != "rate":
+        raise ConfigurationError(f"rule must be 'mean' or 'rate', got {rule!r}")
+    if (total_frames is None) == (speed_factor is None):
+        raise ConfigurationError("rule='rate' needs exactly one of total_frames or speed_factor")
+    total = jnp.sum(m) / speed_factor if total_frames is None else jnp.asarray(total_frames)
+    rho = (total - jnp.sum(m)) / jnp.sum(v)
+    return m + rho * v
+
+
+def integer_durations(durations: Float[ArrayLike, " states"]) -> Int[Array, " states"]:
+    """Round state durations to whole frames, at least one: ``max(round(d), 1)``."""
+    return jnp.maximum(jnp.round(jnp.asarray(durations)), 1).astype(jnp.int32)
+
+
+def _soft_durations(d: Array) -> Array:
+    # a smooth ``max(d, 1)``: equal to d (to 1e-7) for d >= 5, at least 1 everywhere.
+    return 1.0 + jax.nn.softplus(_SOFT_MIN_SHARPNESS * (d - 1.0)) / _SOFT_MIN_SHARPNESS
+
+
+# ------------------------------------------------------------------------------ MLPG
+def _window_matrices(n_frames: int, windows, dtype) -> Array:
+    mats = []
+    for w in windows:
+        h = len(w) // 2
+        m = np.zeros((n_frames, n_frames))
+        for j, c in enumerate(w):
+            off = j - h
+            idx = np.arange(n_frames)
+            ok = (idx + off >= 0) & (idx + off < n_frames)
+            m[idx[ok], idx[ok] + off] = c
+        mats.append(m)
+    return jnp.asarray(np.stack(mats), dtype)
+
+
+def _mlpg(mean: Array, variance: Array, windows) -> Array:
+    """MLPG: ``argmax_c N(W c; mean, diag(variance))`` for each static dimension.
+
+    Stand-in (a dense solve per dimension) until the banded :func:`jaxgait.mlpg` of the core
+    lands; rows with infinite variance carry no information.
+    """
+    try:  # the core's banded O(T D) solve with its custom VJP
+        from ._mlpg import mlpg as core_mlpg  # noqa: F401
+    except ImportError:
+        core_mlpg = None
+    if core_mlpg is not None:
+        return core_mlpg(mean, variance, windows=windows)
+    n_frames = mean.shape[0]
+    n_w = len(windows)
+    dim = mean.shape[1] // n_w
+    mats = _window_matrices(n_frames, windows, mean.dtype)  # (W, T, T)
+    mask = window_valid_mask(n_frames, windows)  # (T, W)
+    prec = jnp.where(jnp.repeat(mask, dim, axis=1), 1.0 / variance, 0.0)
+    prec = prec.reshape(n_frames, n_w, dim)
+    mu = mean.reshape(n_frames, n_w, dim)
+    lhs = jnp.einsum("wti,twd,wtj->dij", mats, prec, mats)
+    rhs = jnp.einsum("wti,twd->di", mats, prec * mu)
+    return jnp.linalg.solve(lhs, rhs[..., None])[..., 0].T
+
+
+# ------------------------------------------------------------------------------ core
+class SynthesisArrays(eqx.Module):
+    """The arrays of a synthesized walk (jit-side result of :func:`synthesize_arrays`).
+
+    - `rotations`: `(frames, joints, 3)` exponential maps (padding holds the last pose).
+    - `root_positions`: `(frames, 3)` metres.
+    - `n_valid`: `()` frames of the walk (integer path) or its continuous length (relaxed).
+    - `step_ends`: `(steps,)` end frame of every step (continuous on the relaxed path).
+    - `stance`: `(frames, 2)` stance weights [left, right].
+    - `speed`: `()` walking speed over the steady steps, m/s.
+    """
+
+    rotations: Float[Array, "frames joints 3"]
+    root_positions: Float[Array, "frames 3"]
+    n_valid: Array
+    step_ends: Float[Array, " steps"]
+    stance: Float[Array, "frames 2"]
+    speed: Float[Array, ""]
+
+
+def steady_speed(
+    root_positions: Float[Array, "frames 3"],
+    step_ends: Float[Array, " steps"],
+    fps: float,
+    temperature: float | None = None,
+) -> Float[Array, ""]:
+    """Horizontal speed (m/s) over the steady steps (all but the start and stop steps).
+
+    With ``m_t`` the membership of the interval ``[t, t + 1)`` in ``[step_ends[0],
+    step_ends[-2])`` (one-hot, or sigmoids with ``temperature``), ``speed = fps *
+    |sum_t m_t (root[t+1] - root[t])_xz| / sum_t m_t``.
+    """
+    ends = step_ends.astype(root_positions.dtype)
+    n = root_positions.shape[0] - 1
+    t = jnp.arange(n, dtype=root_positions.dtype) + 0.5
+    if temperature is None:
+        m = ((t >= ends[0]) & (t < ends[-2])).astype(root_positions.dtype)
+    else:
+        m = jax.nn.sigmoid((t - ends[0]) / temperature) - jax.nn.sigmoid(
+            (t - ends[-2]) / temperature
+        )
+    vel = root_positions[1:] - root_positions[:-1]
+    disp = jnp.einsum("t,tc->c", m, vel)
+    dist = jnp.sqrt(disp[0] ** 2 + disp[2] ** 2 + 1e-30)
+    return fps * dist / jnp.maximum(jnp.sum(m), 1.0)
+
+
+@eqx.filter_jit
+def synthesize_arrays(
+    model: GaitModel,
+    labels: Int[ArrayLike, " steps"],
+    durations: Float[ArrayLike, " states"],
+    *,
+    n_frames: int,
+    relaxed: bool = False,
+    temperature: float = 1.0,
+    key: PRNGKeyArray | None = None,
+    limits: JointLimits | None = None,
+) -> SynthesisArrays:
+    """The jittable synthesis core: one walk of a single model as padded arrays.
+
+    Frame-level Gaussians from the state durations (hard or soft boundaries, see the module
+    docstring), one MLPG over the whole walk, optional joint limits, the root trajectory from
+    the stance feet and the steady walking speed. ``n_frames`` is static; on the integer path it
+    must be at least ``sum(integer_durations(durations))`` (checked with ``eqx.error_if``).
+
+    **Arguments:**
+
+    - `model`: a single :class:`GaitModel`.
+    - `labels`: `(steps,)` step-model indices (:func:`walk_labels`), ``steps >= 3`` for a speed.
+    - `durations`: `(states,)` state durations (frames), ``states = steps * model.n_states``.
+    - `n_frames`: static number of output frames.
+    - `relaxed`: soft state boundaries and continuous durations (differentiable in durations).
+    - `temperature`: softness of the relaxed boundaries, frames.
+    - `key`: draw the trajectory from the trajectory model instead of its mean.
+    - `limits`: clamp the exponential maps into these :class:`JointLimits`.
+
+    **Returns:** :class:`SynthesisArrays`.
+
+    ```python
+    out = synthesize_arrays(model, labels, state_durations(model, labels), n_frames=256)
+    ```
+    """
+    labels = jnp.asarray(labels)
+    chain = model.chain(labels)
+    dtype = chain.mean.dtype
+    n_states = chain.n_states
+    d = jnp.asarray(durations, dtype=dtype)
+    if d.shape != (n_states,):
+        raise ShapeError(
+            f"durations must have shape ({n_states},) (steps x states of the walk); got {d.shape}"
+        )
+    if relaxed:
+        d = _soft_durations(d)
+        tau: float | None = float(temperature)
+    else:
+        d = integer_durations(d).astype(dtype)
+        tau = None
+    ends = jnp.cumsum(d)
+    n_valid = ends[-1]
+    if not relaxed:
+        ends = eqx.error_if(
+            ends, n_valid > n_frames, "synthesize_arrays: n_frames is shorter than the walk"
+        )
+    resp = boundary_responsibilities(ends, n_frames, tau)  # (T, S)
+    mean = resp @ chain.mean
+    var = resp @ chain.variance
+    windows = model.windows
+    n_w = len(windows)
+    dim = mean.shape[1] // n_w
+    if key is not None:
+        mean = mean + jnp.sqrt(var) * jax.random.normal(key, mean.shape, dtype)
+    if not relaxed:
+        # decouple the padding: rows with a tap past the walk's end carry no information,
+        # padded frames get a unit static prior (solved to 0, then replaced by the last pose).
+        valid = window_valid_mask(n_frames, windows, n_valid=n_valid.astype(jnp.int32))
+        full = window_valid_mask(n_frames, windows)
+        valid_cols = jnp.repeat(valid, dim, axis=1)
+        pad_frame = jnp.arange(n_frames) >= n_valid
+        static_pad = jnp.concatenate(
+            [jnp.repeat(pad_frame[:, None], dim, axis=1),
+             jnp.zeros((n_frames, (n_w - 1) * dim), bool)], axis=1)
+        # rows invalid for the walk but valid for the full length would couple: make them inert
+        inert = (~valid_cols) & jnp.repeat(full, dim, axis=1) & (~static_pad)
+        var = jnp.where(static_pad, 1.0, jnp.where(inert, jnp.inf, var))
+        mean = jnp.where(static_pad | inert, 0.0, mean)
+    static = _mlpg(mean, var, windows)  # (T, D)
+    rotations = static.reshape(n_frames, model.n_joints, 3)
+    if not relaxed:
+        last = jnp.maximum(n_valid.astype(jnp.int32) - 1, 0)
+        hold = jnp.arange(n_frames) >= n_valid
+        rotations = jnp.where(hold[:, None, None], rotations[last][None], rotations)
+    if limits is not None:
+        rotations = apply_joint_limits(rotations, limits)
+    step_ends = ends[model.n_states - 1 :: model.n_states]
+    stance = stance_from_boundaries(
+        step_ends, _swing_is_left(labels, model.step_names), n_frames, tau
+    )
+    feet = foot_joints(model.joint_names, model.parents, model.end_site_parents)
+    points = foot_points(model.parents, model.offsets, model.end_site_parents,
+                         model.end_site_offsets, rotations, feet)
+    root = root_trajectory(points, stance)
+    speed = steady_speed(root, step_ends, model.fps, tau)
+    return SynthesisArrays(rotations, root, n_valid, step_ends, stance, speed)
+
+
+# ------------------------------------------------------------------------------ host
+@dataclass(frozen=True)
+class SynthesizedWalk:
+    """A synthesized walk with what it was made of (host side).
+
+    - `motion`: the :class:`Motion` on the model's skeleton.
+    - `boundaries`: `(steps + 1,)` step boundaries in frames (``[0, ..., frames]``).
+    - `labels`: the step names.
+    - `durations`: `(states,)` state durations used (frames).
+    - `speed`: steady walking speed, m/s.
+    - `slip`: `(steps,)` stance-foot horizontal slip per step, metres (independent FK oracle).
+    """
+
+    motion: Motion
+    boundaries: np.ndarray
+    labels: tuple[str, ...]
+    durations: np.ndarray
+    speed: float
+    slip: np.ndarray
+
+
+def _resolve_durations(model, labels, durations, total_frames, speed_factor):
+    if isinstance(durations, str):
+        return state_durations(model, labels, rule=durations, total_frames=total_frames,
+                               speed_factor=speed_factor)
+    d = jnp.asarray(durations, dtype=model.mean.dtype)
+    n = len(labels) * model.n_states
+    if d.shape != (n,):
+        raise ShapeError(f"explicit durations must have shape ({n},); got {d.shape}")
+    return d
+
+
+def synthesize_walk(
+    model: GaitModel,
+    *,
+    n_steps: int,
+    first_foot: str = "left",
+    durations: str | Float[ArrayLike, " states"] = "mean",
+    total_frames: float | None = None,
+    speed_factor: float | None = None,
+    key: PRNGKeyArray | None = None,
+    relaxed: bool = False,
+    temperature: float = 1.0,
+    limits: JointLimits | None = None,
+) -> SynthesizedWalk:
+    """Synthesize a walk and return it with its step boundaries, speed and foot slip.
+
+    See :func:`synthesize` (same arguments); this variant also reports what the walk was made of.
+    """
+    if model.batch_shape:
+        raise ShapeError(f"synthesize takes one model; got a bank {model.batch_shape} "
+                         "(use jaxgait.synthesize_batch)")
+    labels = walk_labels(n_steps, first_foot, model.step_names)
+    d = _resolve_durations(model, labels, durations, total_frames, speed_factor)
+    traj_key = None
+    if key is not None:
+        dur_key, traj_key = jax.random.split(key)
+        std = jnp.sqrt(model.chain(labels).duration_variance)
+        d = d + std * jax.random.normal(dur_key, d.shape, d.dtype)
+    if relaxed:
+        n_frames = int(np.ceil(float(jnp.sum(_soft_durations(d)))))
+    else:
+        n_frames = int(jnp.sum(integer_durations(d)))
+    # pad to a multiple of 32 frames so that walks of similar length share one compilation
+    # (padding does not change the integer path; the relaxed walker stands after its walk)
+    padded = int(np.ceil(n_frames / 32) * 32)
+    out = synthesize_arrays(model, labels, d, n_frames=padded, relaxed=relaxed,
+                            temperature=temperature, key=traj_key, limits=limits)
+    skel = model.skeleton
+    motion = Motion(skel, model.fps, np.asarray(out.root_positions)[:n_frames],
+                    np.asarray(out.rotations)[:n_frames])
+    step_ends = np.asarray(out.step_ends, dtype=np.float64)
+    boundaries = np.concatenate([[0], np.round(step_ends).astype(int)])
+    boundaries[-1] = n_frames
+    names = tuple(model.step_names[i] for i in labels)
+    slip = measure_slip(motion, boundaries, names)
+    return SynthesizedWalk(motion, boundaries, names, np.asarray(d), float(out.speed), slip)
+
+
+def measure_slip(
+    motion: Motion, boundaries: Int[ArrayLike, " steps_plus_1"], labels: Sequence[str]
+) -> np.ndarray:
+    """Stance-foot horizontal slip per step (metres) of a motion with known step boundaries.
+
+    The stance foot of a step is the one its name does not give. Its candidate contact points
+    (a heel point rigidly under the ankle at the ankle's rest height, the toe joint, the toe tip)
+    are computed in world coordinates by the skeleton's forward kinematics (the heel as an extra
+    End Site), independently of the root reconstruction, and the horizontal travel of the lowest
+    one is summed over the step (:func:`jaxgait._root.stance_foot_slip`).
+    """
+    from ._kinematics import end_site_positions
+    from ._motion import Skeleton
+
+    skel = motion.skeleton
+    feet = foot_joints(skel.names, skel.parents, skel.end_site_parents)
+    with jax.enable_x64(True):
+        zero_rot = jnp.zeros((1, skel.n_joints, 3))
+        rest_joints = np.asarray(end_site_positions(
+            Skeleton(skel.names, skel.parents, skel.offsets, tuple(range(skel.n_joints)),
+                     np.zeros((skel.n_joints, 3))), jnp.zeros((1, 3)), zero_rot))[0]
+        rest_sites = np.asarray(end_site_positions(skel, jnp.zeros((1, 3)), zero_rot))[0]
+        extra_par, extra_off = [], []
+        for ankle, toe, tip in feet:
+            ys = ([rest_joints[toe, 1]] if toe is not None else []) + (
+                [rest_sites[tip, 1]] if tip is not None else [])
+            h = rest_joints[ankle, 1] - min(ys) if ys else 0.0
+            extra_par += [ankle, toe if toe is not None else ankle]
+            extra_off += [[0.0, -h, 0.0], [0.0, 0.0, 0.0]]
+        aug = Skeleton(skel.names, skel.parents, skel.offsets,
+                       skel.end_site_parents + tuple(extra_par),
+                       np.concatenate([skel.end_site_offsets, np.asarray(extra_off)], axis=0))
+        sites = np.asarray(end_site_positions(aug, jnp.asarray(motion.root_positions),
+                                              jnp.asarray(motion.rotations)))
+    n_es = skel.end_site_offsets.shape[0]
+    cands = []
+    for side, (_ankle, _toe, tip) in enumerate(feet):
+        heel = sites[:, n_es + 2 * side]
+        toe_p = sites[:, n_es + 2 * side + 1]
+        tip_p = sites[:, tip] if tip is not None else toe_p
+        cands.append(np.stack([heel, toe_p, tip_p], axis=1))
+    swing = np.asarray([str(n).endswith("left") for n in labels])
+    return stance_foot_slip(np.stack(cands, axis=1), boundaries, swing)
+
+
+def synthesize(
+    model: GaitModel,
+    *,
+    n_steps: int,
+    first_foot: str = "left",
+    durations: str | Float[ArrayLike, " states"] = "mean",
+    total_frames: float | None = None,
+    speed_factor: float | None = None,
+    key: PRNGKeyArray | None = None,
+    relaxed: bool = False,
+    temperature: float = 1.0,
+    limits: JointLimits | None = None,
+) -> Motion:
+    """Synthesize a walk of ``n_steps`` steps from a gait model (paper section 4).
+
+    Labels ``start_<first_foot>``, alternating cyclic steps, ``stop_<last>``; state durations
+    (``durations="mean"``, ``"rate"`` with ``total_frames`` or ``speed_factor``, or an explicit
+    `(steps * states,)` array), rounded to whole frames; frame-level means and variances; one
+    MLPG over the whole walk, ``c = (W^T P W)^-1 W^T P mu``; exponential maps -> joint rotations;
+    the root trajectory from the stance feet (the stance foot is fixed until the other foot
+    lands). With ``key``, durations and the trajectory are sampled from the model instead
+    (variability). ``relaxed=True`` uses the continuous-duration relaxation (soft state
+    boundaries with ``temperature`` frames), meant for gradients rather than rendering.
+
+    **Arguments:**
+
+    - `model`: a single :class:`GaitModel` (e.g. ``interpolate(slow, fast, 0.5)``).
+    - `n_steps`: number of steps, >= 2 (>= 3 for a steady speed).
+    - `first_foot`: ``"left"`` or ``"right"``.
+    - `durations`, `total_frames`, `speed_factor`: see :func:`state_durations`.
+    - `key`: PRNG key for sampled (varied) walks.
+    - `relaxed`, `temperature`: the differentiable relaxation.
+    - `limits`: :class:`JointLimits` to clamp poses into.
+
+    **Returns:** a :class:`Motion` (``frames = sum of the state durations``) on the model's
+    skeleton, walking along +Z from the origin; write it with ``jaxgait.write_bvh``.
+
+    ```python
+    motion = jaxgait.synthesize(jaxgait.interpolate(slow, fast, 0.5), n_steps=8)
+    ```
+    """
+    return synthesize_walk(
+        model, n_steps=n_steps, first_foot=first_foot, durations=durations,
+        total_frames=total_frames, speed_factor=speed_factor, key=key, relaxed=relaxed,
+        temperature=temperature, limits=limits,
+    ).motion
