@@ -33,6 +33,7 @@ from jaxgait.render import (
     save_steps_comparison,
     save_strip,
 )
+from jaxgait.render._animation import write_gif
 from jaxgait.render._figures import joint_steps
 from jaxgait.render._stick import (
     _MARGINS,
@@ -321,6 +322,20 @@ def test_save_animation_gif(tmp_path):
     # real time: 30 fps every 2nd frame = 15 fps, GIF delays are centiseconds (7 -> 70 ms)
     assert iio.immeta(path, index=0)["duration"] == 70
     assert sorted(p.name for p in tmp_path.iterdir()) == ["walk.gif"]
+
+
+def test_gif_palette_keeps_the_drawing_colours(tmp_path):
+    motion, contacts = walker(20)
+    frames = render_frames(motion, contacts=contacts, size=(240, 180))
+    write_gif(tmp_path / "a.gif", frames, duration_ms=30)
+    back = iio.imread(tmp_path / "a.gif", index=None)[..., :3]
+    assert back.shape == frames.shape
+    # the drawing's own colours come back exactly, the antialiased blends nearly so
+    for colour in ("#FFFFFF", LEFT_COLOR, RIGHT_COLOR, CENTRE_COLOR):
+        exact = np.all(frames == rgb(colour), axis=-1)
+        assert exact.sum() > 100
+        np.testing.assert_array_equal(back[exact], frames[exact])
+    assert np.abs(back.astype(int) - frames).mean() < 1.0
 
 
 def test_save_animation_mp4_or_clear_message(tmp_path):

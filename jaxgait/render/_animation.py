@@ -44,6 +44,7 @@ from ._stick import (
     _style_axes,
     _view,
     contact_runs,
+    footprints,
     resolve_contacts,
     stick_figure,
 )
@@ -180,8 +181,8 @@ def render_frames(
     ax.add_collection(bone_lines)
     head = None
     if stick.head is not None:
-        head = Circle((0.0, 0.0), stick.head_radius, facecolor="white", edgecolor=CENTRE_COLOR,
-                      lw=linewidth, zorder=4)
+        head = Circle((0.0, 0.0), stick.head_radius, edgecolor=CENTRE_COLOR, lw=linewidth,
+                      facecolor="white" if view != "top" else "none", zorder=4)
         ax.add_patch(head)
         add(head)
 
@@ -190,14 +191,8 @@ def render_frames(
         feet2 = stick.foot_points()[..., [h, v]]
         runs = contact_runs(c)
         print_segs, print_cols = [], []
-        for side, a, b in runs:
-            xs, ys = feet2[a:b, side, 0], feet2[a:b, side, 1]
-            if view == "top":  # a footprint from above: a short bar at the mean position
-                mx, my = xs.mean(), ys.mean()
-                print_segs.append([(mx - 0.06, my), (mx + 0.06, my)])
-            else:
-                g = stick.ground
-                print_segs.append([(xs.min() - 0.03, g), (xs.max() + 0.03, g)])
+        for side, (x0, x1, y) in footprints(stick, c, view):
+            print_segs.append([(x0, y), (x1, y)])
             print_cols.append(SIDE_COLORS[side])
         run_start = np.array([a for _, a, _ in runs], dtype=int)
         prints = add(LineCollection([], linewidths=6, alpha=0.45, capstyle="butt", zorder=1))
@@ -249,6 +244,59 @@ def render_frames(
         fig.draw_artist(clock)
         out[k] = pixels[..., :3]
     return out
+
+
+# colours every frame uses, kept exact in the GIF palette
+_KEY_COLOURS = ("#FFFFFF", "#000000", CENTRE_COLOR, GROUND_COLOR, TRAJECTORY_COLOR,
+                *SIDE_COLORS[:2])
+
+
+def _palette_lut(colours: np.ndarray, exact: int) -> np.ndarray:
+    """A `(64, 64, 64)` map from 6-bit RGB cells to the nearest palette entry; the cells of the
+    first ``exact`` colours map to those colours, so that they come out unchanged."""
+    centres = (np.arange(64) * 4 + 1.5).astype(np.float32)
+    pal = colours.astype(np.float32)
+    lut = np.empty((64, 64, 64), dtype=np.uint8)
+    g, b = np.meshgrid(centres, centres, indexing="ij")
+    gb = np.stack([g.ravel(), b.ravel()], axis=1)  # (4096, 2)
+    for r in range(64):  # one red slice at a time keeps memory small
+        d = (centres[r] - pal[None, :, 0]) ** 2 + ((gb[:, None, :] - pal[None, :, 1:]) ** 2).sum(-1)
+        lut[r] = np.argmin(d, axis=1).reshape(64, 64)
+    for k in range(exact):
+        r, g_, b_ = (colours[k] >> 2).tolist()
+        lut[r, g_, b_] = k
+    return lut
+
+
+def write_gif(path, frames: np.ndarray, *, duration_ms: int) -> None:
+    """Write `(frames, H, W, 3)` uint8 frames as a looping GIF with ONE shared palette.
+
+    The palette is the drawing's own colours (kept exact) plus a median cut of a sample of
+    frames (the antialiased blends); every frame is mapped onto it through a 6-bit lookup
+    table, without dithering. About ten times faster than a palette per frame, and colours do
+    not flicker from frame to frame.
+    """
+    from PIL import Image
+
+    sample = frames[:: max(1, len(frames) // 8)]
+    cut = Image.fromarray(np.concatenate(list(sample), axis=0)).quantize(
+        colors=128, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE
+    )
+    cut_rgb = np.asarray(cut.getpalette()[: 3 * 128], dtype=np.uint8).reshape(-1, 3)
+    keys = np.array([[int(c[i : i + 2], 16) for i in (1, 3, 5)] for c in _KEY_COLOURS],
+                    dtype=np.uint8)
+    colours = np.concatenate([keys, cut_rgb])[:256]
+    lut = _palette_lut(colours, exact=len(keys)).ravel()
+    flat_palette = colours.ravel().tolist() + [0] * (768 - colours.size)
+    images = []
+    for f in frames:
+        q = (f >> 2).astype(np.uint32)
+        cell = (q[..., 0] << 12) | (q[..., 1] << 6) | q[..., 2]
+        im = Image.fromarray(np.take(lut, cell), mode="P")
+        im.putpalette(flat_palette)
+        images.append(im)
+    images[0].save(path, format="GIF", save_all=True, append_images=images[1:],
+                   duration=duration_ms, loop=0, optimize=False)
 
 
 def mp4_writer() -> str | None:
@@ -307,8 +355,7 @@ def save_animation(
     with atomic_path(path) as tmp:
         if writer == "pillow":
             # GIF delays are whole centiseconds: the nearest one to 1/rate
-            iio.imwrite(tmp, frames, extension=".gif", plugin="pillow",
-                        duration=10 * max(1, round(100 / rate)), loop=0)
+            write_gif(tmp, frames, duration_ms=10 * max(1, round(100 / rate)))
         elif writer == "FFMPEG":
             iio.imwrite(tmp, frames, extension=".mp4", plugin="FFMPEG", fps=rate,
                         codec="libx264", macro_block_size=2)

@@ -287,6 +287,20 @@ def contact_runs(contacts: np.ndarray) -> list[tuple[int, int, int]]:
     return sorted(runs, key=lambda r: r[1])
 
 
+def footprints(stick: StickFigure, contacts: np.ndarray, view: str, shift=None):
+    """``(side, (x0, x1, y))`` per stance phase: the foot's horizontal extent, heel to toe,
+    over the phase, drawn on the ground (side and front views) or at the foot (top view)."""
+    h, v, _, _ = _view(view)
+    shift = np.zeros(stick.n_frames) if shift is None else shift
+    out = []
+    for side, a, b in contact_runs(contacts):
+        pts = stick.points[a:b][:, stick.feet[side]]  # (frames, k, 3)
+        xs = pts[..., h] + shift[a:b, None]
+        y = stick.ground if view != "top" else float(pts[..., v].mean())
+        out.append((side, (float(xs.min()), float(xs.max()), y)))
+    return out
+
+
 def _view(view: str) -> tuple[int, int, int, float]:
     try:
         return VIEWS[view]
@@ -307,11 +321,14 @@ def _pose_segments(points2d: np.ndarray, bones: np.ndarray) -> np.ndarray:
     return points2d[bones]
 
 
-def head_circles(centres: np.ndarray, radius: float, linewidth: float, alpha: float):
-    """White head circles with a dark rim, in data units (they scale with the picture)."""
+def head_circles(centres: np.ndarray, radius: float, linewidth: float, alpha: float,
+                 filled: bool = True):
+    """Head circles with a dark rim, in data units (they scale with the picture); white-filled
+    (hiding what is behind the head), or hollow for the top view, where the body is below."""
     return PatchCollection(
         [Circle((float(x), float(y)), radius) for x, y in centres],
-        facecolor="white", edgecolor=CENTRE_COLOR, linewidths=linewidth, alpha=alpha, zorder=4,
+        facecolor="white" if filled else "none", edgecolor=CENTRE_COLOR, linewidths=linewidth,
+        alpha=alpha, zorder=4,
     )
 
 
@@ -354,7 +371,8 @@ def _draw_strip(
     lo, hi = pts.reshape(-1, 2).min(axis=0), pts.reshape(-1, 2).max(axis=0)
     if stick.head is not None:
         hp = stick.head[frames][:, [h, v]] + shift
-        ax.add_collection(head_circles(hp, stick.head_radius, linewidth, alpha))
+        ax.add_collection(head_circles(hp, stick.head_radius, linewidth, alpha,
+                                       filled=view != "top"))
         lo = np.minimum(lo, hp.min(axis=0) - stick.head_radius)
         hi = np.maximum(hi, hp.max(axis=0) + stick.head_radius)
 
@@ -371,18 +389,10 @@ def _draw_strip(
         ax.axhline(stick.ground, color=GROUND_COLOR, lw=1.5, zorder=1)
     if contacts is not None:
         feet = stick.foot_points()  # (T, 2, 3)
-        foot2d = feet[..., [h, v]] + t_shift[:, None, :]
-        # footprints: every stance phase as a thick bar on the ground (a dot from above)
-        for side, a, b in contact_runs(contacts):
-            xs = foot2d[a:b, side, 0]
-            if view == "top":
-                ys = foot2d[a:b, side, 1]
-                ax.plot(xs.mean(), ys.mean(), marker="s", ms=6, color=SIDE_COLORS[side],
-                        alpha=0.5, zorder=1)
-            else:
-                ax.plot([xs.min() - 0.03, xs.max() + 0.03], [stick.ground] * 2,
-                        color=SIDE_COLORS[side], lw=5, alpha=0.45, solid_capstyle="butt",
-                        zorder=1)
+        # footprints: every stance phase as a thick bar, heel to toe, on the ground
+        for side, (x0, x1, y) in footprints(stick, contacts, view, t_shift[:, 0]):
+            ax.plot([x0, x1], [y, y], color=SIDE_COLORS[side], lw=5, alpha=0.45,
+                    solid_capstyle="butt", zorder=1)
         # the feet in contact in the drawn poses
         drawn = feet[frames][..., [h, v]] + shift[:, None, :]
         for side in (LEFT, RIGHT):
@@ -537,7 +547,7 @@ def plot_strips(
     every: int = 3,
     view: str = "side",
     contacts: Sequence | None = None,
-    spacing: float = 0.0,
+    spacing: float = 0.3,
     row_height: float = 2.0,
     title: str | None = None,
 ) -> Figure:
@@ -551,7 +561,9 @@ def plot_strips(
 
     - `motions`: a sequence of :class:`jaxgait.Motion`.
     - `titles`: one title per row (e.g. ``"interp = 0.5"``).
-    - `every`, `view`, `spacing`: as in :func:`render_strip`.
+    - `every`, `view`: as in :func:`render_strip`.
+    - `spacing`: extra metres between consecutive poses, 0.3 by default so that the poses of
+      one step stand apart as in the paper's figure (0 draws them at their world positions).
     - `contacts`: one `(frames, 2)` bool array (or ``None`` / ``False``) per motion.
     - `row_height`: inches per row.
     - `title`: the figure title.
