@@ -418,3 +418,21 @@ def test_default_contacts_follow_the_library():
     else:
         given = render_strip(motion, contacts=np.asarray(jaxgait.foot_contacts(motion)))
         np.testing.assert_array_equal(auto, given)
+
+
+@pytest.mark.realdata
+def test_render_real_take(bandai_dir):
+    from jaxgait.io.bvh import read_bvh
+
+    motion = read_bvh(sorted((bandai_dir / "dataset-2").glob("*walk_normal*.bvh"))[0])
+    walk = motion.slice(60, 120)
+    stick = stick_figure(walk)
+    hips = walk.skeleton.index("Hips")
+    np.testing.assert_allclose(stick.trajectory, walk.positions()[:, hips], atol=1e-9)
+    # a standing adult: head top 1.4-2.0 m above the lowest foot point
+    assert 1.4 < stick.points[..., 1].max() - stick.ground < 2.0
+    image = axes_region(render_strip(walk, every=3, contacts=False))
+    assert colour_mask(image, LEFT_COLOR).sum() > 500
+    assert colour_mask(image, RIGHT_COLOR).sum() > 500
+    frames = render_frames(walk, every=20, contacts=False, size=(320, 240))
+    assert frames.shape == (3, 240, 320, 3)

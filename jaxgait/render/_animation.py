@@ -53,7 +53,7 @@ __all__ = ["render_frames", "save_animation", "mp4_writer"]
 
 _DPI = 100
 # margins in pixels: left, right, bottom, top
-_MARGINS = (60, 12, 38, 40)
+_MARGINS = (64, 12, 38, 40)
 ANIMATION_FORMATS = (".gif", ".mp4")
 
 
@@ -161,8 +161,11 @@ def render_frames(
         marks = np.arange(np.floor(lo[0] * 2) / 2 - 1.0, hi[0] + 1.0, 0.5)
         tall = np.isclose(marks % 1.0, 0.0)
         tick_h = 0.025 * (y1 - y0)
-        add(LineCollection([[(m, base), (m, base - tick_h * (2 if t else 1))]
-                            for m, t in zip(marks, tall)], colors=GROUND_COLOR, lw=1, zorder=1))
+        ticks = LineCollection([[(m, base), (m, base - tick_h * (2 if t else 1))]
+                                for m, t in zip(marks, tall)], colors=GROUND_COLOR, lw=1,
+                               zorder=1)
+        ax.add_collection(ticks)
+        add(ticks)
         labels = [(m, add(ax.text(m, base - 2.6 * tick_h, f"{m:g}", ha="center", va="top",
                                   fontsize=7, color="0.35", clip_on=True)))
                   for m in marks[tall]]

@@ -408,7 +408,7 @@ def _style_axes(ax, view: str) -> None:
     h, v, _, _ = _view(view)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel(f"{AXIS_NAMES[h]} (m)")
-    ax.set_ylabel(f"{AXIS_NAMES[v]} (m)")
+    ax.set_ylabel(f"{AXIS_NAMES[v]} (m)", labelpad=2)
     ax.spines[["top", "right"]].set_visible(False)
     ax.tick_params(labelsize=8)
     ax.grid(True, color="0.93", lw=0.6, zorder=0)
