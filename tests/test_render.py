@@ -429,8 +429,8 @@ def test_render_real_take(bandai_dir):
     stick = stick_figure(walk)
     hips = walk.skeleton.index("Hips")
     np.testing.assert_allclose(stick.trajectory, walk.positions()[:, hips], atol=1e-9)
-    # a standing adult: head top 1.4-2.0 m above the lowest foot point
-    assert 1.4 < stick.points[..., 1].max() - stick.ground < 2.0
+    # an adult in metres: the highest point (the Head End Site) 1.2-2.0 m above the lowest
+    assert 1.2 < stick.points[..., 1].max() - stick.ground < 2.0
     image = axes_region(render_strip(walk, every=3, contacts=False))
     assert colour_mask(image, LEFT_COLOR).sum() > 500
     assert colour_mask(image, RIGHT_COLOR).sum() > 500
