@@ -42,6 +42,15 @@ from .io.bvh import read_bvh as read_bvh, write_bvh as write_bvh
 # (data exports go here)
 
 # --- synthetic walker (issue 4) --------------------------------------------------------------
+from ._synthetic import (
+    SYNTHETIC_JOINTS as SYNTHETIC_JOINTS,
+    SYNTHETIC_STYLES as SYNTHETIC_STYLES,
+    SyntheticSubject as SyntheticSubject,
+    synthetic_database as synthetic_database,
+    synthetic_skeleton as synthetic_skeleton,
+    synthetic_subject as synthetic_subject,
+    synthetic_take as synthetic_take,
+)
 # (synthetic exports go here)
 
 # --- core numerics: features, HSMM, MLPG (issue 2) ------------------------------------------

@@ -1,0 +1,1029 @@
+"""The embedded default data: a procedural multi-subject, multi-speed walker.
+
+The paper's eNTERFACE'08 database (41 subjects x slow / normal / fast x 3 takes, 18 joints) is
+not public, so jaxgait generates a database with the same structure. Every take stands, starts
+walking (``start_*``), walks a few cyclic steps and stops (``stop_*``) back to standing; the
+ground-truth step segmentation comes with it.
+
+How a take is made (host side, numpy, deterministic from a JAX key):
+
+1. A gait clock ``s(t)`` counts steps (heel strike ``k`` at ``s = k``); each leg's gait phase is
+   ``s / 2`` (plus one half for the other leg). An amplitude ``a(t)`` blends from the standing
+   pose into the cyclic gait over the first step and back over the last ones; the clock eases
+   out during the stop step.
+2. Every joint angle is a smooth periodic function of gait phase: hip and knee flexion are
+   truncated Fourier series fitted to normative curves at three speeds; the other joints are
+   one- or two-harmonic series. Coefficients depend (quadratically, so that normal is *not* the
+   mean of slow and fast) on a speed parameter, and a smooth time warp moves toe-off to the
+   speed's stance fraction. Subjects have their own posture offsets, gains and small harmonic
+   perturbations ("style"); takes vary slightly.
+3. The stance foot's orientation in the world is prescribed (heel rocker, foot flat, heel rise
+   about the toe joint, Perry's three rockers) and the ankle and toe angles are solved from it.
+   The root follows the stance foot: the contact point (heel, then toe joint) is held fixed on
+   the ground and the root placed by forward kinematics, so stance feet cannot slide. The other
+   foot is held fixed during double support by a damped least-squares inverse kinematics
+   correction of its hip and knee, and brought exactly to the ground at heel strike the same
+   way; the corrections fade out smoothly.
+
+Published facts the generator follows (numbers in the tables below):
+
+- Segment lengths as fractions of body height: Winter, *Biomechanics and Motor Control of Human
+  Movement* (4th ed., 2009), Fig. 4.1 (after Drillis & Contini 1966).
+- Normative sagittal hip / knee / ankle curves and the timing of gait events (heel strike,
+  foot flat, heel off, toe off at ~60 % of the cycle at natural speed): Winter, *The
+  Biomechanics and Motor Control of Human Gait* (2nd ed., 1991); Perry, *Gait Analysis* (1992).
+- Speed: stride length and cadence both grow with speed, stride length roughly as
+  ``speed ** 0.5-0.6`` (Grieve & Gear 1966, *Ergonomics* 9:379; Kirtley, Whittle & Jefferson
+  1985, *J. Biomed. Eng.* 7:282); cadence scales with ``sqrt(g / leg length)`` between subjects
+  (dynamic similarity, Alexander 1984, *Am. Zool.* 24:85); the stance fraction, hence double
+  support, shrinks with speed (Murray, Kory, Clarkson & Sepic 1966; Murray, Kory & Sepic 1970,
+  *Arch. Phys. Med. Rehabil.* 51:637); peak swing knee flexion grows from ~55 to ~70 degrees,
+  loading-response knee flexion and hip flexion/extension range grow (Kirtley et al. 1985;
+  Winter 1991; Lelas, Merriman, Riley & Kerrigan 2003, *Gait Posture* 17:106); shoulder and
+  elbow swing grow strongly with speed (Murray, Sepic & Barnard 1967, *Phys. Ther.* 47:272);
+  trunk forward lean increases with speed (Murray et al. 1970); pelvic rotation and obliquity
+  grow with speed (Murray et al. 1964, *J. Bone Joint Surg.* 46-A:335).
+
+The code and the tables are ours; only the published ranges and trends are followed.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ._motion import Motion, Skeleton
+from .errors import ConfigurationError
+
+__all__ = [
+    "SYNTHETIC_JOINTS",
+    "SYNTHETIC_STYLES",
+    "JOINT_RANGES",
+    "SyntheticSubject",
+    "synthetic_skeleton",
+    "synthetic_subject",
+    "synthetic_take",
+    "synthetic_database",
+]
+
+_DEG = math.pi / 180.0
+
+SYNTHETIC_JOINTS: tuple[str, ...] = (
+    "Hips",
+    "Spine",
+    "Neck",
+    "Head",
+    "LeftShoulder",
+    "LeftArm",
+    "LeftForeArm",
+    "RightShoulder",
+    "RightArm",
+    "RightForeArm",
+    "LeftUpLeg",
+    "LeftLeg",
+    "LeftFoot",
+    "LeftToe",
+    "RightUpLeg",
+    "RightLeg",
+    "RightFoot",
+    "RightToe",
+)
+"""The 18 joints of the synthetic skeleton, in topological order (54 rotation values a frame)."""
+
+_PARENTS = (-1, 0, 1, 2, 1, 4, 5, 1, 7, 8, 0, 10, 11, 12, 0, 14, 15, 16)
+_J = {n: i for i, n in enumerate(SYNTHETIC_JOINTS)}
+_SIDES = ("Left", "Right")
+
+SYNTHETIC_STYLES: dict[str, float] = {"slow": -1.0, "normal": 0.0, "fast": 1.0}
+"""Style name -> speed parameter ``sigma`` (-1 slow, 0 normal, +1 fast) of the generator."""
+
+# Anatomical ranges (degrees) of the Euler angles ``R = Rz(z) Rx(x) Ry(y)`` of each joint's local
+# rotation, for the LEFT side (the right side mirrors y and z). Sources: normal active ranges of
+# motion of the American Academy of Orthopaedic Surgeons (Greene & Heckman, *The Clinical
+# Measurement of Joint Motion*, 1994) and Soucie et al. 2011 (*Haemophilia* 17:500): hip flexion
+# 120 / extension 30, abduction 45 / adduction 30, rotation 45; knee 0-140 (a few degrees of
+# hyperextension); ankle dorsiflexion 20 / plantarflexion 50; toe (MTP) extension 70 /
+# flexion 40; shoulder flexion 180 / extension 60, abduction 180 / adduction 30; elbow 0-150;
+# lumbar spine flexion 60 / extension 25, lateral 25, rotation 30 (lumbar + lower thoracic);
+# neck flexion 45 / extension 45; the pelvis is a free root (tilt / obliquity / rotation ranges
+# of quiet and fast walking, well inside a generous 30 degrees). Signs: x > 0 turns a limb
+# pointing down backwards (knee flexion, hip extension, shoulder extension, ankle plantarflexion)
+# and a segment pointing up forwards (trunk flexion); left z > 0 is abduction.
+JOINT_RANGES: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float, float]]] = {
+    # name: ((x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi)) in degrees
+    "Hips": ((-30, 30), (-30, 30), (-30, 30)),
+    "Spine": ((-25, 60), (-30, 30), (-25, 25)),
+    "Neck": ((-45, 45), (-45, 45), (-45, 45)),
+    "Head": ((-45, 45), (-45, 45), (-45, 45)),
+    "LeftShoulder": ((-20, 20), (-20, 20), (-10, 30)),
+    "LeftArm": ((-180, 60), (-70, 90), (-30, 180)),
+    "LeftForeArm": ((-150, 0), (-80, 80), (-10, 10)),
+    "LeftUpLeg": ((-120, 30), (-45, 45), (-30, 45)),
+    "LeftLeg": ((-5, 140), (-15, 15), (-10, 10)),
+    "LeftFoot": ((-20, 50), (-35, 35), (-25, 25)),
+    "LeftToe": ((-70, 40), (-10, 10), (-10, 10)),
+}
+"""Anatomical Euler-angle ranges (degrees, ``ZXY`` order: ``R = Rz Rx Ry``) per joint, left side."""
+
+
+# ------------------------------------------------------------------------------------------
+# Skeleton
+# ------------------------------------------------------------------------------------------
+
+# Winter (2009) Fig. 4.1, fractions of height H: hip joint 0.530, knee 0.285, ankle 0.039,
+# shoulder 0.818, chin 0.870, elbow 0.630, wrist 0.485; upper arm 0.186, forearm 0.146,
+# hand 0.108, thigh 0.245, shank 0.246, foot length 0.152, shoulder width 0.259.
+_THIGH, _SHANK, _ANKLE_H = 0.245, 0.246, 0.039
+_HEEL_BACK, _MTP_FWD, _MTP_H, _TOE_FWD = 0.030, 0.080, 0.012, 0.040
+
+
+def synthetic_skeleton(
+    height: float = 1.75,
+    *,
+    leg: float = 1.0,
+    arm: float = 1.0,
+    trunk: float = 1.0,
+    shoulder_width: float = 1.0,
+    hip_width: float = 1.0,
+    foot: float = 1.0,
+) -> Skeleton:
+    """The 18-joint synthetic skeleton of a person ``height`` metres tall.
+
+    Bone lengths are Winter's anthropometric fractions of height (hip joint at 0.530 H, knee
+    0.285 H, ankle 0.039 H, shoulder 0.818 H, elbow 0.630 H, foot length 0.152 H, ...), each
+    group optionally scaled by a factor near 1 (one subject's proportions). Rest pose: standing,
+    arms hanging, facing +Z, Y up, left = +X; metres. End Sites: head top, hand centres (children
+    of the forearms), toe tips (children of the toes).
+
+    **Arguments:**
+
+    - `height`: body height in metres.
+    - `leg`, `arm`, `trunk`, `shoulder_width`, `hip_width`, `foot`: scale factors of those
+      segment groups (1 = Winter's proportions).
+
+    **Returns:** a :class:`jaxgait.Skeleton` with joints :data:`SYNTHETIC_JOINTS`.
+
+    ```python
+    skeleton = jaxgait.synthetic_skeleton(1.80)
+    ```
+    """
+    if not (0.5 < float(height) < 2.5):
+        raise ConfigurationError(f"height must be in metres (0.5 - 2.5), got {height!r}")
+    h = float(height)
+    thigh, shank, ankle_h = _THIGH * leg * h, _SHANK * leg * h, _ANKLE_H * h * foot
+    hip_joint = 0.5 * 0.100 * hip_width * h
+    off = np.zeros((18, 3))
+    off[_J["Spine"]] = (0, 0.100 * trunk * h, 0)
+    off[_J["Neck"]] = (0, 0.170 * trunk * h, 0)
+    off[_J["Head"]] = (0, 0.050 * trunk * h, 0)
+    for sx, side in ((1.0, "Left"), (-1.0, "Right")):
+        off[_J[side + "Shoulder"]] = (sx * 0.020 * h, 0.155 * trunk * h, 0.0)
+        off[_J[side + "Arm"]] = (sx * 0.110 * shoulder_width * h, 0.010 * h, -0.005 * h)
+        off[_J[side + "ForeArm"]] = (0.0, -0.186 * arm * h, 0.0)
+        off[_J[side + "UpLeg"]] = (sx * hip_joint, -0.020 * h, 0.0)
+        off[_J[side + "Leg"]] = (0.0, -thigh, 0.0)
+        off[_J[side + "Foot"]] = (0.0, -shank, 0.0)
+        off[_J[side + "Toe"]] = (0.0, -(ankle_h - _MTP_H * h * foot), _MTP_FWD * foot * h)
+    es_par = (_J["Head"], _J["LeftForeArm"], _J["RightForeArm"], _J["LeftToe"], _J["RightToe"])
+    es_off = np.array(
+        [
+            (0, 0.130 * trunk * h, 0.01 * h),
+            (0, -(0.146 + 0.054) * arm * h, 0),
+            (0, -(0.146 + 0.054) * arm * h, 0),
+            (0, -_MTP_H * h * foot, _TOE_FWD * foot * h),
+            (0, -_MTP_H * h * foot, _TOE_FWD * foot * h),
+        ]
+    )
+    return Skeleton(SYNTHETIC_JOINTS, _PARENTS, off, es_par, es_off)
+
+
+def _heel(skel: Skeleton) -> np.ndarray:
+    """Heel contact point in the foot frame (under the heel, at sole level)."""
+    toe = skel.offsets[_J["LeftToe"]]
+    foot_len = toe[2] + skel.end_site_offsets[3, 2]
+    ankle_h = -toe[1] - skel.end_site_offsets[3, 1]
+    return np.array([0.0, -ankle_h, -_HEEL_BACK / (_MTP_FWD + _TOE_FWD) * foot_len])
+
+
+# ------------------------------------------------------------------------------------------
+# Rotations (numpy, host side)
+# ------------------------------------------------------------------------------------------
+
+
+def _rx(a):
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    rows = [np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)]
+    return np.stack(rows, -2)
+
+
+def _ry(a):
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    rows = [np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)]
+    return np.stack(rows, -2)
+
+
+def _rz(a):
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    rows = [np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)]
+    return np.stack(rows, -2)
+
+
+def _euler(ang):
+    """``ang[..., (x, y, z)]`` in radians -> ``Rz(z) @ Rx(x) @ Ry(y)`` (BVH ``ZXY`` order)."""
+    return _rz(ang[..., 2]) @ _rx(ang[..., 0]) @ _ry(ang[..., 1])
+
+
+def _to_euler(m):
+    """Inverse of :func:`_euler` (x in [-pi/2, pi/2]); returns ``[..., (x, y, z)]``."""
+    x = np.arcsin(np.clip(m[..., 2, 1], -1.0, 1.0))
+    y = np.arctan2(-m[..., 2, 0], m[..., 2, 2])
+    z = np.arctan2(-m[..., 0, 1], m[..., 1, 1])
+    return np.stack([x, y, z], -1)
+
+
+def _matrix_to_expmap(m):
+    """Rotation matrices -> exponential maps with angle in [0, pi] (via quaternions)."""
+    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
+    w = 0.5 * np.sqrt(np.maximum(1.0 + tr, 1e-12))
+    # Gait rotations stay far below pi (trace > -1), so the w-pivot formula is well conditioned.
+    v = np.stack(
+        [m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1
+    ) / (4.0 * w[..., None])
+    n = np.linalg.norm(v, axis=-1)
+    ang = 2.0 * np.arctan2(n, w)
+    scale = np.where(n > 1e-12, ang / np.maximum(n, 1e-300), 2.0 / w)
+    return v * scale[..., None]
+
+
+def _expmap_to_matrix(r):
+    th = np.linalg.norm(r, axis=-1)[..., None, None]
+    small = th < 1e-8
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 1.0, np.sin(ths) / ths)
+    b = np.where(small, 0.5, (1.0 - np.cos(ths)) / ths**2)
+    x, y, z = r[..., 0], r[..., 1], r[..., 2]
+    zero = np.zeros_like(x)
+    k = np.stack([np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1),
+                  np.stack([-y, x, zero], -1)], -2)
+    return np.eye(3) + a * k + b * (k @ k)
+
+
+def _fk(parents, offsets, root, local):
+    """World rotations and positions ``(T, J, 3, 3), (T, J, 3)`` (numpy mirror of FK)."""
+    t, nj = local.shape[:2]
+    rw = np.empty_like(local)
+    pw = np.empty((t, nj, 3))
+    for j, p in enumerate(parents):
+        if p < 0:
+            rw[:, j] = local[:, j]
+            pw[:, j] = root
+        else:
+            rw[:, j] = rw[:, p] @ local[:, j]
+            pw[:, j] = pw[:, p] + rw[:, p] @ offsets[j]
+    return rw, pw
+
+
+# ------------------------------------------------------------------------------------------
+# Gait curves
+# ------------------------------------------------------------------------------------------
+
+_K = 8  # harmonics of the fitted Fourier series
+
+
+def _fit_fourier(keys):
+    """Least-squares Fourier series (``_K`` harmonics) of a periodic piecewise-linear curve."""
+    keys = np.asarray(keys, float)
+    xp = np.concatenate([keys[:, 0], [keys[0, 0] + 100.0]]) / 100.0
+    fp = np.concatenate([keys[:, 1], [keys[0, 1]]])
+    u = np.linspace(0.0, 1.0, 400, endpoint=False)
+    y = np.interp(u, xp, fp)
+    basis = _fourier_basis(u)
+    coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
+    return coef
+
+
+def _fourier_basis(u):
+    k = np.arange(1, _K + 1)
+    ang = 2.0 * np.pi * np.asarray(u)[..., None] * k
+    return np.concatenate([np.ones(np.shape(u) + (1,)), np.cos(ang), np.sin(ang)], -1)
+
+
+# Template gait phase u in percent of the cycle (0 = heel strike, toe off at 60).
+# Hip flexion (thigh relative to pelvis, degrees) at slow / normal / fast walking.
+_HIP_KEYS = {
+    "slow": [(0, 25), (10, 23), (20, 16), (30, 8), (40, 1), (50, -5), (56, -7), (62, -3),
+             (68, 5), (75, 15), (82, 23), (88, 27), (94, 27), (100 - 1e-3, 25.2)],
+    "normal": [(0, 30), (10, 28), (20, 20), (30, 10), (40, 1), (50, -8), (56, -11), (62, -6),
+               (68, 5), (75, 18), (82, 28), (88, 33), (94, 33), (100 - 1e-3, 30.2)],
+    "fast": [(0, 36), (10, 34), (20, 25), (30, 13), (40, 1), (50, -11), (56, -15), (62, -9),
+             (68, 5), (75, 21), (82, 33), (88, 39), (94, 39), (100 - 1e-3, 36.2)],
+}
+# Knee flexion (degrees): loading-response bump and peak swing flexion grow with speed.
+_KNEE_KEYS = {
+    "slow": [(0, 3), (6, 7), (13, 10), (22, 8), (32, 5), (42, 4), (50, 9), (56, 20), (60, 30),
+             (66, 46), (72, 56), (76, 56), (82, 46), (88, 28), (94, 10)],
+    "normal": [(0, 4), (6, 12), (13, 18), (22, 14), (32, 7), (42, 5), (50, 12), (56, 26),
+               (60, 37), (66, 53), (71, 62), (75, 62), (82, 48), (88, 28), (94, 9)],
+    "fast": [(0, 6), (6, 18), (13, 25), (22, 20), (32, 10), (42, 7), (50, 16), (56, 31),
+             (60, 42), (66, 58), (71, 68), (75, 68), (82, 52), (88, 30), (94, 10)],
+}
+# Ankle plantarflexion (+) in swing (local angle, degrees; only 60-100 % is used).
+_ANKLE_SWING_KEYS = [(0, 0), (60, 14), (66, 10), (72, 3), (80, -3), (90, -2), (97, 0)]
+
+_HIP_C = {k: _fit_fourier(v) for k, v in _HIP_KEYS.items()}
+_KNEE_C = {k: _fit_fourier(v) for k, v in _KNEE_KEYS.items()}
+_ANKLE_SWING_C = _fit_fourier(_ANKLE_SWING_KEYS)
+
+
+def _quad(sigma, slow, normal, fast):
+    """Quadratic through (-1, slow), (0, normal), (1, fast) evaluated at ``sigma``."""
+    slow, normal, fast = (np.asarray(x, float) for x in (slow, normal, fast))
+    return normal + 0.5 * sigma * (fast - slow) + 0.5 * sigma**2 * (fast + slow - 2 * normal)
+
+
+def _warp(phi, stance):
+    """Smooth monotone periodic warp of the true phase onto the template phase (toe off -> 0.6)."""
+    s2 = math.sin(2 * math.pi * stance)
+    alpha = 2 * math.pi * (0.6 - stance) / s2
+    return phi + alpha * np.sin(2 * np.pi * phi) / (2 * np.pi)
+
+
+def _smoothstep(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+# ------------------------------------------------------------------------------------------
+# Subjects
+# ------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SyntheticSubject:
+    """One synthetic walker: body, preferred speeds and personal style parameters.
+
+    Speeds are those the subject *aims* at (the walks' measured speeds differ a little, since
+    stride length comes out of the joint angles); ``speed_bias`` shifts the subject's speed
+    parameter ``sigma`` (a brisk walker uses more hip range at every instruction).
+    """
+
+    name: str
+    height: float
+    leg: float
+    arm: float
+    trunk: float
+    shoulder_width: float
+    hip_width: float
+    foot: float
+    speed_bias: float  # added to sigma of every style
+    style_spread: float  # how differently slow / fast are from normal (x sigma)
+    cadence_factor: float
+    stance_bias: float  # added to the stance fraction
+    hip_gain: float
+    knee_gain: float
+    arm_gain: float
+    elbow_gain: float
+    pelvis_gain: float
+    lean: float  # degrees of extra trunk lean
+    pelvic_tilt: float  # degrees
+    arm_abduction: float  # degrees
+    toe_out: float  # degrees
+    hip_adduction: float  # degrees, mean in stance
+    seed: tuple[int, ...] = field(repr=False, default=())
+    harmonics: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0,)))
+
+    def skeleton(self) -> Skeleton:
+        """This subject's :func:`synthetic_skeleton`."""
+        return synthetic_skeleton(
+            self.height, leg=self.leg, arm=self.arm, trunk=self.trunk,
+            shoulder_width=self.shoulder_width, hip_width=self.hip_width, foot=self.foot,
+        )
+
+    def attrs(self) -> dict:
+        """Scalar parameters (for a database take's attributes)."""
+        out = {}
+        for k in self.__dataclass_fields__:
+            v = getattr(self, k)
+            if isinstance(v, (int, float, str)):
+                out["subject_" + k] = v
+        return out
+
+
+_N_HARM = 24  # per-subject harmonic perturbations (channels x 2 harmonics x cos/sin)
+
+
+def _seed_from_key(key) -> tuple[int, ...]:
+    """A tuple of ints from a JAX key (typed or raw uint32), to seed numpy."""
+    import jax
+
+    try:
+        data = jax.random.key_data(key)
+    except (TypeError, ValueError):
+        data = key
+    arr = np.asarray(data).astype(np.uint64).ravel()
+    if arr.size == 0:
+        raise ConfigurationError("key must be a JAX PRNG key, e.g. jax.random.key(0)")
+    return tuple(int(x) for x in arr)
+
+
+def _rng(seed: tuple[int, ...], *extra: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(list(seed) + [int(e) for e in extra]))
+
+
+def _subject_from_seed(seed: tuple[int, ...], index: int) -> SyntheticSubject:
+    r = _rng(seed, 1, index)
+    height = float(np.clip(r.normal(1.74, 0.09), 1.55, 1.95))
+
+    def f(sd):
+        return float(np.exp(r.normal(0.0, sd)))
+
+    return SyntheticSubject(
+        name=f"s{index + 1:02d}",
+        height=height,
+        leg=f(0.025), arm=f(0.025), trunk=f(0.02), shoulder_width=f(0.04),
+        hip_width=f(0.05), foot=f(0.03),
+        speed_bias=float(np.clip(r.normal(0.0, 0.12), -0.25, 0.25)),
+        style_spread=float(np.clip(r.normal(1.0, 0.08), 0.8, 1.2)),
+        cadence_factor=f(0.04),
+        stance_bias=float(np.clip(r.normal(0.0, 0.008), -0.015, 0.015)),
+        hip_gain=f(0.05), knee_gain=f(0.05), arm_gain=f(0.2), elbow_gain=f(0.2),
+        pelvis_gain=f(0.2),
+        lean=float(r.normal(0.0, 2.0)),
+        pelvic_tilt=float(r.normal(8.0, 2.5)),
+        arm_abduction=float(r.normal(7.0, 2.0)),
+        toe_out=float(r.normal(6.0, 2.5)),
+        hip_adduction=float(r.normal(0.0, 1.0)),
+        seed=tuple(seed) + (index,),
+        harmonics=r.normal(0.0, 1.0, _N_HARM),
+    )
+
+
+def synthetic_subject(index: int = 0, *, key) -> SyntheticSubject:
+    """Draw the synthetic subject number ``index`` (same key and index -> same subject).
+
+    Height ~ N(1.74, 0.09) m clipped to [1.55, 1.95]; segment groups scaled by a few percent;
+    personal gains, posture offsets and harmonic perturbations of the joint curves.
+
+    **Arguments:**
+
+    - `index`: subject number (0-based); subjects of one key are independent of each other and
+      of how many are drawn.
+    - `key`: a JAX PRNG key.
+
+    **Returns:** a :class:`SyntheticSubject`.
+
+    ```python
+    subject = jaxgait.synthetic_subject(3, key=jax.random.key(0))
+    ```
+    """
+    return _subject_from_seed(_seed_from_key(key), int(index))
+
+
+# ------------------------------------------------------------------------------------------
+# One take
+# ------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Take:
+    motion: Motion
+    boundaries: np.ndarray
+    labels: tuple[str, ...]
+    contacts: np.ndarray
+    attrs: dict
+
+
+def _style_sigma(style: str, subject: SyntheticSubject) -> float:
+    if style not in SYNTHETIC_STYLES:
+        raise ConfigurationError(
+            f"unknown synthetic style {style!r}; use one of {tuple(SYNTHETIC_STYLES)}"
+        )
+    return SYNTHETIC_STYLES[style] * subject.style_spread + subject.speed_bias
+
+
+def _make_take(subject: SyntheticSubject, style: str, fps: float, n_steps: int | None,
+               rng: np.random.Generator) -> _Take:
+    skel = subject.skeleton()
+    sigma = float(np.clip(_style_sigma(style, subject) + rng.normal(0.0, 0.04), -1.5, 1.5))
+    h = subject.height
+    leg_len = (_THIGH + _SHANK) * subject.leg * h + _ANKLE_H * h * subject.foot
+    # Cadence: steps/s ~ (v / v0)^0.45 at fixed leg length; between subjects ~ sqrt(g / leg).
+    v_rel = 1.0 + 0.37 * sigma  # 0.63 slow, 1 normal, 1.37 fast (relative speed)
+    step_freq = 1.86 * v_rel**0.45 * math.sqrt(0.92 / leg_len) * subject.cadence_factor
+    step_freq *= 1.0 + rng.normal(0.0, 0.015)
+    stride_t = 2.0 / step_freq
+    stance = float(_quad(sigma, 0.635, 0.61, 0.585)) + subject.stance_bias
+    if n_steps is None:
+        n_steps = int(rng.integers(7, 10))
+    if n_steps < 3:
+        raise ConfigurationError(f"n_steps must be >= 3 (start, cyclic, stop), got {n_steps}")
+    first = int(rng.integers(0, 2))  # 0: left foot swings first
+    # --- gait clock s(t) (steps), amplitude a(t) ---------------------------------------------
+    # Standing until t_go; ds/dt ramps from 0 to `rate` over `ramp` s (a slower first step);
+    # from s = n - 1/2 the clock eases out (cubic, C1) to rest at s = n + 0.08.
+    t_go = float(rng.uniform(0.4, 0.8))
+    rate = 2.0 / stride_t  # steps per second
+    n = n_steps
+    ramp = 0.3
+    s1, span = n - 0.5, 0.58
+    t1 = t_go + ramp / 2 + s1 / rate
+    dur = 3.0 * span / rate
+    n_frames = int(math.ceil((t1 + dur + float(rng.uniform(0.5, 0.8))) * fps))
+    t = np.arange(n_frames) / fps
+    tau = np.clip(t - t_go, 0.0, None)
+    s_lin = np.where(tau < ramp, rate * tau**2 / (2 * ramp), rate * (tau - ramp / 2))
+    uu = np.clip((t - t1) / dur, 0.0, 1.0)
+    s = np.where(t < t1, s_lin, s1 + span * (1.0 - (1.0 - uu) ** 3))
+    a = _smoothstep(s / 1.2) * (1.0 - _smoothstep((s - (n - 1.35)) / (1.35 + span - 0.5)))
+
+    # heel strikes: first frame with s >= k
+    hs = np.array([int(np.argmax(s >= k)) for k in range(1, n + 1)])
+    if np.any(np.diff(hs) < 2) or hs[-1] <= 0:
+        raise ConfigurationError("fps too low for the synthetic walker (steps of < 2 frames)")
+    feet_first = (first, 1 - first)  # (foot striking at odd k, foot striking at even k)
+    strike_foot = np.array([feet_first[(k - 1) % 2] for k in range(1, n + 1)])
+    # leg phases (cycles): the foot striking at odd k has phase s/2 + 1/2, the other s/2
+    phase = np.zeros((2, n_frames))
+    phase[feet_first[0]] = s / 2 + 0.5
+    phase[feet_first[1]] = s / 2
+    # take-to-take variability of phase offsets: none (keeps strikes on integer s)
+    u = np.stack([_warp(np.mod(phase[i], 1.0), stance) for i in range(2)])  # template phase
+
+    # --- joint angles (degrees), left-side conventions, right mirrored ----------------------
+    take_noise = rng.normal(0.0, 1.0, 16)
+    ang = np.zeros((n_frames, 18, 3))
+    harm = subject.harmonics
+    sub_h = lambda i, uu_, amp: amp * (harm[2 * i] * np.cos(2 * np.pi * uu_ + harm[2 * i + 1])
+                                       + 0.5 * harm[(2 * i + 5) % _N_HARM]
+                                       * np.cos(4 * np.pi * uu_ + harm[(2 * i + 7) % _N_HARM]))
+    hip_c = _quad(sigma, _HIP_C["slow"], _HIP_C["normal"], _HIP_C["fast"])
+    knee_c = _quad(sigma, _KNEE_C["slow"], _KNEE_C["normal"], _KNEE_C["fast"])
+    tilt = subject.pelvic_tilt + float(_quad(sigma, -0.5, 0.0, 1.0)) + 0.5 * take_noise[0]
+    lean = float(_quad(sigma, 1.0, 3.0, 7.0)) + subject.lean + 0.5 * take_noise[1]
+    stand = {"tilt": subject.pelvic_tilt - 1.0, "lean": 1.0 + subject.lean}
+    pel_rot_a = float(_quad(sigma, 3.0, 5.0, 7.5)) * subject.pelvis_gain
+    pel_obl_a = float(_quad(sigma, 2.5, 4.0, 5.5)) * subject.pelvis_gain
+    arm_a = float(_quad(sigma, 7.0, 15.0, 26.0)) * subject.arm_gain * (1 + 0.05 * take_noise[2])
+    arm_m = float(_quad(sigma, -2.0, -4.0, -7.0))
+    elb_m = float(_quad(sigma, 14.0, 20.0, 34.0)) * subject.elbow_gain
+    elb_a = float(_quad(sigma, 4.0, 8.0, 14.0)) * subject.elbow_gain
+
+    def stand_blend(gait, standing):
+        return standing + a * (gait - standing)
+
+    for side in range(2):
+        name = _SIDES[side]
+        mir = 1.0 if side == 0 else -1.0  # mirror y and z for the right side
+        ui = u[side]
+        basis = _fourier_basis(ui)
+        hip = subject.hip_gain * (basis @ hip_c - 10.0) + 10.0 + sub_h(0, ui, 1.2)
+        hip += 0.4 * take_noise[3 + side]
+        knee = subject.knee_gain * (basis @ knee_c) + sub_h(1, ui, 1.0)
+        knee = np.maximum(knee, 1.0)
+        hip_std = tilt + 0.0  # standing: thigh vertical
+        jl = _J[name + "UpLeg"]
+        ang[:, jl, 0] = -stand_blend(hip, stand["tilt"])
+        # hip adduction in stance (loading response), abduction in swing
+        abd = -(subject.hip_adduction + 1.5) - 4.0 * np.cos(2 * np.pi * (ui - 0.15)) * (
+            1.0 + 0.2 * sigma) + sub_h(2, ui, 0.5)
+        ang[:, jl, 2] = mir * stand_blend(abd, -1.0 - subject.hip_adduction)
+        ang[:, jl, 1] = mir * stand_blend(
+            -2.0 + 4.0 * np.cos(2 * np.pi * (ui - 0.1)) + sub_h(3, ui, 0.5), -2.0)
+        ang[:, _J[name + "Leg"], 0] = stand_blend(knee, 2.0)
+        # arms: the left arm swings forward with the right leg (phase of the other leg)
+        uo = np.mod(phase[1 - side] + 0.03, 1.0)
+        flex = arm_m + arm_a * np.cos(2 * np.pi * uo) + sub_h(4 + side, uo, 0.8)
+        ja = _J[name + "Arm"]
+        ang[:, ja, 0] = -stand_blend(flex, 0.0)
+        ang[:, ja, 2] = mir * (subject.arm_abduction + a * (1.0 + 0.05 * arm_a * np.cos(
+            2 * np.pi * uo + 1.0)))
+        ang[:, ja, 1] = mir * (5.0 + sub_h(6, uo, 1.0) * a)
+        elb = elb_m + elb_a * np.cos(2 * np.pi * (uo - 0.06)) + sub_h(7, uo, 0.8)
+        ang[:, _J[name + "ForeArm"], 0] = -stand_blend(elb, 10.0)
+        js = _J[name + "Shoulder"]
+        ang[:, js, 2] = mir * (0.4 * arm_a / 15 * np.cos(4 * np.pi * uo) * a)
+        ang[:, js, 1] = mir * (-0.1 * arm_a * np.cos(2 * np.pi * uo) * a)
+        _ = hip_std
+    left_phi = phase[0]
+    # pelvis (root, world): tilt, obliquity (swing side drops), rotation (swing side forward)
+    ul = np.mod(left_phi, 1.0)
+    pel_tilt = tilt + 1.2 * np.cos(4 * np.pi * (ul - 0.1))
+    ang[:, 0, 0] = stand_blend(pel_tilt, stand["tilt"])
+    ang[:, 0, 2] = a * (pel_obl_a * np.cos(2 * np.pi * (ul - 0.15)) + sub_h(8, ul, 0.4))
+    pel_yaw = -pel_rot_a * np.cos(2 * np.pi * (ul - 0.02)) + sub_h(9, ul, 0.5)
+    ang[:, 0, 1] = a * pel_yaw
+    # trunk: lean forward (more with speed), counter-rotation, lateral balance
+    ang[:, 1, 0] = stand_blend(lean - pel_tilt + 1.0 * np.cos(4 * np.pi * (ul - 0.2)),
+                               stand["lean"] - stand["tilt"])
+    ang[:, 1, 1] = a * (-1.5 * pel_yaw + sub_h(10, ul, 0.5))
+    ang[:, 1, 2] = -0.6 * ang[:, 0, 2]
+    ang[:, 2, 0] = -0.4 * (ang[:, 1, 0] + ang[:, 0, 0]) + 0.5 * take_noise[5]
+    ang[:, 2, 1] = a * (0.3 * pel_yaw)
+    ang[:, 3, 0] = -0.4 * (ang[:, 1, 0] + ang[:, 0, 0]) + sub_h(11, ul, 0.5) * a + 2.0
+    ang[:, 3, 1] = a * (0.2 * pel_yaw)
+    ang *= _DEG
+
+    # --- legs: foot design, anchoring, IK ---------------------------------------------------
+    swing_ankle = _fourier_basis(np.stack(u)) @ _ANKLE_SWING_C  # (2, T) degrees
+    u_ff = float(_quad(sigma, 0.10, 0.08, 0.065))
+    u_ho = float(_quad(sigma, 0.42, 0.36, 0.31))
+    p_to = float(_quad(sigma, 42.0, 50.0, 56.0)) * _DEG
+    toe_out = subject.toe_out * _DEG
+    contact = np.zeros((2, n_frames), bool)
+    for side in range(2):
+        contact[side] = np.mod(u[side], 1.0) < 0.6
+    # standing at both ends: both feet down before the first toe off and after the last strike
+    for side in range(2):
+        swing_idx = np.flatnonzero(~contact[side])
+        if swing_idx.size:
+            contact[side, : swing_idx[0]] = True
+            last_hs = hs[strike_foot == side]
+            if last_hs.size:
+                contact[side, last_hs[-1]:] = True
+        # feet that never left the ground keep contact (cannot happen with n >= 3)
+    motion_root, ang = _solve_legs(skel, ang, a, u, contact, hs, strike_foot, first,
+                                   swing_ankle, u_ff, u_ho, p_to, toe_out, stance, stride_t, fps)
+    # exp maps, root starting at the origin of the ground plane
+    rot = _matrix_to_expmap(_euler(ang))
+    root = motion_root - np.array([motion_root[0, 0], 0.0, motion_root[0, 2]])
+    motion = Motion(skel, fps, root, rot)
+    boundaries = np.concatenate([[0], hs[:-1], [n_frames]]).astype(np.int64)
+    names = ("left", "right")
+    labels = tuple(
+        ("start_" if i == 0 else "stop_" if i == n - 1 else "") + names[strike_foot[i]]
+        for i in range(n)
+    )
+    # speed over the steady part (between the 2nd and the second-to-last strike)
+    i0, i1 = hs[1], hs[-2]
+    speed = float(np.linalg.norm(root[i1, [0, 2]] - root[i0, [0, 2]]) / ((i1 - i0) / fps))
+    attrs = dict(subject.attrs())
+    attrs.update(
+        sigma=sigma, step_frequency=step_freq, stance_fraction=stance, speed=speed,
+        generator="jaxgait.synthetic",
+    )
+    return _Take(motion, boundaries, labels, contact.T.copy(), attrs)
+
+
+def _leg_chain(skel, side):
+    name = _SIDES[side]
+    j_hip = _J[name + "UpLeg"]
+    return j_hip, j_hip + 1, j_hip + 2, j_hip + 3
+
+
+def _solve_legs(skel, ang, a, u, contact, hs, strike_foot, first, swing_ankle, u_ff, u_ho,
+                p_to, toe_out, stance, stride_t, fps):
+    """Place the root on the stance foot, solve ankles / toes, correct the free leg by IK."""
+    n_frames = ang.shape[0]
+    offs = skel.offsets
+    heel = _heel(skel)
+    toe_joint = offs[_J["LeftToe"]].copy()  # toe joint in the (left == right) foot frame
+    cycle_frames = stride_t * fps
+    local = _euler(ang)  # (T, J, 3, 3), legs' foot/toe rows are placeholders (zeros -> I)
+    root_rot = local[:, 0]
+    flat = [_ry(np.full(n_frames, toe_out)), _ry(np.full(n_frames, -toe_out))]
+    corr = np.zeros((2, n_frames, 3))  # (hip x, hip z, knee x) corrections, radians
+
+    def leg_pos(side, frames, root_pos, dcorr, foot_world=None, ankle_local=None):
+        """Ankle world position and foot world rotation of one leg at ``frames``."""
+        jh, jk, ja, _ = _leg_chain(skel, side)
+        e_h = ang[frames, jh].copy()
+        e_k = ang[frames, jk].copy()
+        e_h[:, 0] += dcorr[:, 0]
+        e_h[:, 2] += dcorr[:, 1]
+        e_k[:, 0] += dcorr[:, 2]
+        r0 = root_rot[frames]
+        r_h = r0 @ _euler(e_h)
+        r_k = r_h @ _euler(e_k)
+        p = root_pos + np.einsum("tab,b->ta", r0, offs[jh])
+        p = p + np.einsum("tab,b->ta", r_h, offs[jk]) + np.einsum("tab,b->ta", r_k, offs[ja])
+        if foot_world is None:
+            foot_world = r_k @ ankle_local
+        return p, foot_world, r_k
+
+    def ik(side, frames, root_pos, target_fn, base, iters=8):
+        """Damped Gauss-Newton on (hip x, hip z, knee x): residual = target_fn(ankle, R_foot)."""
+        d = base.copy()
+        for _ in range(iters):
+            r0 = target_fn(*leg_pos_wrapped(side, frames, root_pos, d))
+            jac = np.empty((len(frames), r0.shape[1], 3))
+            for c in range(3):
+                dd = d.copy()
+                dd[:, c] += 1e-5
+                jac[:, :, c] = (target_fn(*leg_pos_wrapped(side, frames, root_pos, dd)) - r0) / 1e-5
+            if state.get("lock_knee"):
+                jac[:, :, 2] = 0.0
+            jt = np.swapaxes(jac, 1, 2)
+            rhs = np.einsum("tab,tb->ta", jt, r0)[..., None]
+            step = np.linalg.solve(jt @ jac + 1e-4 * np.eye(3), rhs)[..., 0]
+            d = d - step
+            if np.max(np.abs(r0)) < 1e-6:
+                break
+        return d
+
+    state = {}
+
+    def leg_pos_wrapped(side, frames, root_pos, d):
+        p, fw, _ = leg_pos(side, frames, root_pos, d, foot_world=state.get("fw"),
+                           ankle_local=state.get("al"))
+        return p, fw
+
+    # foot world rotations during contact (design) and ankle-local rotations in swing
+    foot_world = np.tile(np.eye(3), (2, n_frames, 1, 1))
+    ankle_local = np.tile(np.eye(3), (2, n_frames, 1, 1))
+    toe_local = np.zeros((2, n_frames, 3))
+    for side in range(2):
+        uu = np.mod(u[side], 1.0)
+        lift = np.where((uu >= u_ho) & (uu < 0.6), ((uu - u_ho) / (0.6 - u_ho)) ** 2, 0.0)
+        lift = lift * a * p_to  # toe-down pitch of the foot in heel rise
+        foot_world[side] = flat[side] @ _rx(lift)
+        toe_local[side, :, 0] = -lift
+        ankle_local[side] = _rx(swing_ankle[side] * _DEG * a)
+
+    root = np.zeros((n_frames, 3))
+    anchors = [0] + list(hs)  # anchor interval starts
+    # The stance foot of the stop step stays the anchor to the end: the closing foot lands
+    # beside it (under the pelvis) and is held there, so that the final stance is reachable.
+    anchor_foot = [1 - strike_foot[0]] + list(strike_foot[:-1]) + [1 - strike_foot[-1]]
+    ends = list(hs) + [n_frames]
+    # anchor position of the first interval: heel of the anchor foot at the ground, root above
+    prev_contact_pt = {}  # side -> (kind, world point) of a foot that was the anchor
+    for k, (i0, i1, f) in enumerate(zip(anchors, ends, anchor_foot)):
+        g = 1 - f
+        fr = np.arange(i0, min(i1 + 1, n_frames))  # include the next strike frame
+        uu = np.mod(u[f, fr], 1.0)
+        # heel rocker: the foot turns from its landing orientation to flat
+        final = k == len(hs) and k > 0
+        if k > 0 and not final:
+            state["fw"] = None
+            state["al"] = ankle_local[f, i0:i0 + 1]
+            _, r_land, _ = leg_pos(f, np.array([i0]), np.zeros((1, 3)), corr[f, i0:i0 + 1],
+                                   ankle_local=ankle_local[f, i0:i0 + 1])
+            rel = r_land[0].T @ flat[f][i0]
+            w = _matrix_to_expmap(rel)
+            bl = _smoothstep(np.where(uu < 0.5, uu, 0.0) / u_ff)[:, None]
+            rocker = np.einsum("ab,tbc->tac", r_land[0], _expmap_to_matrix(w[None] * bl))
+            in_rocker = (uu < u_ff) & (uu < 0.5)
+            foot_world[f, fr[in_rocker]] = rocker[in_rocker]
+        _, fw, _ = leg_pos(f, fr, np.zeros((len(fr), 3)), corr[f, fr], foot_world=foot_world[f, fr])
+        ank_rel, _, _ = leg_pos(f, fr, np.zeros((len(fr), 3)), corr[f, fr],
+                                foot_world=foot_world[f, fr])
+        heel_rel = ank_rel + np.einsum("tab,b->ta", foot_world[f, fr], heel)
+        toe_rel = ank_rel + np.einsum("tab,b->ta", foot_world[f, fr], toe_joint)
+        on_toe = (uu >= u_ho) & (uu < 0.6)
+        if k == 0:
+            # standing start: the heel of the anchor foot is the contact point
+            kind, pt = "heel", np.array([0.0, 0.0, 0.0])
+            pt = pt.copy()
+            pt[1] = 0.0
+            start_root = pt - heel_rel[0]
+            kind, pt = ("toe", start_root + toe_rel[0]) if on_toe[0] else ("heel", pt)
+        elif final:
+            kind, pt = prev_contact_pt[f]
+        else:
+            pt = root[i0] + heel_rel[0]  # on the ground up to the landing solve's tolerance
+            kind = "heel"
+        for m in range(len(fr)):
+            if kind == "heel" and on_toe[m]:
+                # switch to the toe joint, continuous with the heel-anchored root
+                mm = max(m - 1, 0)  # the last flat frame: heel and toe both on the ground
+                pt = pt - heel_rel[mm] + toe_rel[mm]
+                kind = "toe"
+            elif kind == "toe" and not on_toe[m] and uu[m] < u_ho:
+                r_now = pt - toe_rel[m]
+                pt = r_now + heel_rel[m]
+                pt[1] = 0.0
+                kind = "heel"
+            root[fr[m]] = pt - (heel_rel[m] if kind == "heel" else toe_rel[m])
+        prev_contact_pt[f] = (kind, pt.copy())
+        # --- the other leg: hold it on the ground while in contact (IK) ------------------
+        seg = np.arange(i0, min(i1 + 1, n_frames))
+        cont = contact[g, seg]
+        hold = seg[cont & (np.cumsum(~cont) == 0)]  # contact frames from the interval start
+        if hold.size:
+            if g in prev_contact_pt:
+                gkind, gpt = prev_contact_pt[g]
+            else:
+                ank0, _, _ = leg_pos(g, hold[:1], root[hold[:1]], corr[g, hold[:1]],
+                                     foot_world=foot_world[g, hold[:1]])
+                gkind = "toe" if np.mod(u[g, hold[0]], 1.0) >= u_ho else "heel"
+                gpt = ank0[0] + foot_world[g, hold[0]] @ (toe_joint if gkind == "toe" else heel)
+            off_pt = toe_joint if gkind == "toe" else heel
+            state["fw"] = foot_world[g, hold]
+            state["al"] = None
+
+            def res(p, fwm, gpt=gpt, off_pt=off_pt):
+                return p + np.einsum("tab,b->ta", fwm, off_pt) - gpt
+
+            corr[g, hold] = ik(g, hold, root[hold], res, corr[g, hold])
+            state["fw"] = None
+            last = hold[-1]
+            d_to = corr[g, last].copy()
+            after = np.arange(last + 1, n_frames)
+            fade = 1.0 - _smoothstep((after - last) / (0.12 * cycle_frames))
+            corr[g, after] += d_to[None] * fade[:, None]
+            prev_contact_pt.pop(g, None)
+        # --- landing of the other leg at the next strike -----------------------------------
+        if k < len(hs) and i1 < n_frames:
+            j = np.array([i1])
+            state["fw"] = None
+            state["al"] = ankle_local[g, j]
+            p0, fw0 = leg_pos_wrapped(g, j, root[j], corr[g, j])
+            target = p0 + np.einsum("tab,b->ta", fw0, heel)
+            target[:, 1] = 0.0
+
+            def res_land(p, fwm, target=target):
+                # only the height matters: the foot lands where the swing brought it
+                return (p + np.einsum("tab,b->ta", fwm, heel) - target)[:, 1:2]
+
+            d_land = ik(g, j, root[j], res_land, np.zeros((1, 3)))[0]
+            knee_now = ang[i1, _leg_chain(skel, g)[1], 0] + corr[g, i1, 2]
+            if knee_now + d_land[2] < 2.0 * _DEG:  # never hyperextend: land with the hip only
+                state["lock_knee"] = True
+                d_land = ik(g, j, root[j], res_land, np.zeros((1, 3)))[0]
+                state["lock_knee"] = False
+            state["al"] = None
+            win = 0.18 * cycle_frames
+            fr_all = np.arange(n_frames)
+            wgt = np.where(fr_all <= i1, _smoothstep(1.0 - (i1 - fr_all) / win),
+                           1.0 - _smoothstep((fr_all - i1) / win))
+            corr[g] += d_land[None] * wgt[:, None]
+    # --- final angles: corrections, ankles and toes ------------------------------------------
+    for side in range(2):
+        jh, jk, ja, jt = _leg_chain(skel, side)
+        ang[:, jh, 0] += corr[side, :, 0]
+        ang[:, jh, 2] += corr[side, :, 1]
+        ang[:, jk, 0] += corr[side, :, 2]
+    local = _euler(ang)
+    rw, _ = _fk(skel.parents, offs, np.zeros((n_frames, 3)), local)
+    for side in range(2):
+        jh, jk, ja, jt = _leg_chain(skel, side)
+        shank = rw[:, jk]
+        in_c = contact[side]
+        al = np.where(in_c[:, None, None], np.swapaxes(shank, 1, 2) @ foot_world[side],
+                      ankle_local[side])
+        e = _to_euler(al)
+        # blend the swing ankle from its toe-off value (continuity), and the toes likewise
+        uu = np.mod(u[side], 1.0)
+        toff = np.flatnonzero(in_c[:-1] & ~in_c[1:])
+        tl = toe_local[side].copy()
+        for tf in toff:
+            nxt = np.flatnonzero(in_c[tf + 1:])
+            stop = tf + 1 + (nxt[0] if nxt.size else n_frames - tf - 1)
+            fr = np.arange(tf + 1, stop)
+            wgt = 1.0 - _smoothstep((fr - tf) / (0.10 * cycle_frames))
+            # start the swing from the stance value, then relax to the swing curve
+            e[fr] += (e[tf] - e[tf + 1])[None] * wgt[:, None]
+            tl[fr] += (tl[tf] - tl[tf + 1])[None] * wgt[:, None]
+        _ = uu
+        ang[:, ja] = e
+        ang[:, jt] = tl
+    return root, ang
+
+
+def _check_fps(fps):
+    fps = float(fps)
+    if not (5.0 <= fps <= 1000.0):
+        raise ConfigurationError(f"fps must be in [5, 1000], got {fps}")
+    return fps
+
+
+def synthetic_take(
+    subject: SyntheticSubject | int = 0,
+    style: str = "normal",
+    *,
+    take: int = 0,
+    fps: float = 30.0,
+    n_steps: int | None = None,
+    key,
+):
+    """One synthetic walk (stand, start, cyclic steps, stop) and its true step segmentation.
+
+    See the module docstring for the model. The same ``key``, subject, style and take number
+    give the same walk.
+
+    **Arguments:**
+
+    - `subject`: a :class:`SyntheticSubject` or a subject index (drawn with ``key``).
+    - `style`: ``"slow"``, ``"normal"`` or ``"fast"`` (:data:`SYNTHETIC_STYLES`).
+    - `take`: take number (a different walk of the same subject and style).
+    - `fps`: frames per second.
+    - `n_steps`: number of steps including start and stop (>= 3); 7 to 9 at random if None.
+    - `key`: a JAX PRNG key.
+
+    **Returns:** ``(motion, steps)``: a :class:`jaxgait.Motion` (root starting at the origin,
+    walking along +Z) and the true step segmentation (``boundaries`` ``(steps + 1,)``,
+    ``labels``, ``contacts`` ``(frames, 2)`` [left, right]) as a ``StepSegmentation``.
+
+    ```python
+    motion, steps = jaxgait.synthetic_take(0, "fast", key=jax.random.key(0))
+    ```
+    """
+    motion, steps, _ = _synthetic_take_with_attrs(subject, style, take=take, fps=fps,
+                                                  n_steps=n_steps, key=key)
+    return motion, steps
+
+
+def _synthetic_take_with_attrs(subject, style, *, take, fps, n_steps, key, seed=None):
+    seed = _seed_from_key(key) if seed is None else seed
+    if not isinstance(subject, SyntheticSubject):
+        subject = _subject_from_seed(seed, int(subject))
+    fps = _check_fps(fps)
+    _style_sigma(style, subject)  # validates the style name
+    style_idx = list(SYNTHETIC_STYLES).index(style)
+    rng = _rng(subject.seed or seed, 2, style_idx, int(take))
+    tk = _make_take(subject, style, fps, n_steps, rng)
+    return tk.motion, _segmentation(tk), tk.attrs
+
+
+def _segmentation(tk: _Take):
+    try:
+        from ._steps import StepSegmentation
+    except ImportError:  # pragma: no cover - until the data issue lands
+        return _FallbackSegmentation(tk.boundaries, tk.labels, tk.contacts)
+    return StepSegmentation(boundaries=tk.boundaries, labels=tk.labels, contacts=tk.contacts)
+
+
+@dataclass(frozen=True)
+class _FallbackSegmentation:
+    boundaries: np.ndarray
+    labels: tuple[str, ...]
+    contacts: np.ndarray
+
+    @property
+    def label_indices(self):
+        from ._steps import STEP_MODELS
+
+        return np.array([STEP_MODELS.index(x) for x in self.labels])
+
+
+def synthetic_database(
+    path: str | os.PathLike,
+    *,
+    n_subjects: int = 41,
+    styles: tuple[str, ...] = ("slow", "normal", "fast"),
+    takes_per_style: int = 3,
+    fps: float = 30.0,
+    key,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Write a synthetic gait database shaped like the paper's eNTERFACE'08 set.
+
+    ``n_subjects`` subjects (``s01``, ``s02``, ...) x ``styles`` x ``takes_per_style`` takes, each
+    a walk from standing to standing with its true step segmentation; the subject's parameters
+    and the take's measured speed (m/s, steady part) are stored as take attributes.
+
+    **Arguments:**
+
+    - `path`: the HDF5 file to write (atomically).
+    - `n_subjects`, `styles`, `takes_per_style`: the database's shape (41 x slow / normal /
+      fast x 3 like the paper by default).
+    - `fps`: frames per second.
+    - `key`: a JAX PRNG key (same key -> same database).
+    - `overwrite`: replace an existing file.
+    - `progress`: show a tqdm progress bar.
+
+    **Returns:** the path written.
+
+    ```python
+    path = jaxgait.synthetic_database("walks.h5", key=jax.random.key(0))
+    ```
+    """
+    from tqdm.auto import tqdm
+
+    from .io.database import GaitDatabase
+
+    if int(n_subjects) < 1 or int(takes_per_style) < 1:
+        raise ConfigurationError("n_subjects and takes_per_style must be >= 1")
+    for st in styles:
+        if st not in SYNTHETIC_STYLES:
+            raise ConfigurationError(
+                f"unknown synthetic style {st!r}; use one of {tuple(SYNTHETIC_STYLES)}"
+            )
+    seed = _seed_from_key(key)
+    fps = _check_fps(fps)
+    path = Path(path)
+    total = int(n_subjects) * len(styles) * int(takes_per_style)
+    t0 = time.perf_counter()
+    with GaitDatabase.create(path, overwrite=overwrite) as db:
+        with tqdm(total=total, desc="synthetic walks", disable=not progress) as bar:
+            for i in range(int(n_subjects)):
+                subject = _subject_from_seed(seed, i)
+                for st in styles:
+                    for tk in range(int(takes_per_style)):
+                        motion, steps, attrs = _synthetic_take_with_attrs(
+                            subject, st, take=tk, fps=fps, n_steps=None, key=None, seed=seed
+                        )
+                        db.add_take(motion, steps, subject=subject.name, style=st, take=tk,
+                                    attrs=attrs)
+                        bar.update(1)
+    _ = t0
+    return path
