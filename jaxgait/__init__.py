@@ -58,6 +58,7 @@ from ._hsmm import LeftRightHSMM as LeftRightHSMM, concatenate as concatenate
 # (core exports go here)
 from ._features import delta_features as delta_features, window_valid_mask as window_valid_mask
 from ._duration import duration_log_pmf as duration_log_pmf
+from ._mlpg import mlpg as mlpg
 from ._forward_backward import (
     HSMMPosterior as HSMMPosterior,
     ViterbiPath as ViterbiPath,

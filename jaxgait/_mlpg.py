@@ -1,0 +1,276 @@
+r"""Maximum-likelihood parameter generation (MLPG, Tokuda et al. 2000) by a banded solve.
+
+Given per-frame Gaussian means :math:`\mu` and variances of the window outputs
+``[static | delta | delta-delta]``, the most likely static trajectory :math:`c` solves, for each
+static dimension independently,
+
+.. math::
+    (W^\top P W)\, c = W^\top P \mu, \qquad P = \mathrm{diag}(1 / \sigma^2)
+
+where row ``(w, t)`` of :math:`W` applies window ``w`` centred on frame ``t``. Rows whose taps
+leave the sequence get precision zero (HTS's convention, see :func:`jaxgait.window_valid_mask`).
+:math:`A = W^\top P W` is symmetric positive definite and banded with half-bandwidth
+``2 * max half-width`` (2 for the HTS windows), so the solve is a banded Cholesky
+:math:`A = L L^\top` plus two triangular solves: two ``lax.scan`` passes over frames, each step
+vectorised over all static dimensions, ``O(frames * static_feat)`` time and memory. No dense
+``frames x frames`` matrix is ever formed.
+
+The VJP is the adjoint solve (one more pair of triangular solves with the stored factor):
+with :math:`\lambda = A^{-1} \bar c`,
+
+.. math::
+    \bar\mu = P W \lambda, \qquad
+    \bar P_i = (W\lambda)_i\, (\mu_i - (W c)_i), \qquad
+    \bar\sigma^2_i = -\bar P_i / \sigma^4_i .
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from functools import partial
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from ._features import Windows, check_windows, window_valid_mask
+from ._model import HTS_WINDOWS
+from ._types import Array, ArrayLike, Float
+from .errors import ShapeError
+
+__all__ = ["mlpg"]
+
+_UNROLL = 4
+
+
+def _shift(x: Array, k: int) -> Array:
+    """``out[t] = x[t + k]`` along axis 0, zero outside (static ``k``)."""
+    n = x.shape[0]
+    if k == 0:
+        return x
+    if abs(k) >= n:
+        return jnp.zeros_like(x)
+    pad = jnp.zeros((abs(k),) + x.shape[1:], x.dtype)
+    if k > 0:
+        return jnp.concatenate([x[k:], pad], axis=0)
+    return jnp.concatenate([pad, x[:k]], axis=0)
+
+
+def _taps(windows: Windows):
+    """Per window: list of (offset, coefficient) of its nonzero taps, offset = j - h."""
+    return [[(j - len(w) // 2, c) for j, c in enumerate(w) if c != 0.0] for w in windows]
+
+
+def _half_band(windows: Windows) -> int:
+    offsets = [o for taps in _taps(windows) for o, _ in taps]
+    return max(offsets) - min(offsets) if offsets else 0
+
+
+def _apply_windows(x: Array, windows: Windows) -> Array:
+    """``(W x)``: ``(frames, D) -> (windows, frames, D)``, zero-filled outside the sequence."""
+    outs = []
+    for taps in _taps(windows):
+        acc = jnp.zeros_like(x)
+        for off, c in taps:
+            acc = acc + c * _shift(x, off)
+        outs.append(acc)
+    return jnp.stack(outs)
+
+
+def _apply_windows_transpose(y: Array, windows: Windows) -> Array:
+    """``W^T y``: ``(windows, frames, D) -> (frames, D)``."""
+    acc = jnp.zeros_like(y[0])
+    for w_i, taps in enumerate(_taps(windows)):
+        for off, c in taps:
+            acc = acc + c * _shift(y[w_i], -off)
+    return acc
+
+
+def _normal_equations(mean, precision, windows: Windows, half_band: int):
+    """Bands ``A_m[t] = A[t, t + m]`` (``m = 0 .. half_band``) and ``b = W^T P mu``."""
+    bands = [jnp.zeros_like(mean[0]) for _ in range(half_band + 1)]
+    for w_i, taps in enumerate(_taps(windows)):
+        p = precision[w_i]
+        for a, (off_a, c_a) in enumerate(taps):
+            for off_b, c_b in taps[a:]:
+                # row r touches frames r + off_a <= r + off_b: entry A[t, t + m] at t = r + off_a
+                bands[off_b - off_a] = bands[off_b - off_a] + c_a * c_b * _shift(p, -off_a)
+    b = _apply_windows_transpose(precision * mean, windows)
+    return jnp.stack(bands), b
+
+
+def _factor_and_forward(bands, b, half_band: int):
+    """Banded Cholesky ``A = L L^T`` fused with ``y = L^{-1} b``.
+
+    ``chol[t, m] = L[t, t - m]``; returns ``chol (frames, half_band + 1, D)`` and ``y (frames, D)``.
+    """
+    n, d = b.shape
+    dtype = b.dtype
+    # lower entries A[t, t - m] = A_m[t - m]
+    lower = jnp.stack([_shift(bands[m], -m) for m in range(1, half_band + 1)], axis=1) if (
+        half_band > 0
+    ) else jnp.zeros((n, 0, d), dtype)
+    eye_row = jnp.zeros((half_band + 1, d), dtype).at[0].set(1)
+    rows0 = jnp.broadcast_to(eye_row, (half_band, half_band + 1, d))  # rows t-1 .. t-half_band
+    y0 = jnp.zeros((half_band, d), dtype)
+
+    def step(carry, xs):
+        rows, ys = carry  # rows[i] = chol[t - 1 - i], ys[i] = y[t - 1 - i]
+        diag, low, b_t = xs
+        new = [None] * (half_band + 1)
+        for m in range(half_band, 0, -1):  # static band structure
+            acc = low[m - 1]
+            for mp in range(m + 1, half_band + 1):
+                acc = acc - new[mp] * rows[m - 1][mp - m]
+            new[m] = acc / rows[m - 1][0]
+        sq = diag
+        for m in range(1, half_band + 1):
+            sq = sq - jnp.square(new[m])
+        new[0] = jnp.sqrt(sq)
+        acc = b_t
+        for m in range(1, half_band + 1):
+            acc = acc - new[m] * ys[m - 1]
+        y_t = acc / new[0]
+        row = jnp.stack(new)
+        if half_band:
+            rows = jnp.concatenate([row[None], rows[:-1]], axis=0)
+            ys = jnp.concatenate([y_t[None], ys[:-1]], axis=0)
+        return (rows, ys), (row, y_t)
+
+    _, (chol, y) = lax.scan(step, (rows0, y0), (bands[0], lower, b), unroll=_UNROLL)
+    return chol, y
+
+
+def _forward_substitute(chol, b, half_band: int):
+    """``y = L^{-1} b``."""
+    d = b.shape[1]
+
+    def step(ys, xs):
+        l_t, b_t = xs
+        acc = b_t
+        for m in range(1, half_band + 1):
+            acc = acc - l_t[m] * ys[m - 1]
+        y_t = acc / l_t[0]
+        if half_band:
+            ys = jnp.concatenate([y_t[None], ys[:-1]], axis=0)
+        return ys, y_t
+
+    _, y = lax.scan(step, jnp.zeros((half_band, d), b.dtype), (chol, b), unroll=_UNROLL)
+    return y
+
+
+def _back_substitute(chol, y, half_band: int):
+    """``x = L^{-T} y``; ``L^T[t, t + m] = chol[t + m, m]``."""
+    n, d = y.shape
+    upper = jnp.stack([_shift(chol[:, m], m) for m in range(1, half_band + 1)], axis=1) if (
+        half_band > 0
+    ) else jnp.zeros((n, 0, d), y.dtype)
+
+    def step(xs_next, xs):
+        diag, up, y_t = xs  # xs_next[i] = x[t + 1 + i]
+        acc = y_t
+        for m in range(1, half_band + 1):
+            acc = acc - up[m - 1] * xs_next[m - 1]
+        x_t = acc / diag
+        if half_band:
+            xs_next = jnp.concatenate([x_t[None], xs_next[:-1]], axis=0)
+        return xs_next, x_t
+
+    _, x = lax.scan(
+        step, jnp.zeros((half_band, d), y.dtype), (chol[:, 0], upper, y), reverse=True,
+        unroll=_UNROLL,
+    )
+    return x
+
+
+def _precision(variance, windows: Windows):
+    n = variance.shape[1]
+    valid = window_valid_mask(n, windows).T[:, :, None]  # (windows, frames, 1)
+    return jnp.where(valid, 1 / jnp.where(valid, variance, 1), 0)
+
+
+def _solve_fwd_parts(mean, variance, windows: Windows):
+    half_band = _half_band(windows)
+    precision = _precision(variance, windows)
+    bands, b = _normal_equations(mean, precision, windows, half_band)
+    chol, y = _factor_and_forward(bands, b, half_band)
+    c = _back_substitute(chol, y, half_band)
+    return c, (chol, precision)
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _mlpg_solve(mean, variance, windows):
+    return _solve_fwd_parts(mean, variance, windows)[0]
+
+
+def _mlpg_solve_fwd(mean, variance, windows):
+    c, (chol, precision) = _solve_fwd_parts(mean, variance, windows)
+    return c, (mean, precision, chol, c)
+
+
+def _mlpg_solve_bwd(windows, res, g):
+    mean, precision, chol, c = res
+    half_band = _half_band(windows)
+    lam = _back_substitute(chol, _forward_substitute(chol, g, half_band), half_band)
+    w_lam = _apply_windows(lam, windows)
+    w_c = _apply_windows(c, windows)
+    d_mean = precision * w_lam
+    d_precision = w_lam * (mean - w_c)
+    d_variance = -d_precision * jnp.square(precision)
+    return d_mean, d_variance
+
+
+_mlpg_solve.defvjp(_mlpg_solve_fwd, _mlpg_solve_bwd)
+
+
+@eqx.filter_jit
+def mlpg(
+    mean: Float[ArrayLike, "frames feat"],
+    variance: Float[ArrayLike, "frames feat"],
+    *,
+    windows: Sequence[Sequence[float]] = HTS_WINDOWS,
+) -> Float[Array, "frames static_feat"]:
+    r"""The maximum-likelihood static trajectory under the windows (MLPG).
+
+    .. math::
+        \hat c = \arg\max_c \mathcal N(W c;\, \mu, \Sigma)
+               = (W^\top \Sigma^{-1} W)^{-1} W^\top \Sigma^{-1} \mu
+
+    solved per static dimension as a banded SPD system by a banded Cholesky in ``lax.scan``
+    (``O(frames * static_feat)``), with a custom VJP by the adjoint banded solve. Window rows
+    whose nonzero taps fall outside the sequence get precision zero. Keeps the input dtype;
+    works under ``jit``, ``vmap`` and ``grad``.
+
+    **Arguments:**
+
+    - `mean`: `(frames, feat)` means of ``[static | delta | delta-delta]``, window-major
+      (``feat = windows * static_feat``, the layout of :func:`jaxgait.delta_features`).
+    - `variance`: `(frames, feat)` variances (> 0).
+    - `windows`: static window set, default :data:`jaxgait.HTS_WINDOWS`.
+
+    **Returns:**
+
+    `(frames, static_feat)` trajectory.
+
+    ```python
+    traj = jaxgait.mlpg(model_mean[state_of_frame], model_var[state_of_frame])
+    ```
+    """
+    windows = check_windows(windows)
+    mean = jnp.asarray(mean)
+    if not jnp.issubdtype(mean.dtype, jnp.floating):
+        mean = mean.astype(jnp.result_type(float))
+    variance = jnp.asarray(variance, dtype=mean.dtype)
+    n_win = len(windows)
+    if mean.ndim != 2 or variance.shape != mean.shape or mean.shape[1] % n_win:
+        raise ShapeError(
+            f"mlpg takes one sequence: mean and variance (frames, {n_win} * static_feat); got "
+            f"{mean.shape} and {variance.shape}. Batch with eqx.filter_vmap"
+        )
+    n, f = mean.shape
+    if n == 0:
+        raise ShapeError("mlpg got 0 frames")
+    d = f // n_win
+    to_wtd = lambda x: jnp.moveaxis(x.reshape(n, n_win, d), 1, 0)
+    return _mlpg_solve(to_wtd(mean), to_wtd(variance), windows)

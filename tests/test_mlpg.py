@@ -1,0 +1,160 @@
+"""MLPG against a dense solve of the same normal equations, and its custom VJP."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxgait
+
+
+def dense_W(t_len, windows):
+    """The (windows * frames, frames) window matrix with HTS's missing-tap rows flagged."""
+    rows, valid = [], []
+    for w in windows:
+        h = len(w) // 2
+        for r in range(t_len):
+            row = np.zeros(t_len)
+            ok = True
+            for j, c in enumerate(w):
+                u = r + j - h
+                if c == 0:
+                    continue
+                if 0 <= u < t_len:
+                    row[u] += c
+                else:
+                    ok = False
+            rows.append(row)
+            valid.append(ok)
+    return np.array(rows), np.array(valid)
+
+
+def dense_mlpg(mean, variance, windows):
+    """Dense jnp.linalg.solve of (W' P W) c = W' P mu per dimension (the oracle)."""
+    t_len, f = mean.shape
+    n_win = len(windows)
+    d = f // n_win
+    W, valid = dense_W(t_len, windows)
+    out = []
+    for k in range(d):
+        mu = np.concatenate([mean[:, w * d + k] for w in range(n_win)])
+        var = np.concatenate([variance[:, w * d + k] for w in range(n_win)])
+        p = np.where(valid, 1 / var, 0)
+        A = W.T @ (p[:, None] * W)
+        out.append(jnp.linalg.solve(jnp.asarray(A), jnp.asarray(W.T @ (p * mu))))
+    return np.stack([np.asarray(o) for o in out], axis=1)
+
+
+def random_inputs(rng, t_len, d, n_win=3, spread=1.0):
+    mean = rng.normal(size=(t_len, n_win * d))
+    variance = np.exp(rng.uniform(-spread, spread, size=(t_len, n_win * d)))
+    return mean, variance
+
+
+WIDE = ((1.0,), (0.1, -0.3, 0.0, 0.3, -0.1), (1.0, -2.0, 1.0))
+
+
+@pytest.mark.parametrize("t_len", [1, 2, 3, 4, 5, 17, 64])
+@pytest.mark.parametrize("windows", [jaxgait.HTS_WINDOWS, WIDE, ((1.0,), (-0.5, 0.0, 0.5))])
+def test_matches_dense_solve(rng, t_len, windows):
+    mean, variance = random_inputs(rng, t_len, 3, len(windows), spread=2.0)
+    got = jaxgait.mlpg(mean, variance, windows=windows)
+    assert got.shape == (t_len, 3)
+    np.testing.assert_allclose(got, dense_mlpg(mean, variance, windows), rtol=1e-9, atol=1e-9)
+
+
+def test_tiny_and_huge_variances(rng):
+    mean, variance = random_inputs(rng, 40, 4)
+    variance[::3, :4] = 1e-5     # pinned static frames
+    variance[5:15, 4:] = 1e5     # no dynamic information there
+    variance[20:30, :4] = 1e5    # statics free, trajectory from the deltas
+    got = jaxgait.mlpg(mean, variance)
+    want = dense_mlpg(mean, variance, jaxgait.HTS_WINDOWS)
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+    # pinned frames follow the mean
+    pinned = np.array([t for t in range(0, 40, 3) if not 20 <= t < 30])
+    np.testing.assert_allclose(got[pinned], mean[pinned, :4], atol=1e-3)
+
+
+def test_static_only_window_is_the_mean(rng):
+    mean, variance = random_inputs(rng, 9, 2, 1)
+    np.testing.assert_allclose(jaxgait.mlpg(mean, variance, windows=((1.0,),)), mean, rtol=1e-12)
+
+
+def test_float32(rng):
+    mean, variance = random_inputs(rng, 1000, 6)
+    got = jaxgait.mlpg(mean.astype(np.float32), variance.astype(np.float32))
+    assert got.dtype == jnp.float32
+    want = jaxgait.mlpg(mean, variance)
+    np.testing.assert_allclose(got, want, atol=2e-4 * np.abs(want).max())
+
+
+def test_vjp_matches_finite_differences(rng):
+    t_len, d = 7, 2
+    mean, variance = random_inputs(rng, t_len, d)
+    weights = rng.normal(size=(t_len, d))
+    loss = lambda m, v: jnp.sum(weights * jnp.sin(jaxgait.mlpg(m, v)))
+    g_mean, g_var = jax.grad(loss, argnums=(0, 1))(mean, variance)
+    eps = 1e-6
+    for arr, g, which in ((mean, g_mean, 0), (variance, g_var, 1)):
+        fd = np.zeros_like(arr)
+        for i in np.ndindex(arr.shape):
+            plus, minus = arr.copy(), arr.copy()
+            plus[i] += eps
+            minus[i] -= eps
+            args_p = (plus, variance) if which == 0 else (mean, plus)
+            args_m = (minus, variance) if which == 0 else (mean, minus)
+            fd[i] = (float(loss(*args_p)) - float(loss(*args_m))) / (2 * eps)
+        np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-8)
+    # missing-tap rows carry no information: zero gradient there (first/last delta rows)
+    assert np.all(g_var[0, d:] == 0) and np.all(g_var[-1, d:] == 0)
+    assert np.all(g_mean[0, d:] == 0)
+
+
+def test_vjp_matches_dense_autodiff(rng):
+    """Against autodiff of the dense oracle written in jnp (independent derivation)."""
+    t_len, d = 12, 3
+    mean, variance = random_inputs(rng, t_len, d, spread=1.5)
+    W, valid = dense_W(t_len, jaxgait.HTS_WINDOWS)
+    ct = rng.normal(size=(t_len, d))
+
+    def dense(m, v):
+        mu = jnp.concatenate([m[:, w * d:(w + 1) * d] for w in range(3)])  # (3T, d)
+        p = jnp.where(valid[:, None], 1 / jnp.concatenate([v[:, w * d:(w + 1) * d]
+                                                           for w in range(3)]), 0)
+        return jnp.stack([jnp.linalg.solve(W.T @ (p[:, k:k + 1] * W), W.T @ (p[:, k] * mu[:, k]))
+                          for k in range(d)], axis=1)
+
+    got = jax.vjp(jaxgait.mlpg, mean, variance)[1](ct)
+    want = jax.vjp(dense, mean, variance)[1](ct)
+    for a, b in zip(got, want):
+        np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-10)
+
+
+def test_vmap_and_jit_equal_loop(rng):
+    batch = [random_inputs(rng, 20, 3) for _ in range(4)]
+    means = np.stack([b[0] for b in batch])
+    variances = np.stack([b[1] for b in batch])
+    grad_fn = jax.grad(lambda m, v: jnp.sum(jnp.sin(jaxgait.mlpg(m, v))), argnums=(0, 1))
+    out = eqx.filter_vmap(jaxgait.mlpg)(means, variances)
+    grads = eqx.filter_jit(eqx.filter_vmap(grad_fn))(means, variances)
+    loop_grad = eqx.filter_jit(grad_fn)
+    for i, (m, v) in enumerate(batch):
+        np.testing.assert_allclose(out[i], jaxgait.mlpg(m, v), rtol=1e-12, atol=1e-12)
+        for a, b in zip(grads, loop_grad(m, v)):
+            np.testing.assert_allclose(a[i], b, rtol=1e-12, atol=1e-12)
+    small_mean, small_var = means[0, :5], variances[0, :5]
+    with jax.disable_jit():
+        plain = jaxgait.mlpg(small_mean, small_var)
+    np.testing.assert_allclose(plain, jaxgait.mlpg(small_mean, small_var), rtol=1e-12,
+                               atol=1e-12)
+
+
+def test_shape_errors():
+    with pytest.raises(jaxgait.ShapeError):
+        jaxgait.mlpg(jnp.zeros((5, 7)), jnp.ones((5, 7)))
+    with pytest.raises(jaxgait.ShapeError, match="filter_vmap"):
+        jaxgait.mlpg(jnp.zeros((2, 5, 6)), jnp.ones((2, 5, 6)))
