@@ -18,7 +18,6 @@ import pytest
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from scipy.spatial.transform import Rotation
 
-import jaxgait
 from jaxgait import Motion, Skeleton
 from jaxgait.errors import ConfigurationError, ShapeError
 from jaxgait.render import (
@@ -410,14 +409,19 @@ def test_joint_steps_cuts_by_segmentation():
 
 
 def test_default_contacts_follow_the_library():
+    import jaxgait._steps
+
     motion, _ = walker(30)
     stick_only = render_strip(motion, contacts=False)
     auto = render_strip(motion)
-    if getattr(jaxgait, "foot_contacts", None) is None:  # nothing to detect them with yet
+    detect = getattr(jaxgait._steps, "foot_contacts", None)
+    if detect is None:  # nothing to detect them with yet: no contacts drawn
         np.testing.assert_array_equal(auto, stick_only)
     else:
-        given = render_strip(motion, contacts=np.asarray(jaxgait.foot_contacts(motion)))
-        np.testing.assert_array_equal(auto, given)
+        detected = np.asarray(detect(motion))
+        np.testing.assert_array_equal(auto, render_strip(motion, contacts=detected))
+        if detected.any():
+            assert not np.array_equal(auto, stick_only)
 
 
 @pytest.mark.realdata
@@ -428,7 +432,7 @@ def test_render_real_take(bandai_dir):
     walk = motion.slice(60, 120)
     stick = stick_figure(walk)
     hips = walk.skeleton.index("Hips")
-    np.testing.assert_allclose(stick.trajectory, walk.positions()[:, hips], atol=1e-9)
+    np.testing.assert_array_equal(stick.trajectory, stick.points[:, hips])  # not joint_Root
     # an adult in metres: the highest point (the Head End Site) 1.2-2.0 m above the lowest
     assert 1.2 < stick.points[..., 1].max() - stick.ground < 2.0
     image = axes_region(render_strip(walk, every=3, contacts=False))

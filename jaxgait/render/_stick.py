@@ -258,9 +258,9 @@ def resolve_contacts(motion, contacts) -> np.ndarray | None:
     if contacts is False:
         return None
     if contacts is None:
-        import jaxgait
+        from .. import _steps
 
-        detect = getattr(jaxgait, "foot_contacts", None)
+        detect = getattr(_steps, "foot_contacts", None)
         if detect is None:
             return None
         try:
