@@ -431,8 +431,7 @@ def test_render_real_take(bandai_dir):
     motion = read_bvh(sorted((bandai_dir / "dataset-2").glob("*walk_normal*.bvh"))[0])
     walk = motion.slice(60, 120)
     stick = stick_figure(walk)
-    hips = walk.skeleton.index("Hips")
-    np.testing.assert_array_equal(stick.trajectory, stick.points[:, hips])  # not joint_Root
+    np.testing.assert_allclose(stick.trajectory, walk.root_positions, atol=1e-12)
     # an adult in metres: the highest point (the Head End Site) 1.2-2.0 m above the lowest
     assert 1.2 < stick.points[..., 1].max() - stick.ground < 2.0
     image = axes_region(render_strip(walk, every=3, contacts=False))

@@ -231,10 +231,6 @@ def stick_figure(motion) -> StickFigure:
             head = points[:, h].copy()
         head_radius = head_radius if head_radius > 0.02 else 0.09
 
-    root = 0
-    if np.ptp(points[:, 0], axis=0).max() < 1e-3:  # a static root joint above a moving hip
-        movers = [c for c in skel.children(0) if np.ptp(points[:, c], axis=0).max() >= 1e-3]
-        root = movers[0] if movers else 0
     return StickFigure(
         points=points,
         bones=bones_arr,
@@ -242,7 +238,7 @@ def stick_figure(motion) -> StickFigure:
         feet=(feet[0], feet[1]),
         head=head,
         head_radius=head_radius,
-        trajectory=points[:, root].copy(),
+        trajectory=points[:, 0].copy(),
         ground=float(points[..., UP_AXIS].min()),
         fps=float(motion.fps),
     )
