@@ -439,3 +439,23 @@ def test_render_real_take(bandai_dir):
     assert colour_mask(image, RIGHT_COLOR).sum() > 500
     frames = render_frames(walk, every=20, contacts=False, size=(320, 240))
     assert frames.shape == (3, 240, 320, 3)
+
+
+def test_synthetic_walk_contacts_sit_on_the_ground():
+    import jax
+
+    from jaxgait._synthetic import synthetic_take
+
+    motion, steps = synthetic_take(0, "normal", n_steps=4, key=jax.random.key(0))
+    stick = stick_figure(motion)
+    contacts = np.asarray(steps.contacts, bool)
+    low = stick.foot_points()[..., 1] - stick.ground  # (frames, 2) lowest foot point height
+    # the feet marked in contact are the feet on the ground, the swinging ones are higher
+    assert abs(np.median(low[contacts])) < 0.01
+    assert np.all(np.abs(low[contacts]) < 0.05)
+    assert np.percentile(low[~contacts], 90) > 0.05
+    image = axes_region(render_strip(motion, every=3, contacts=contacts))
+    assert colour_mask(image, LEFT_COLOR).sum() > 500
+    assert colour_mask(image, RIGHT_COLOR).sum() > 500
+    frames = render_frames(motion, every=10, contacts=contacts, size=(320, 240))
+    assert frames.shape == (-(-motion.n_frames // 10), 240, 320, 3)

@@ -106,7 +106,8 @@ class StickFigure:
     - `head`: `(frames, 3)` centre of the head circle, or ``None`` when no joint is a head.
     - `head_radius`: radius of the head circle, metres.
     - `trajectory`: `(frames, 3)` the root's world trajectory.
-    - `ground`: height of the ground plane (the lowest point of the motion).
+    - `ground`: height of the ground plane: the median over frames of the lowest point (the
+      stance foot), robust to a toe that dips below the floor for a few frames.
     - `fps`: frames per second of the motion.
     """
 
@@ -239,7 +240,7 @@ def stick_figure(motion) -> StickFigure:
         head=head,
         head_radius=head_radius,
         trajectory=points[:, 0].copy(),
-        ground=float(points[..., UP_AXIS].min()),
+        ground=float(np.median(points[..., UP_AXIS].min(axis=1))),
         fps=float(motion.fps),
     )
 
@@ -447,7 +448,7 @@ def render_strip(
     Each drawn pose is the skeleton at frame ``0, every, 2 every, ...`` at its world position,
     projected by ``view``: ``"side"`` (Z right, Y up, seen from the walker's right), ``"front"``
     (X right, Y up, seen from ahead) or ``"top"`` (Z right, X up). The picture also shows the
-    ground line (at the motion's lowest point), the root's trajectory (dashed green) and the
+    ground line (where the stance foot stands), the root's trajectory (dashed green) and the
     feet in contact (white dots on the poses and stance bars on the ground). The scale is equal
     on both axes: ``height`` pixels fit the figure's height, the width follows the walk.
 
