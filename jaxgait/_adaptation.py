@@ -341,6 +341,7 @@ def map_update(
     duration_tau: float = 2.0,
     min_duration_variance: float = 1.0,
     variance_floor_ratio: float = 0.01,
+    variances: bool = True,
 ) -> GaitModel:
     """MAP re-estimation of ONE model with itself as prior (weight ``tau`` frames).
 
@@ -350,13 +351,16 @@ def map_update(
         \\hat\\sigma^2_s = \\frac{\\tau(\\sigma^2_s + \\mu_s^2) + \\sum_t\\gamma_t(s)o_t^2}
         {\\tau + \\sum_t\\gamma_t(s)} - \\hat\\mu_s^2
 
-    and the same for durations with ``duration_tau`` (in step occurrences).
+    and the same for durations with ``duration_tau`` (in step occurrences). With
+    ``variances=False`` only the means (and durations) are re-estimated.
     """
     occ = stats.occupancy[..., None]
     mu, var = model.mean, model.variance
     mean = (tau * mu + stats.first) / (tau + occ)
     second = (tau * (var + mu**2) + stats.second) / (tau + occ)
     variance = jnp.maximum(second - mean**2, variance_floor_ratio * var)
+    if not variances:
+        variance = var
     n0, n1, n2 = _duration_moments(stats)
     dm, dv = model.duration_mean, model.duration_variance
     dmean = (duration_tau * dm + n1) / (duration_tau + n0)
@@ -381,8 +385,13 @@ class AdaptationConfig:
     - `prior_weight`: CSMAPLR prior weight (frames); `duration_prior_weight`: for durations.
     - `min_class_occupancy`: frames a step-model class needs for its own transform.
     - `rounds`: EM rounds of transform estimation.
-    - `map_tau`, `map_duration_tau`: MAP prior weights (``None``: no MAP).
+    - `map_tau`, `map_duration_tau`: MAP prior weights (``None``: no MAP);
+      `map_variances`: also MAP-update the variances (off by default: with a few takes per
+      group they overfit, held-out likelihood drops).
     - `max_duration`: longest state duration (frames).
+    - `variance_floor_ratio`: adapted variances are floored per dimension at this ratio of
+      the smallest variance the average model has in that dimension.
+    - `solver_tolerance`, `solver_max_steps`: of the optimistix BFGS transform fits.
     """
 
     max_duration: int
@@ -394,7 +403,11 @@ class AdaptationConfig:
     rounds: int = 3
     map_tau: float | None = 10.0
     map_duration_tau: float = 2.0
+    map_variances: bool = False
     min_duration_variance: float = 1.0
+    variance_floor_ratio: float = 0.1
+    solver_tolerance: float = 1e-5
+    solver_max_steps: int = 100
 
 
 def _fit_transform(average, stats, config: AdaptationConfig, init):
@@ -405,6 +418,9 @@ def _fit_transform(average, stats, config: AdaptationConfig, init):
         prior_weight=config.prior_weight,
         min_class_occupancy=config.min_class_occupancy,
         init=init,
+        rtol=config.solver_tolerance,
+        atol=config.solver_tolerance,
+        max_steps=config.solver_max_steps,
     )
     ds, db = fit_duration_transform(
         average, stats, regression=config.regression, prior_weight=config.duration_prior_weight
@@ -417,14 +433,20 @@ def _adapt_group(average: GaitModel, batch: TakeBatch, config: AdaptationConfig)
     bsz = block_size_of(average, config.blocking)
     ident = identity_transform(average, config.blocking)
 
-    def one_round(transform, _):
+    floor = config.variance_floor_ratio * jnp.min(average.variance, axis=(0, 1))
+
+    def transformed(transform):
         model = apply_transform(average, transform)
+        return eqx.tree_at(lambda x: x.variance, model, jnp.maximum(model.variance, floor))
+
+    def one_round(transform, _):
+        model = transformed(transform)
         stats = gait_statistics(model, batch, max_duration=config.max_duration, block_size=bsz)
         new = _fit_transform(average, stats, config, transform)
         return new, stats.log_likelihood / jnp.maximum(stats.n_frames, 1)
 
     transform, lls = jax.lax.scan(one_round, ident, None, length=config.rounds)
-    model = apply_transform(average, transform)
+    model = transformed(transform)
     stats = gait_statistics(model, batch, max_duration=config.max_duration)
     if config.map_tau is not None:
         model = map_update(
@@ -433,7 +455,9 @@ def _adapt_group(average: GaitModel, batch: TakeBatch, config: AdaptationConfig)
             tau=config.map_tau,
             duration_tau=config.map_duration_tau,
             min_duration_variance=config.min_duration_variance,
+            variances=config.map_variances,
         )
+        model = eqx.tree_at(lambda x: x.variance, model, jnp.maximum(model.variance, floor))
     lls = jnp.concatenate([lls, (stats.log_likelihood / jnp.maximum(stats.n_frames, 1))[None]])
     return model, transform, lls
 

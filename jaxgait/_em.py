@@ -438,6 +438,7 @@ def initial_model(
     windows=HTS_WINDOWS,
     variance_floor_fraction: float = 0.01,
     min_duration_variance: float = 1.0,
+    min_variance: float = 1e-6,
     dtype=jnp.float32,
 ) -> GaitModel:
     """Initial model from the step segmentation: each step split uniformly into ``n_states``.
@@ -479,7 +480,7 @@ def initial_model(
     np.add.at(s1, sid, x)
     np.add.at(s2, sid, x * x)
     gmean, gvar = x.mean(0), x.var(0)
-    floor = np.maximum(variance_floor_fraction * gvar, 1e-10)
+    floor = np.maximum(variance_floor_fraction * gvar, min_variance)
     have = cnt > 1
     safe = np.maximum(cnt, 1)[:, None]
     mean = np.where(have[:, None], s1 / safe, gmean)
@@ -525,15 +526,17 @@ def take_features_np(static: np.ndarray, windows=HTS_WINDOWS) -> np.ndarray:
     return np.concatenate(outs, axis=-1)
 
 
-def global_variance_floor(batch: TakeBatch, fraction: float) -> Array:
-    """``fraction`` x the per-dimension variance of all valid frames of the batch."""
+def global_variance_floor(batch: TakeBatch, fraction: float, min_variance: float = 1e-6) -> Array:
+    """``fraction`` x the per-dimension variance of all valid frames of the batch, and at least
+    ``min_variance`` (dimensions that never move, e.g. a fixed joint, would otherwise get a
+    zero variance and infinite precisions)."""
     valid = (jnp.arange(batch.observations.shape[1])[None] < batch.n_frames[:, None])
     valid = valid & (batch.weight[:, None] > 0)
     w = valid[..., None].astype(batch.observations.dtype)
     n = jnp.maximum(w.sum((0, 1)), 1)
     m = (w * batch.observations).sum((0, 1)) / n
     v = (w * (batch.observations - m) ** 2).sum((0, 1)) / n
-    return jnp.maximum(fraction * v, jnp.finfo(batch.observations.dtype).tiny)
+    return jnp.maximum(fraction * v, min_variance).astype(batch.observations.dtype)
 
 
 # ------------------------------------------------------------------------------------- EM
@@ -558,6 +561,7 @@ def fit_average_model(
     max_iterations: int = 20,
     tolerance: float = 1e-4,
     variance_floor_fraction: float = 0.01,
+    min_variance: float = 1e-6,
     min_duration_variance: float = 1.0,
     min_occupancy: float = 1.0,
     n_states: int = 5,
@@ -577,10 +581,10 @@ def fit_average_model(
     model = init if init is not None else initial_model(
         takes, skeleton, fps=fps, n_states=n_states,
         variance_floor_fraction=variance_floor_fraction,
-        min_duration_variance=min_duration_variance, dtype=dtype,
+        min_duration_variance=min_duration_variance, min_variance=min_variance, dtype=dtype,
     )
     batch = make_batch(takes, windows=model.windows, dtype=model.mean.dtype)
-    floor = global_variance_floor(batch, variance_floor_fraction)
+    floor = global_variance_floor(batch, variance_floor_fraction, min_variance)
     history: list[EMProgress] = []
     bar = None
     if progress:
@@ -638,6 +642,8 @@ def _as_training_takes(database, keys=None, *, style=None, subjects=None, step_n
     from ._steps import STEP_MODELS
 
     step_names = tuple(STEP_MODELS if step_names is None else step_names)
+    if isinstance(database, (list, tuple)):  # Take-like objects: .key, .motion, .steps
+        database = _TakeList(database)
     if isinstance(database, (str, Path)):
         from .io.database import GaitDatabase
 
@@ -671,6 +677,29 @@ def _as_training_takes(database, keys=None, *, style=None, subjects=None, step_n
     return out, skeleton, fps
 
 
+class _TakeList:
+    """A list of Take-like objects (``.key`` with subject/style, ``.motion``, ``.steps``)
+    standing in for a GaitDatabase."""
+
+    def __init__(self, takes):
+        self._takes = {t.key: t for t in takes}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def takes(self, subject=None, style=None):
+        return [
+            k for k in self._takes
+            if (subject is None or k.subject == subject) and (style is None or k.style == style)
+        ]
+
+    def load(self, key):
+        return self._takes[key]
+
+
 def train_average_model(
     database,
     *,
@@ -693,7 +722,8 @@ def train_average_model(
 
     **Arguments:**
 
-    - `database`: a :class:`jaxgait.GaitDatabase` (open) or the path of one.
+    - `database`: a :class:`jaxgait.GaitDatabase` (open), the path of one, or a list of
+      Take-like objects (``.key.subject``, ``.key.style``, ``.motion``, ``.steps``).
     - `style`: which style's takes to use (the paper: "normal"); ``None`` for all takes.
     - `subjects`: restrict to these subjects (default all).
     - `max_duration`: longest state duration in frames (default: 2.5 x the longest

@@ -1,0 +1,178 @@
+"""Embedded EM of the average model: statistics vs per-take posteriors, monotone likelihood,
+held-out improvement, empty states, variance floors, features."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from _gait_fakes import M, N, sample_take, skeleton
+
+import jaxgait
+from jaxgait._em import (
+    EMProgress,
+    TrainingTake,
+    fit_average_model,
+    gait_statistics,
+    initial_model,
+    make_batch,
+    max_duration_for,
+    model_log_likelihood,
+    take_features,
+    take_features_np,
+)
+from jaxgait._forward_backward import hsmm_posterior
+
+J = 2
+
+
+@pytest.fixture(scope="module")
+def fake():
+    rng = np.random.default_rng(11)
+    mean = 0.5 * rng.normal(size=(M, N, 3 * J))
+    dur = rng.uniform(2.5, 5, size=(M, N))
+    takes = [sample_take(rng, mean, dur, noise=0.2)[0] for _ in range(10)]
+    return dict(rng=rng, skel=skeleton(J, rng), takes=takes, mean=mean, dur=dur)
+
+
+def test_statistics_match_unpadded_posteriors(fake):
+    """Padded, vmapped, chunk-scanned statistics == each take alone through hsmm_posterior."""
+    takes = fake["takes"][:2]
+    model = initial_model(takes, fake["skel"], fps=30.0, dtype=jnp.float64)
+    maxd = max_duration_for(takes, N)
+    # 3 padded takes (one of weight 0), frames padded by 7, two chunks of 2 (scan + padding)
+    batch = make_batch(takes, dtype=jnp.float64, n_frames=max(t.n_frames for t in takes) + 7,
+                       n_takes=3)
+    stats = eqx.filter_jit(gait_statistics)(model, batch, max_duration=maxd, block_size=3,
+                                            chunk=2)
+    occ = np.zeros((M, N))
+    first = np.zeros((M, N, 9 * J))
+    second = np.zeros((M, N, 9 * J))
+    blocks = np.zeros((M, N, 3 * J, 4, 4))
+    dur = np.zeros((M, N, maxd))
+    ll = 0.0
+    for t in takes:
+        obs = take_features_np(t.static)
+        post = hsmm_posterior(model.chain(jnp.asarray(t.labels)), jnp.asarray(obs),
+                              max_duration=maxd)
+        post = jax.tree_util.tree_map(np.asarray, post)
+        g = np.asarray(post.state_occupancy)
+        xi = np.concatenate([obs.reshape(len(obs), -1, 3), np.ones((len(obs), 3 * J, 1))], -1)
+        for i, lab in enumerate(t.labels):  # plain loops: the oracle
+            for n in range(N):
+                gs = g[:, i * N + n]
+                occ[lab, n] += gs.sum()
+                first[lab, n] += gs @ obs
+                second[lab, n] += gs @ obs**2
+                blocks[lab, n] += np.einsum("t,tbi,tbj->bij", gs, xi, xi)
+                dur[lab, n] += np.asarray(post.duration_occupancy)[i * N + n]
+        ll += float(post.log_likelihood)
+    np.testing.assert_allclose(np.asarray(stats.occupancy), occ, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(stats.first), first, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(stats.second), second, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(stats.blocks), blocks, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(stats.duration), dur, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(float(stats.log_likelihood), ll, rtol=1e-12)
+    assert float(stats.n_frames) == sum(t.n_frames for t in takes)
+    # every frame is in exactly one state
+    np.testing.assert_allclose(occ.sum(), sum(t.n_frames for t in takes), rtol=1e-10)
+
+
+def test_em_log_likelihood_never_decreases(fake):
+    seen: list[EMProgress] = []
+    model, hist = fit_average_model(fake["takes"], fake["skel"], fps=30.0, max_iterations=8,
+                                    tolerance=0.0, dtype=jnp.float64, callback=seen.append)
+    ll = np.array([h.log_likelihood for h in hist])
+    assert len(hist) == 9 and seen == hist
+    assert np.all(np.diff(ll) >= -1e-8 * np.abs(ll[:-1])), np.diff(ll)
+    assert ll[-1] > ll[0] + 1.0  # and it did improve
+    # the returned model is the last one: its likelihood is the last entry
+    maxd = max_duration_for(fake["takes"], N)
+    total, _ = model_log_likelihood(model, fake["takes"], max_duration=maxd)
+    np.testing.assert_allclose(total, ll[-1], rtol=1e-10)
+
+
+def test_em_stops_on_tolerance(fake):
+    _, hist = fit_average_model(fake["takes"], fake["skel"], fps=30.0, max_iterations=50,
+                                tolerance=1e-2, dtype=jnp.float64)
+    assert len(hist) < 51
+    assert hist[-1].relative_improvement < 1e-2
+
+
+def test_empty_states_keep_parameters_and_are_reported(fake):
+    # no take starts with the right foot: start_right has no data at all
+    takes = [t for t in fake["takes"] if t.labels[0] != 1][:4]
+    assert takes
+    init = initial_model(takes, fake["skel"], fps=30.0, dtype=jnp.float64)
+    model, hist = fit_average_model(takes, fake["skel"], fps=30.0, max_iterations=2,
+                                    tolerance=0.0, init=init, dtype=jnp.float64)
+    sr = jaxgait.STEP_MODELS.index("start_right")
+    assert {("start_right", n) for n in range(N)} <= set(hist[0].empty_states)
+    np.testing.assert_array_equal(np.asarray(model.mean[sr]), np.asarray(init.mean[sr]))
+    np.testing.assert_array_equal(np.asarray(model.duration_mean[sr]),
+                                  np.asarray(init.duration_mean[sr]))
+
+
+def test_variance_floor(fake):
+    takes = fake["takes"]
+    x = np.concatenate([take_features_np(t.static) for t in takes])
+    frac = 0.5  # a high floor so that it binds
+    model, _ = fit_average_model(takes, fake["skel"], fps=30.0, max_iterations=2,
+                                 variance_floor_fraction=frac, dtype=jnp.float64)
+    floor = frac * x.var(0)
+    assert np.all(np.asarray(model.variance) >= floor * (1 - 1e-9))
+    assert np.any(np.isclose(np.asarray(model.variance), floor, rtol=1e-9))
+    assert np.all(np.asarray(model.duration_variance) >= 1.0 - 1e-12)
+
+
+def test_trained_model_beats_initial_on_held_out(fake):
+    rng = np.random.default_rng(5)
+    held = [sample_take(rng, fake["mean"], fake["dur"], noise=0.2)[0] for _ in range(4)]
+    init = initial_model(fake["takes"], fake["skel"], fps=30.0)
+    model, _ = fit_average_model(fake["takes"], fake["skel"], fps=30.0, max_iterations=5)
+    maxd = max_duration_for(fake["takes"] + held, N)
+    assert model.mean.dtype == jnp.float32
+    _, before = model_log_likelihood(init, held, max_duration=maxd)
+    _, after = model_log_likelihood(model, held, max_duration=maxd)
+    assert after > before + 0.1, (before, after)
+
+
+def test_take_features_layout(rng):
+    skel = skeleton(3, rng)
+    rot = rng.normal(size=(20, 3, 3))
+    motion = jaxgait.Motion(skel, 30.0, np.zeros((20, 3)), rot)
+    f = take_features(motion)
+    assert f.shape == (20, 27)
+    np.testing.assert_allclose(np.asarray(f), take_features_np(rot.reshape(20, 9)), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(f[:, :9]), rot.reshape(20, 9))  # statics first
+    f32 = take_features(motion, dtype=jnp.float32)
+    assert f32.dtype == jnp.float32
+
+
+def test_short_step_is_a_clear_error(fake):
+    t = fake["takes"][0]
+    b = t.boundaries.copy()
+    b[1] = b[0] + 3  # a 3-frame first step cannot hold 5 states
+    bad = TrainingTake(t.static, t.labels, b, key="take-x")
+    with pytest.raises(jaxgait.TrainingDataError, match="take-x"):
+        initial_model([bad], fake["skel"], fps=30.0)
+
+
+def test_jit_once_over_iterations(fake, monkeypatch):
+    """The EM step is traced once for all iterations (same padded shapes)."""
+    from jaxgait import _em
+
+    traces = []
+    real = _em.gait_statistics
+
+    def counting(*args, **kwargs):
+        traces.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(_em, "gait_statistics", counting)
+    takes = fake["takes"][:3]
+    fit_average_model(takes, fake["skel"], fps=30.0, max_iterations=4, tolerance=0,
+                      min_occupancy=0.5)  # a value no other test uses: a fresh trace
+    assert len(traces) <= 2  # one EM step trace + one final log-likelihood trace
