@@ -193,49 +193,75 @@ def _shifted(logb, mask, state_mask):
     return e, c
 
 
-def _indices(n_frames, max_duration):
-    t = jnp.arange(n_frames)[:, None]
-    k = jnp.arange(max_duration)[None, :]
-    # segment of duration k + 1 ending at t covers t - k .. t; padded-array index of its first
-    # frame (the arrays below carry max_duration leading pad entries)
-    start = t - k + max_duration
-    # backward: segment of the next state of duration k + 1 starting at t + 1 ends at t + k + 1
-    nxt = (t + k + 1) * max_duration + k
-    return start, nxt
+def _segment_sums(e, max_duration):
+    """``W[s, k, a] = sum_{u=a}^{a+k} e[u, s]``: segment of state s starting at a, k + 1 frames.
+
+    Accumulated tap by tap (a scan over the ``max_duration`` durations), so each entry is a sum
+    of at most ``max_duration`` shifted terms: no global cumulative sum, no cancellation.
+    Frames past the end count as zero (such segments are never used).
+    """
+    n_frames, n_states = e.shape
+    x = e.T  # (states, frames)
+
+    def step(carry, _):
+        acc, shifted = carry
+        acc = acc + shifted
+        shifted = jnp.concatenate([shifted[:, 1:], jnp.zeros((n_states, 1), e.dtype)], axis=1)
+        return (acc, shifted), acc
+
+    _, w = lax.scan(step, (jnp.zeros_like(x), x), None, length=max_duration)
+    return jnp.moveaxis(w, 0, 1)  # (states, max_dur, frames)
 
 
-def _segment_sums(e_s, start_idx, max_duration):
-    """``W[t, k] = sum_{u = t-k}^{t} e_s[u]`` (zeros before frame 0), one tap at a time."""
-    pad = jnp.concatenate([jnp.zeros(max_duration, e_s.dtype), e_s])
-    return jnp.cumsum(pad[start_idx], axis=1)  # cumulative over at most max_duration taps
+def _deskew(m, fill):
+    """``out[k, t] = m[k, t - k]`` (``fill`` where ``t < k``), by a pad-and-reshape (no gather)."""
+    k, n = m.shape
+    padded = jnp.concatenate([m, jnp.full((k, k), fill, m.dtype)], axis=1)  # (k, n + k)
+    flat = padded.reshape(-1)[: k * (n + k - 1)]
+    return flat.reshape(k, n + k - 1)[:, :n]
+
+
+def _skew(v, k, fill):
+    """``out[j, a] = v[a + j]`` for ``j < k`` (``fill`` past the end), pad-and-reshape."""
+    n = v.shape[0]
+    row = jnp.concatenate([v, jnp.full(k, fill, v.dtype)])  # (n + k,)
+    flat = jnp.concatenate([jnp.broadcast_to(row, (k, n + k)).reshape(-1),
+                            jnp.full(k, fill, v.dtype)])
+    return flat.reshape(k, n + k + 1)[:, :n]
+
+
+def _shift_right(v, fill):
+    """``out[a] = v[a - 1]``, ``out[0] = fill``."""
+    return jnp.concatenate([jnp.full(1, fill, v.dtype), v[:-1]])
 
 
 def _forward(e, logp, *, use_max: bool):
-    """Shifted forward variables ``alpha (states, frames)`` (and argmax durations for Viterbi)."""
+    """Shifted forward variables ``alpha (states, frames)``; with ``use_max`` also the argmax
+    duration index ``(states, frames)`` (Viterbi).
+
+    ``alpha[s, t]`` = log p(o_0..t, state s ends at t) - sum_{u<=t} c_u.
+    """
     n_frames, _ = e.shape
-    max_duration = logp.shape[1]
-    start_idx, _ = _indices(n_frames, max_duration)
     dtype = e.dtype
-    neg = jnp.full(max_duration, -jnp.inf, dtype)
-    # prev[j] = log p(previous state ends at frame j - 1); the virtual state -1 ends at -1
+    w = _segment_sums(e, logp.shape[1])
+    # prev[a] = log p(previous state ends at a - 1); the virtual state -1 ends at frame -1
     prev0 = jnp.full(n_frames, -jnp.inf, dtype).at[0].set(0)
 
     def step(prev, xs):
-        e_s, logp_s = xs
-        w = _segment_sums(e_s, start_idx, max_duration)
-        term = jnp.concatenate([neg, prev])[start_idx] + logp_s[None, :] + w
+        w_s, logp_s = xs
+        by_start = prev[None, :] + logp_s[:, None] + w_s  # (max_dur, frames): start a, dur k+1
+        by_end = _deskew(by_start, -jnp.inf)  # (max_dur, frames): end t
         if use_max:
-            best = jnp.argmax(term, axis=1)
-            alpha = jnp.take_along_axis(term, best[:, None], axis=1)[:, 0]
+            best = jnp.argmax(by_end, axis=0)
+            alpha = jnp.max(by_end, axis=0)
             out = (alpha, best.astype(jnp.int32))
         else:
-            alpha = logsumexp(term, axis=1)
+            alpha = logsumexp(by_end, axis=0)
             out = alpha
-        nxt = jnp.concatenate([jnp.full(1, -jnp.inf, dtype), alpha[:-1]])
-        return nxt, out
+        return _shift_right(alpha, -jnp.inf), out
 
-    _, out = lax.scan(step, prev0, (e.T, logp))
-    return out
+    _, out = lax.scan(step, prev0, (w, logp))
+    return out, w
 
 
 def _read_end(alpha, n_frames, n_states):
@@ -247,7 +273,7 @@ def _read_end(alpha, n_frames, n_states):
 
 def _forward_loglik(logb, logp, mask, state_mask):
     e, c = _shifted(logb, mask, state_mask)
-    alpha = _forward(e, logp, use_max=False)
+    alpha, _ = _forward(e, logp, use_max=False)
     end = _read_end(alpha, jnp.sum(mask), jnp.sum(state_mask))
     return end + jnp.sum(jnp.where(mask, c, 0))
 
@@ -258,47 +284,41 @@ def _posterior(logb, logp, mask, state_mask):
     dtype = logb.dtype
     tv, sv = jnp.sum(mask), jnp.sum(state_mask)
     e, c = _shifted(logb, mask, state_mask)
-    alpha = _forward(e, logp, use_max=False)
+    alpha, w = _forward(e, logp, use_max=False)
     end = _read_end(alpha, tv, sv)
     possible = jnp.isfinite(end)
     log_likelihood = end + jnp.sum(jnp.where(mask, c, 0))
 
-    start_idx, next_idx = _indices(n_frames, max_duration)
-    neg = jnp.full(max_duration, -jnp.inf, dtype)
     prev_first = jnp.full(n_frames, -jnp.inf, dtype).at[0].set(0)
     prevs = jnp.concatenate(
-        [prev_first[None], jnp.concatenate([jnp.full((n_states - 1, 1), -jnp.inf, dtype),
-                                            alpha[:-1, :-1]], axis=1)], axis=0
+        [prev_first[None], jax.vmap(_shift_right, (0, None))(alpha[:-1], -jnp.inf)], axis=0
     )
     t = jnp.arange(n_frames)
     terminal = jnp.where(t == tv - 1, 0, -jnp.inf).astype(dtype)
-    h_last = jnp.full((n_frames + max_duration) * max_duration, -jnp.inf, dtype)
 
     def step(h_next, xs):
-        s, e_s, logp_s, prev = xs
-        rec = logsumexp(h_next[next_idx], axis=1)
+        # h_next[a] = log p(o_a.. | next state starts at a) (shifted)
+        s, w_s, logp_s, prev = xs
+        rec = jnp.concatenate([h_next[1:], jnp.full(1, -jnp.inf, dtype)])  # beta[t] = h[t+1]
         beta = jnp.where(s == sv - 1, terminal, jnp.where(s < sv - 1, rec, -jnp.inf))
-        w = _segment_sums(e_s, start_idx, max_duration)
-        seg_open = logp_s[None, :] + w  # log p_s(d) + segment sum, segment ending at t
-        term = jnp.concatenate([neg, prev])[start_idx] + seg_open
-        # each valid state ends exactly once, so its segment posteriors sum to one: normalise
+        seg_open = logp_s[:, None] + w_s + _skew(beta, max_duration, -jnp.inf)  # (dur, start)
+        h = logsumexp(seg_open, axis=0)
+        log_seg = prev[None, :] + seg_open
+        # each valid state occurs exactly once, so its segment posteriors sum to one: normalise
         # by their own total rather than by exp(end), which removes the float32 rounding that
         # the forward and backward recursions accumulate independently over many frames
-        log_seg = term + beta[:, None]
         norm = logsumexp(log_seg)
         ok = possible & (s < sv) & jnp.isfinite(norm)
         seg = jnp.where(ok, jnp.exp(log_seg - jnp.where(ok, norm, 0)), 0)
-        h = seg_open + beta[:, None]
-        h = jnp.concatenate([h.reshape(-1), jnp.full(max_duration**2, -jnp.inf, dtype)])
-        return h, (jnp.sum(seg, axis=1), jnp.sum(seg, axis=0))
+        return h, (jnp.sum(seg, axis=0), jnp.sum(seg, axis=1))
 
-    xs = (jnp.arange(n_states), e.T, logp, prevs)
-    _, (end_prob, duration_occupancy) = lax.scan(step, h_last, xs, reverse=True)
-    # p(state >= s at t) = p(state s-1 ended before t); occupancy is the difference
-    ended = jnp.cumsum(end_prob, axis=1)  # (states, frames): p(end_s <= t)
-    ended_before = jnp.concatenate([jnp.zeros((n_states, 1), dtype), ended[:, :-1]], axis=1)
-    reached = jnp.concatenate([jnp.ones((1, n_frames), dtype), ended_before[:-1]], axis=0)
-    occ = jnp.clip(reached - ended_before, 0, 1).T
+    xs = (jnp.arange(n_states), w, logp, prevs)
+    h_last = jnp.full(n_frames, -jnp.inf, dtype)
+    _, (start_prob, duration_occupancy) = lax.scan(step, h_last, xs, reverse=True)
+    # p(state s at t) = p(start_s <= t) - p(start_{s+1} <= t)
+    started = jnp.cumsum(start_prob, axis=1)  # (states, frames)
+    started_next = jnp.concatenate([started[1:], jnp.zeros((1, n_frames), dtype)], axis=0)
+    occ = jnp.clip(started - started_next, 0, 1).T
     valid = mask[:, None] & state_mask[None, :] & possible
     state_occupancy = jnp.where(valid, occ, 0)
     return log_likelihood, state_occupancy, duration_occupancy
@@ -326,7 +346,7 @@ def _viterbi(logb, logp, mask, state_mask):
     n_frames, n_states = logb.shape
     tv, sv = jnp.sum(mask), jnp.sum(state_mask)
     e, c = _shifted(logb, mask, state_mask)
-    alpha, best = _forward(e, logp, use_max=True)
+    (alpha, best), _ = _forward(e, logp, use_max=True)
     end = _read_end(alpha, tv, sv)
     possible = jnp.isfinite(end)
 
