@@ -1,0 +1,432 @@
+"""The HDF5 gait database: takes indexed by subject, style and take number.
+
+Layout (``schema_version`` 1)::
+
+    /                               attrs: format="jaxgait-database", schema_version=1,
+                                           created_by, any user metadata (json)
+    /takes/<subject>/<style>/<take> one group per take, attrs: subject, style, take, fps,
+                                    length_unit, user attrs (json); datasets:
+        root_positions  (frames, 3)      metres
+        rotations       (frames, joints, 3) exponential maps, radians
+        boundaries      (steps + 1,)     step boundaries, frames
+        labels          (steps,)         step model names (utf-8 strings)
+        contacts        (frames, 2)      foot contacts [left, right]
+        skeleton/       names, parents, offsets, end_site_parents, end_site_offsets
+
+Every take stores its own skeleton (subjects differ in limb lengths). Writing is atomic: a
+database is written to a temporary file next to its destination and renamed into place when
+the ``with`` block ends without an error, so a reader (or a crash) never sees a half-written
+file; :meth:`GaitDatabase.update` appends to a copy and swaps it in the same way. Nothing is
+pickled.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import h5py
+import numpy as np
+
+from .._motion import Motion, Skeleton
+from ..errors import DatabaseError, JaxgaitError, SchemaVersionError
+from ._atomic import atomic_path
+
+__all__ = [
+    "DATABASE_SCHEMA_VERSION",
+    "GaitDatabase",
+    "Take",
+    "TakeKey",
+    "BuildReport",
+    "build_database",
+]
+
+DATABASE_SCHEMA_VERSION = 1
+"""Schema of the databases this jaxgait writes (and the newest it reads)."""
+
+_FORMAT = "jaxgait-database"
+_NAME_OK = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-.+")
+
+
+class TakeKey(NamedTuple):
+    """Where a take lives in a database."""
+
+    subject: str
+    style: str
+    take: int
+
+
+@dataclass(frozen=True)
+class Take:
+    """One take read back from a database: its key, motion, step segmentation and attributes."""
+
+    key: TakeKey
+    motion: Motion
+    steps: Any  # jaxgait.StepSegmentation
+    attrs: dict = field(default_factory=dict)
+
+    @property
+    def subject(self) -> str:
+        return self.key.subject
+
+    @property
+    def style(self) -> str:
+        return self.key.style
+
+
+def _check_name(value: str, what: str) -> str:
+    value = str(value)
+    if not value or not set(value) <= _NAME_OK or value in (".", ".."):
+        raise DatabaseError(
+            f"{what} {value!r} must be a non-empty name of letters, digits and _-.+ "
+            "(it becomes an HDF5 group name)"
+        )
+    return value
+
+
+def _json_attrs(attrs: dict | None, where: str) -> dict[str, str]:
+    out = {}
+    for k, v in (attrs or {}).items():
+        try:
+            out[str(k)] = json.dumps(v.item() if isinstance(v, np.generic) else v)
+        except TypeError:
+            raise DatabaseError(f"{where}: attribute {k!r} is not json-serialisable") from None
+    return out
+
+
+class GaitDatabase:
+    """A gait database file: takes by subject, style and take number (HDF5, h5py).
+
+    Create one (written atomically when the block ends)::
+
+        with jaxgait.GaitDatabase.create("gait.h5") as db:
+            db.add_take(motion, steps, subject="s01", style="slow", take=0)
+
+    and read it::
+
+        with jaxgait.GaitDatabase.open("gait.h5") as db:
+            for key in db.takes(style="normal"):
+                take = db.load(key)        # Take(key, motion, steps, attrs)
+
+    Opening checks the file's format and ``schema_version`` and raises
+    :class:`jaxgait.DatabaseError` / :class:`jaxgait.SchemaVersionError` with the reason.
+    """
+
+    def __init__(self, path: Path, file: h5py.File, *, writable: bool):
+        self.path = Path(path)
+        self._file = file
+        self._writable = writable
+        self._pending: Any = None
+
+    # ------------------------------------------------------------------ opening
+    @classmethod
+    def create(cls, path: str | os.PathLike, *, overwrite: bool = False,
+               attrs: dict | None = None) -> GaitDatabase:
+        """A new, empty database, written to ``path`` atomically when closed without error."""
+        path = Path(path)
+        if path.exists() and not overwrite:
+            raise DatabaseError(f"{path} exists already (pass overwrite=True to replace it)")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        ctx = atomic_path(path)
+        tmp = ctx.__enter__()
+        f = h5py.File(tmp, "w")
+        f.attrs["format"] = _FORMAT
+        f.attrs["schema_version"] = DATABASE_SCHEMA_VERSION
+        f.attrs["created_by"] = "jaxgait"
+        for k, v in _json_attrs(attrs, str(path)).items():
+            f.attrs["meta_" + k] = v
+        f.create_group("takes")
+        db = cls(path, f, writable=True)
+        db._pending = ctx
+        return db
+
+    @classmethod
+    def update(cls, path: str | os.PathLike) -> GaitDatabase:
+        """Open an existing database to add takes: a copy is edited and swapped in on close."""
+        path = Path(path)
+        cls.open(path).close()  # validates format and version first
+        ctx = atomic_path(path, copy_existing=True)
+        tmp = ctx.__enter__()
+        db = cls(path, h5py.File(tmp, "r+"), writable=True)
+        db._pending = ctx
+        return db
+
+    @classmethod
+    def open(cls, path: str | os.PathLike) -> GaitDatabase:
+        """Open a database read-only (checks format and schema version)."""
+        path = Path(path)
+        if not path.is_file():
+            raise DatabaseError(f"{path}: no such database file")
+        try:
+            f = h5py.File(path, "r")
+        except OSError as e:
+            raise DatabaseError(f"{path}: not a readable HDF5 file ({e})") from None
+        try:
+            fmt = f.attrs.get("format")
+            if isinstance(fmt, bytes):
+                fmt = fmt.decode()
+            if fmt != _FORMAT:
+                raise DatabaseError(
+                    f"{path}: not a jaxgait database (format attribute {fmt!r}, expected "
+                    f"{_FORMAT!r}); a model file is opened with jaxgait.load_model"
+                )
+            version = f.attrs.get("schema_version")
+            if version is None:
+                raise DatabaseError(f"{path}: no schema_version attribute; file is damaged")
+            version = int(version)
+            if version > DATABASE_SCHEMA_VERSION or version < 1:
+                raise SchemaVersionError(
+                    f"{path}: database schema version {version}, this jaxgait reads versions "
+                    f"1 to {DATABASE_SCHEMA_VERSION}; upgrade jaxgait to read it"
+                )
+            if "takes" not in f:
+                raise DatabaseError(f"{path}: the /takes group is missing; file is damaged")
+        except BaseException:
+            f.close()
+            raise
+        return cls(path, f, writable=False)
+
+    def close(self, *, commit: bool = True) -> None:
+        """Close the file; a database being written is renamed into place (if ``commit``)."""
+        if self._file is None:
+            return
+        self._file.flush() if self._writable else None
+        self._file.close()
+        self._file = None
+        if self._pending is not None:
+            ctx, self._pending = self._pending, None
+            if commit:
+                ctx.__exit__(None, None, None)
+            else:
+                try:
+                    raise DatabaseError("database write abandoned")
+                except DatabaseError as e:
+                    ctx.__exit__(type(e), e, e.__traceback__)
+
+    def __enter__(self) -> GaitDatabase:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(commit=exc_type is None)
+
+    def __del__(self):
+        # An unclosed writer never replaces the destination: drop its temporary file.
+        if getattr(self, "_file", None) is not None:
+            try:
+                self.close(commit=False)
+            except Exception:
+                pass
+
+    def _f(self) -> h5py.File:
+        if self._file is None:
+            raise DatabaseError(f"{self.path}: the database is closed")
+        return self._file
+
+    # ------------------------------------------------------------------ writing
+    def add_take(self, motion: Motion, steps, *, subject: str, style: str, take: int,
+                 attrs: dict | None = None) -> TakeKey:
+        """Store one take (its motion, skeleton and step segmentation) under subject/style/take."""
+        if not self._writable:
+            raise DatabaseError(f"{self.path} is open read-only; use GaitDatabase.update")
+        subject = _check_name(subject, "subject")
+        style = _check_name(style, "style")
+        take = int(take)
+        key = TakeKey(subject, style, take)
+        where = f"{self.path}: take {subject}/{style}/{take}"
+        if not isinstance(motion, Motion):
+            raise DatabaseError(f"{where}: expected a jaxgait.Motion, got {type(motion).__name__}")
+        if not (np.all(np.isfinite(motion.rotations)) and np.all(np.isfinite(motion.root_positions))):
+            raise DatabaseError(f"{where}: the motion has NaN or infinite values")
+        b = np.asarray(steps.boundaries, dtype=np.int64)
+        if b.size and (b[0] < 0 or b[-1] > motion.n_frames):
+            raise DatabaseError(
+                f"{where}: step boundaries {b[0]}..{b[-1]} fall outside the take's "
+                f"{motion.n_frames} frames"
+            )
+        f = self._f()
+        name = f"takes/{subject}/{style}/{take}"
+        if name in f:
+            raise DatabaseError(f"{where} exists already")
+        g = f.create_group(name)
+        g.attrs["subject"] = subject
+        g.attrs["style"] = style
+        g.attrs["take"] = take
+        g.attrs["fps"] = motion.fps
+        g.attrs["length_unit"] = motion.length_unit
+        for k, v in _json_attrs(attrs, where).items():
+            g.attrs["meta_" + k] = v
+        g.create_dataset("root_positions", data=motion.root_positions, compression="gzip",
+                         compression_opts=4, shuffle=True)
+        g.create_dataset("rotations", data=motion.rotations, compression="gzip",
+                         compression_opts=4, shuffle=True)
+        g.create_dataset("boundaries", data=b)
+        g.create_dataset("labels", data=np.array(list(steps.labels), dtype=h5py.string_dtype()))
+        g.create_dataset("contacts", data=np.asarray(steps.contacts, dtype=bool))
+        sk = g.create_group("skeleton")
+        skel = motion.skeleton
+        sk.create_dataset("names", data=np.array(list(skel.names), dtype=h5py.string_dtype()))
+        sk.create_dataset("parents", data=np.asarray(skel.parents, dtype=np.int64))
+        sk.create_dataset("offsets", data=skel.offsets)
+        sk.create_dataset("end_site_parents", data=np.asarray(skel.end_site_parents, np.int64))
+        sk.create_dataset("end_site_offsets", data=skel.end_site_offsets.reshape(-1, 3))
+        return key
+
+    # ------------------------------------------------------------------ reading
+    def takes(self, subject: str | None = None, style: str | None = None) -> list[TakeKey]:
+        """Keys of the stored takes, optionally filtered by subject and/or style (sorted)."""
+        f = self._f()
+        out = []
+        for s in f["takes"]:
+            if subject is not None and s != subject:
+                continue
+            for st in f["takes"][s]:
+                if style is not None and st != style:
+                    continue
+                for t in f["takes"][s][st]:
+                    out.append(TakeKey(s, st, int(t)))
+        return sorted(out)
+
+    def __len__(self) -> int:
+        return len(self.takes())
+
+    def __iter__(self) -> Iterator[Take]:
+        for k in self.takes():
+            yield self.load(k)
+
+    @property
+    def subjects(self) -> list[str]:
+        return sorted(self._f()["takes"])
+
+    @property
+    def styles(self) -> list[str]:
+        f = self._f()
+        return sorted({st for s in f["takes"] for st in f["takes"][s]})
+
+    @property
+    def attrs(self) -> dict:
+        """User metadata given to :meth:`create`."""
+        f = self._f()
+        return {k[5:]: json.loads(v) for k, v in f.attrs.items() if k.startswith("meta_")}
+
+    def load(self, key: TakeKey | Sequence) -> Take:
+        """Read one take back (motion, skeleton, step segmentation, attributes)."""
+        from .._steps import StepSegmentation
+
+        key = TakeKey(str(key[0]), str(key[1]), int(key[2]))
+        name = f"takes/{key.subject}/{key.style}/{key.take}"
+        f = self._f()
+        where = f"{self.path}: take {key.subject}/{key.style}/{key.take}"
+        if name not in f:
+            raise DatabaseError(f"{where} is not in the database")
+        g = f[name]
+        try:
+            sk = g["skeleton"]
+            skeleton = Skeleton(
+                tuple(n.decode() if isinstance(n, bytes) else str(n) for n in sk["names"][()]),
+                tuple(int(p) for p in sk["parents"][()]),
+                sk["offsets"][()],
+                tuple(int(p) for p in sk["end_site_parents"][()]),
+                sk["end_site_offsets"][()],
+            )
+            motion = Motion(skeleton, float(g.attrs["fps"]), g["root_positions"][()],
+                            g["rotations"][()], str(g.attrs.get("length_unit", "m")))
+            labels = tuple(x.decode() if isinstance(x, bytes) else str(x)
+                           for x in g["labels"][()])
+            steps = StepSegmentation(g["boundaries"][()].astype(np.int64), labels,
+                                     g["contacts"][()].astype(bool))
+            attrs = {k[5:]: json.loads(v) for k, v in g.attrs.items() if k.startswith("meta_")}
+        except KeyError as e:
+            raise DatabaseError(f"{where}: missing field ({e}); the file is damaged") from None
+        except (JaxgaitError, ValueError, TypeError, OSError) as e:
+            raise DatabaseError(f"{where}: stored data is invalid: {e}") from None
+        return Take(key, motion, steps, attrs)
+
+    def __repr__(self) -> str:
+        if self._file is None:
+            return f"GaitDatabase({str(self.path)!r}, closed)"
+        return (f"GaitDatabase({str(self.path)!r}: {len(self)} takes, "
+                f"{len(self.subjects)} subjects, styles {self.styles})")
+
+
+@dataclass
+class BuildReport:
+    """What :func:`build_database` stored and what it could not use (with the reason)."""
+
+    path: Path
+    stored: list[TakeKey]
+    failures: list[tuple[str, str]]
+
+    def __str__(self) -> str:
+        lines = [f"{self.path}: stored {len(self.stored)} takes, {len(self.failures)} failed"]
+        lines += [f"  {p}: {why}" for p, why in self.failures]
+        return "\n".join(lines)
+
+
+def build_database(
+    path: str | os.PathLike,
+    entries: Iterable[tuple[str | os.PathLike, str, str]],
+    *,
+    length_unit: str | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> BuildReport:
+    """Read BVH files into a new gait database: heading normalised, steps detected.
+
+    Every entry ``(bvh_path, subject, style)`` is read with :func:`jaxgait.read_bvh`, rotated
+    to walk along +Z from the origin (:func:`jaxgait.normalize_heading`) and segmented into
+    steps (:func:`jaxgait.detect_steps`); takes are numbered per subject x style in the order
+    given. A file that cannot be used is reported (path and reason) in the returned
+    :class:`BuildReport` and printed, never silently dropped; the others are stored.
+
+    **Arguments:**
+
+    - `path`: the database file to write (atomically).
+    - `entries`: ``(bvh_path, subject, style)`` tuples.
+    - `length_unit`: the files' length unit (default: inferred per file from its skeleton).
+    - `overwrite`: replace an existing database.
+    - `progress`: show a progress bar.
+
+    **Returns:** a :class:`BuildReport` (``.stored`` keys, ``.failures`` (path, reason)).
+
+    ```python
+    report = jaxgait.build_database("mine.h5", [("w1.bvh", "anna", "slow")])
+    ```
+    """
+    from tqdm.auto import tqdm
+
+    from .._steps import detect_steps
+    from .bvh import read_bvh
+
+    try:
+        from .._motion import normalize_heading
+    except ImportError:  # pragma: no cover - lives in _motion in this version
+        from .._steps import normalize_heading  # type: ignore
+
+    entries = list(entries)
+    if not entries:
+        raise DatabaseError("build_database got no entries")
+    stored: list[TakeKey] = []
+    failures: list[tuple[str, str]] = []
+    counters: dict[tuple[str, str], int] = {}
+    with GaitDatabase.create(path, overwrite=overwrite) as db:
+        for bvh_path, subject, style in tqdm(entries, desc="importing BVH", disable=not progress):
+            try:
+                motion = normalize_heading(read_bvh(bvh_path, length_unit=length_unit))
+                steps = detect_steps(motion)
+                k = (str(subject), str(style))
+                n = counters.get(k, 0)
+                stored.append(db.add_take(motion, steps, subject=subject, style=style, take=n,
+                                          attrs={"source": os.fspath(bvh_path)}))
+                counters[k] = n + 1
+            except JaxgaitError as e:
+                failures.append((os.fspath(bvh_path), str(e)))
+            except OSError as e:
+                failures.append((os.fspath(bvh_path), f"cannot read: {e}"))
+    report = BuildReport(Path(path), stored, failures)
+    if failures:
+        print(report)
+    return report

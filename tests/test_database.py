@@ -1,0 +1,147 @@
+"""GaitDatabase: round trip, filters, schema checks, atomic writes (SIGKILL mid-write)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+import jaxgait
+from jaxgait._steps import StepSegmentation
+from jaxgait.io.database import GaitDatabase, TakeKey
+
+
+def _take(rng, frames=24, joints=3):
+    skel = jaxgait.Skeleton(
+        [f"j{i}" for i in range(joints)], [-1] + list(range(joints - 1)),
+        rng.normal(size=(joints, 3)), (joints - 1,), rng.normal(size=(1, 3)),
+    )
+    motion = jaxgait.Motion(skel, 30.0, rng.normal(size=(frames, 3)),
+                            rng.normal(size=(frames, joints, 3)))
+    steps = StepSegmentation(np.array([0, 9, frames]), ("start_left", "stop_right"),
+                             rng.random((frames, 2)) > 0.5)
+    return motion, steps
+
+
+def test_round_trip_and_filters(tmp_path, rng):
+    path = tmp_path / "db.h5"
+    stored = {}
+    with GaitDatabase.create(path, attrs={"origin": "test"}) as db:
+        for subject in ("s01", "s02"):
+            for style in ("slow", "fast"):
+                for take in range(2):
+                    m, s = _take(rng)
+                    db.add_take(m, s, subject=subject, style=style, take=take,
+                                attrs={"speed": float(rng.random())})
+                    stored[(subject, style, take)] = (m, s)
+        assert not path.exists()  # nothing visible until the block ends
+    with GaitDatabase.open(path) as db:
+        assert len(db) == 8
+        assert db.subjects == ["s01", "s02"] and db.styles == ["fast", "slow"]
+        assert db.attrs == {"origin": "test"}
+        assert db.takes(subject="s02", style="slow") == [
+            TakeKey("s02", "slow", 0), TakeKey("s02", "slow", 1)]
+        for key in db.takes():
+            take = db.load(key)
+            m, s = stored[tuple(key)]
+            np.testing.assert_array_equal(take.motion.rotations, m.rotations)
+            np.testing.assert_array_equal(take.motion.root_positions, m.root_positions)
+            assert take.motion.skeleton == m.skeleton and take.motion.fps == m.fps
+            np.testing.assert_array_equal(take.steps.boundaries, s.boundaries)
+            np.testing.assert_array_equal(take.steps.contacts, s.contacts)
+            assert take.steps.labels == s.labels and "speed" in take.attrs
+
+
+def test_update_appends_and_abandoned_write_keeps_old(tmp_path, rng):
+    path = tmp_path / "db.h5"
+    with GaitDatabase.create(path) as db:
+        db.add_take(*_take(rng), subject="a", style="x", take=0)
+    with GaitDatabase.update(path) as db:
+        db.add_take(*_take(rng), subject="b", style="x", take=0)
+    with pytest.raises(RuntimeError):
+        with GaitDatabase.update(path) as db:
+            db.add_take(*_take(rng), subject="c", style="x", take=0)
+            raise RuntimeError("crash in the middle")
+    with GaitDatabase.open(path) as db:
+        assert db.subjects == ["a", "b"]
+    assert sorted(os.listdir(tmp_path)) == ["db.h5"]  # no temporary file left behind
+
+
+def test_bad_files_give_clear_errors(tmp_path, rng):
+    with pytest.raises(jaxgait.DatabaseError, match="no such database"):
+        GaitDatabase.open(tmp_path / "missing.h5")
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"not hdf5 at all")
+    with pytest.raises(jaxgait.DatabaseError, match="not a readable HDF5"):
+        GaitDatabase.open(junk)
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as f:
+        f.attrs["format"] = "something-else"
+    with pytest.raises(jaxgait.DatabaseError, match="not a jaxgait database"):
+        GaitDatabase.open(other)
+    newer = tmp_path / "newer.h5"
+    with GaitDatabase.create(newer) as db:
+        db.add_take(*_take(rng), subject="a", style="x", take=0)
+    with h5py.File(newer, "r+") as f:
+        f.attrs["schema_version"] = 99
+    with pytest.raises(jaxgait.SchemaVersionError, match="schema version 99"):
+        GaitDatabase.open(newer)
+    path = tmp_path / "db.h5"
+    with GaitDatabase.create(path) as db:
+        db.add_take(*_take(rng), subject="a", style="x", take=0)
+        with pytest.raises(jaxgait.DatabaseError, match="exists already"):
+            db.add_take(*_take(rng), subject="a", style="x", take=0)
+        with pytest.raises(jaxgait.DatabaseError, match="subject"):
+            db.add_take(*_take(rng), subject="a/b", style="x", take=1)
+    with pytest.raises(jaxgait.DatabaseError, match="exists already"):
+        GaitDatabase.create(path)
+    with h5py.File(path, "r+") as f:
+        del f["takes/a/x/0/rotations"]
+    with GaitDatabase.open(path) as db:
+        with pytest.raises(jaxgait.DatabaseError, match="missing field"):
+            db.load(("a", "x", 0))
+        with pytest.raises(jaxgait.DatabaseError, match="not in the database"):
+            db.load(("zz", "x", 0))
+
+
+_WRITER = textwrap.dedent(
+    """
+    import sys, numpy as np, jaxgait
+    from jaxgait._steps import StepSegmentation
+    from jaxgait.io.database import GaitDatabase
+    rng = np.random.default_rng(int(sys.argv[2]))
+    skel = jaxgait.Skeleton(["a", "b"], [-1, 0], np.ones((2, 3)))
+    with GaitDatabase.update(sys.argv[1]) as db:
+        print("writing", flush=True)
+        for i in range(100000):
+            m = jaxgait.Motion(skel, 30.0, rng.normal(size=(200, 3)), rng.normal(size=(200, 2, 3)))
+            s = StepSegmentation(np.array([0, 100, 200]), ("start_left", "stop_right"),
+                                 np.zeros((200, 2), bool))
+            db.add_take(m, s, subject="new", style="x", take=i)
+    """
+)
+
+
+def test_sigkill_mid_write_leaves_previous_file_complete(tmp_path, rng):
+    path = tmp_path / "db.h5"
+    with GaitDatabase.create(path) as db:
+        db.add_take(*_take(rng), subject="old", style="x", take=0)
+    before = path.read_bytes()
+    for i, delay in enumerate((0.05, 0.3, 0.8)):
+        proc = subprocess.Popen([sys.executable, "-c", _WRITER, str(path), str(i)],
+                                stdout=subprocess.PIPE, text=True)
+        assert proc.stdout.readline().strip() == "writing"
+        time.sleep(delay)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+        assert path.read_bytes() == before
+        with GaitDatabase.open(path) as db:
+            assert db.takes() == [TakeKey("old", "x", 0)]
+            db.load(db.takes()[0])
