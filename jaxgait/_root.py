@@ -40,7 +40,7 @@ __all__ = ["foot_joints", "foot_points", "root_trajectory", "stance_foot_slip", 
 FootJoints = tuple[tuple[int, int | None, int | None], tuple[int, int | None, int | None]]
 """((left ankle, left toe or None, left toe-tip end site or None), (right ...))."""
 
-_CONTACT_SOFTNESS = 0.005  # metres: temperature of the soft minimum over foot points
+_CONTACT_SOFTNESS = 0.001  # metres: temperature of the soft minimum over foot points
 
 
 def _side(name: str) -> str | None:

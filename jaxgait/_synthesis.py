@@ -49,6 +49,7 @@ import numpy as np
 
 from ._features import window_valid_mask
 from ._limits import JointLimits, apply_joint_limits
+from ._mlpg import mlpg
 from ._model import GaitModel
 from ._motion import Motion
 from ._root import (
@@ -158,46 +159,6 @@ def integer_durations(durations: Float[ArrayLike, " states"]) -> Int[Array, " st
 def _soft_durations(d: Array) -> Array:
     # a smooth ``max(d, 1)``: equal to d (to 1e-7) for d >= 5, at least 1 everywhere.
     return 1.0 + jax.nn.softplus(_SOFT_MIN_SHARPNESS * (d - 1.0)) / _SOFT_MIN_SHARPNESS
-
-
-# ------------------------------------------------------------------------------ MLPG
-def _window_matrices(n_frames: int, windows, dtype) -> Array:
-    mats = []
-    for w in windows:
-        h = len(w) // 2
-        m = np.zeros((n_frames, n_frames))
-        for j, c in enumerate(w):
-            off = j - h
-            idx = np.arange(n_frames)
-            ok = (idx + off >= 0) & (idx + off < n_frames)
-            m[idx[ok], idx[ok] + off] = c
-        mats.append(m)
-    return jnp.asarray(np.stack(mats), dtype)
-
-
-def _mlpg(mean: Array, variance: Array, windows) -> Array:
-    """MLPG: ``argmax_c N(W c; mean, diag(variance))`` for each static dimension.
-
-    Stand-in (a dense solve per dimension) until the banded :func:`jaxgait.mlpg` of the core
-    lands; rows with infinite variance carry no information.
-    """
-    try:  # the core's banded O(T D) solve with its custom VJP
-        from ._mlpg import mlpg as core_mlpg  # noqa: F401
-    except ImportError:
-        core_mlpg = None
-    if core_mlpg is not None:
-        return core_mlpg(mean, variance, windows=windows)
-    n_frames = mean.shape[0]
-    n_w = len(windows)
-    dim = mean.shape[1] // n_w
-    mats = _window_matrices(n_frames, windows, mean.dtype)  # (W, T, T)
-    mask = window_valid_mask(n_frames, windows)  # (T, W)
-    prec = jnp.where(jnp.repeat(mask, dim, axis=1), 1.0 / variance, 0.0)
-    prec = prec.reshape(n_frames, n_w, dim)
-    mu = mean.reshape(n_frames, n_w, dim)
-    lhs = jnp.einsum("wti,twd,wtj->dij", mats, prec, mats)
-    rhs = jnp.einsum("wti,twd->di", mats, prec * mu)
-    return jnp.linalg.solve(lhs, rhs[..., None])[..., 0].T
 
 
 # ------------------------------------------------------------------------------ core
@@ -326,7 +287,7 @@ def synthesize_arrays(
         inert = (~valid_cols) & jnp.repeat(full, dim, axis=1) & (~static_pad)
         var = jnp.where(static_pad, 1.0, jnp.where(inert, jnp.inf, var))
         mean = jnp.where(static_pad | inert, 0.0, mean)
-    static = _mlpg(mean, var, windows)  # (T, D)
+    static = mlpg(mean, var, windows=windows)  # (T, D): one banded solve over the whole walk
     rotations = static.reshape(n_frames, model.n_joints, 3)
     if not relaxed:
         last = jnp.maximum(n_valid.astype(jnp.int32) - 1, 0)
@@ -390,6 +351,7 @@ def synthesize_walk(
     relaxed: bool = False,
     temperature: float = 1.0,
     limits: JointLimits | None = None,
+    pad_to: int | None = None,
 ) -> SynthesizedWalk:
     """Synthesize a walk and return it with its step boundaries, speed and foot slip.
 
@@ -411,7 +373,9 @@ def synthesize_walk(
         n_frames = int(jnp.sum(integer_durations(d)))
     # pad to a multiple of 32 frames so that walks of similar length share one compilation
     # (padding does not change the integer path; the relaxed walker stands after its walk)
-    padded = int(np.ceil(n_frames / 32) * 32)
+    padded = int(np.ceil(n_frames / 32) * 32) if pad_to is None else int(pad_to)
+    if padded < n_frames:
+        raise ConfigurationError(f"pad_to={pad_to} is shorter than the walk ({n_frames} frames)")
     out = synthesize_arrays(model, labels, d, n_frames=padded, relaxed=relaxed,
                             temperature=temperature, key=traj_key, limits=limits)
     skel = model.skeleton
@@ -425,46 +389,61 @@ def synthesize_walk(
     return SynthesizedWalk(motion, boundaries, names, np.asarray(d), float(out.speed), slip)
 
 
+def _numpy_world(skel, root, rotations):
+    """Host forward kinematics in float64 numpy (Rodrigues), independent of the jitted code."""
+    r = np.asarray(rotations, np.float64)
+    theta = np.linalg.norm(r, axis=-1, keepdims=True)
+    axis = r / np.where(theta > 1e-12, theta, 1.0)
+    x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
+    k = np.zeros(r.shape + (3,))
+    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -z, y, -x
+    k[..., 1, 0], k[..., 2, 0], k[..., 2, 1] = z, -y, x
+    th = theta[..., None]
+    local = np.eye(3) + np.sin(th) * k + (1 - np.cos(th)) * (k @ k)
+    rot_w = np.zeros_like(local)
+    pos_w = np.zeros(r.shape)
+    for j, p in enumerate(skel.parents):
+        if p < 0:
+            rot_w[:, j] = local[:, j]
+            pos_w[:, j] = root
+        else:
+            rot_w[:, j] = rot_w[:, p] @ local[:, j]
+            pos_w[:, j] = pos_w[:, p] + rot_w[:, p] @ skel.offsets[j]
+    return rot_w, pos_w
+
+
 def measure_slip(
     motion: Motion, boundaries: Int[ArrayLike, " steps_plus_1"], labels: Sequence[str]
 ) -> np.ndarray:
     """Stance-foot horizontal slip per step (metres) of a motion with known step boundaries.
 
     The stance foot of a step is the one its name does not give. Its candidate contact points
-    (a heel point rigidly under the ankle at the ankle's rest height, the toe joint, the toe tip)
-    are computed in world coordinates by the skeleton's forward kinematics (the heel as an extra
-    End Site), independently of the root reconstruction, and the horizontal travel of the lowest
-    one is summed over the step (:func:`jaxgait._root.stance_foot_slip`).
+    (a heel point rigidly under the ankle at the ankle's rest height above the foot's lowest rest
+    point, the toe joint, the toe tip) are computed in world coordinates by a float64 numpy
+    forward kinematics, independent of the jitted root reconstruction, and the horizontal travel
+    of the lowest one is summed over the step (:func:`jaxgait._root.stance_foot_slip`).
     """
-    from ._kinematics import end_site_positions
-    from ._motion import Skeleton
-
     skel = motion.skeleton
     feet = foot_joints(skel.names, skel.parents, skel.end_site_parents)
-    with jax.enable_x64(True):
-        zero_rot = jnp.zeros((1, skel.n_joints, 3))
-        rest_joints = np.asarray(end_site_positions(
-            Skeleton(skel.names, skel.parents, skel.offsets, tuple(range(skel.n_joints)),
-                     np.zeros((skel.n_joints, 3))), jnp.zeros((1, 3)), zero_rot))[0]
-        rest_sites = np.asarray(end_site_positions(skel, jnp.zeros((1, 3)), zero_rot))[0]
-        extra_par, extra_off = [], []
-        for ankle, toe, tip in feet:
-            ys = ([rest_joints[toe, 1]] if toe is not None else []) + (
-                [rest_sites[tip, 1]] if tip is not None else [])
-            h = rest_joints[ankle, 1] - min(ys) if ys else 0.0
-            extra_par += [ankle, toe if toe is not None else ankle]
-            extra_off += [[0.0, -h, 0.0], [0.0, 0.0, 0.0]]
-        aug = Skeleton(skel.names, skel.parents, skel.offsets,
-                       skel.end_site_parents + tuple(extra_par),
-                       np.concatenate([skel.end_site_offsets, np.asarray(extra_off)], axis=0))
-        sites = np.asarray(end_site_positions(aug, jnp.asarray(motion.root_positions),
-                                              jnp.asarray(motion.rotations)))
-    n_es = skel.end_site_offsets.shape[0]
+    rest_rot, rest_pos = _numpy_world(skel, np.zeros((1, 3)), np.zeros((1, skel.n_joints, 3)))
+    rot_w, pos_w = _numpy_world(skel, motion.root_positions, motion.rotations)
+    es_off = skel.end_site_offsets
     cands = []
-    for side, (_ankle, _toe, tip) in enumerate(feet):
-        heel = sites[:, n_es + 2 * side]
-        toe_p = sites[:, n_es + 2 * side + 1]
-        tip_p = sites[:, tip] if tip is not None else toe_p
+    for ankle, toe, tip in feet:
+        rest_low = []
+        if toe is not None:
+            rest_low.append(rest_pos[0, toe, 1])
+        if tip is not None:
+            par = skel.end_site_parents[tip]
+            rest_low.append((rest_pos[0, par] + rest_rot[0, par] @ es_off[tip])[1])
+        h = rest_pos[0, ankle, 1] - min(rest_low) if rest_low else 0.0
+        heel = pos_w[:, ankle] + rot_w[:, ankle] @ np.array([0.0, -h, 0.0])
+        toe_p = pos_w[:, toe] if toe is not None else heel
+        if tip is not None:
+            par = skel.end_site_parents[tip]
+            tip_p = pos_w[:, par] + rot_w[:, par] @ es_off[tip]
+        else:
+            tip_p = toe_p
         cands.append(np.stack([heel, toe_p, tip_p], axis=1))
     swing = np.asarray([str(n).endswith("left") for n in labels])
     return stance_foot_slip(np.stack(cands, axis=1), boundaries, swing)
@@ -482,6 +461,7 @@ def synthesize(
     relaxed: bool = False,
     temperature: float = 1.0,
     limits: JointLimits | None = None,
+    pad_to: int | None = None,
 ) -> Motion:
     """Synthesize a walk of ``n_steps`` steps from a gait model (paper section 4).
 
@@ -503,6 +483,9 @@ def synthesize(
     - `key`: PRNG key for sampled (varied) walks.
     - `relaxed`, `temperature`: the differentiable relaxation.
     - `limits`: :class:`JointLimits` to clamp poses into.
+    - `pad_to`: static frame count to compile for (default: the walk's length rounded up to a
+      multiple of 32, so that walks of similar length share one compilation; the padding does
+      not change the walk).
 
     **Returns:** a :class:`Motion` (``frames = sum of the state durations``) on the model's
     skeleton, walking along +Z from the origin; write it with ``jaxgait.write_bvh``.
@@ -514,5 +497,5 @@ def synthesize(
     return synthesize_walk(
         model, n_steps=n_steps, first_foot=first_foot, durations=durations,
         total_frames=total_frames, speed_factor=speed_factor, key=key, relaxed=relaxed,
-        temperature=temperature, limits=limits,
+        temperature=temperature, limits=limits, pad_to=pad_to,
     ).motion
