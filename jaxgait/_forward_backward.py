@@ -119,11 +119,39 @@ def observation_log_likelihood(
     mean = jnp.asarray(mean)
     variance = jnp.asarray(variance, dtype=mean.dtype)
     obs = jnp.asarray(observations, dtype=mean.dtype)
+    return _gaussian_log_density(mean, variance, obs)
+
+
+@jax.custom_vjp
+def _gaussian_log_density(mean, variance, obs):
     diff = obs[:, None, :] - mean[None, :, :]
     quad = jnp.sum(jnp.square(diff) / variance[None], axis=-1)
     log_det = jnp.sum(jnp.log(variance), axis=-1)
     n = mean.shape[-1]
     return -0.5 * (quad + log_det[None, :] + n * jnp.log(jnp.asarray(2 * jnp.pi, mean.dtype)))
+
+
+def _gaussian_log_density_fwd(mean, variance, obs):
+    return _gaussian_log_density(mean, variance, obs), (mean, variance, obs)
+
+
+def _gaussian_log_density_bwd(res, g):
+    # sufficient statistics by matmuls instead of (frames, states, feat) intermediates; centred
+    # on the mean over states so that the expanded squares do not cancel in float32
+    mean, variance, obs = res
+    ref = jnp.mean(mean, axis=0)
+    m, o = mean - ref, obs - ref
+    inv = 1 / variance
+    n = jnp.sum(g, axis=0)[:, None]  # (states, 1)
+    go = g.T @ o  # (states, feat)
+    go2 = g.T @ jnp.square(o)
+    d_mean = (go - n * m) * inv
+    d_variance = 0.5 * jnp.square(inv) * (go2 - 2 * m * go + n * jnp.square(m)) - 0.5 * n * inv
+    d_obs = g @ (m * inv) - o * (g @ inv)
+    return d_mean, d_variance, d_obs
+
+
+_gaussian_log_density.defvjp(_gaussian_log_density_fwd, _gaussian_log_density_bwd)
 
 
 # ------------------------------------------------------------------------------------- checks
