@@ -41,7 +41,7 @@ from .errors import ShapeError
 
 __all__ = ["mlpg"]
 
-_UNROLL = 4
+_UNROLL = 1  # measured: unrolling the tiny step only adds compile time on CPU
 
 
 def _shift(x: Array, k: int) -> Array:
@@ -103,39 +103,39 @@ def _normal_equations(mean, precision, windows: Windows, half_band: int):
 def _factor_and_forward(bands, b, half_band: int):
     """Banded Cholesky ``A = L L^T`` fused with ``y = L^{-1} b``.
 
-    ``chol[t, m] = L[t, t - m]``; returns ``chol (frames, half_band + 1, D)`` and ``y (frames, D)``.
+    The factor is returned as a tuple ``chol`` of ``half_band + 1`` arrays ``(frames, D)``:
+    ``chol[0][t] = 1 / L[t, t]`` and ``chol[m][t] = L[t, t - m]``. The scan carries the last
+    ``half_band`` rows as a tuple (no concatenation per step) and multiplies by stored
+    reciprocals instead of dividing.
     """
-    n, d = b.shape
-    dtype = b.dtype
+    zeros = jnp.zeros_like(b[0])
+    ones = jnp.ones_like(b[0])
     # lower entries A[t, t - m] = A_m[t - m]
-    lower = jnp.stack([_shift(bands[m], -m) for m in range(1, half_band + 1)], axis=1) if (
-        half_band > 0
-    ) else jnp.zeros((n, 0, d), dtype)
-    eye_row = jnp.zeros((half_band + 1, d), dtype).at[0].set(1)
-    rows0 = jnp.broadcast_to(eye_row, (half_band, half_band + 1, d))  # rows t-1 .. t-half_band
-    y0 = jnp.zeros((half_band, d), dtype)
+    lower = tuple(_shift(bands[m], -m) for m in range(1, half_band + 1))
+    # previous rows (t-1, t-2, ...), each (inv_diag, L[., . - 1], ...); before frame 0: identity
+    rows0 = tuple((ones,) + (zeros,) * half_band for _ in range(half_band))
+    y0 = (zeros,) * half_band
 
     def step(carry, xs):
-        rows, ys = carry  # rows[i] = chol[t - 1 - i], ys[i] = y[t - 1 - i]
+        rows, ys = carry  # rows[i] is row t - 1 - i, ys[i] = y[t - 1 - i]
         diag, low, b_t = xs
         new = [None] * (half_band + 1)
-        for m in range(half_band, 0, -1):  # static band structure
+        for m in range(half_band, 0, -1):  # static band structure, larger m first
             acc = low[m - 1]
             for mp in range(m + 1, half_band + 1):
                 acc = acc - new[mp] * rows[m - 1][mp - m]
-            new[m] = acc / rows[m - 1][0]
+            new[m] = acc * rows[m - 1][0]
         sq = diag
         for m in range(1, half_band + 1):
             sq = sq - jnp.square(new[m])
-        new[0] = jnp.sqrt(sq)
+        new[0] = lax.rsqrt(sq)
         acc = b_t
         for m in range(1, half_band + 1):
             acc = acc - new[m] * ys[m - 1]
-        y_t = acc / new[0]
-        row = jnp.stack(new)
-        if half_band:
-            rows = jnp.concatenate([row[None], rows[:-1]], axis=0)
-            ys = jnp.concatenate([y_t[None], ys[:-1]], axis=0)
+        y_t = acc * new[0]
+        row = tuple(new)
+        rows = (row,) + rows[:-1] if half_band else rows
+        ys = (y_t,) + ys[:-1] if half_band else ys
         return (rows, ys), (row, y_t)
 
     _, (chol, y) = lax.scan(step, (rows0, y0), (bands[0], lower, b), unroll=_UNROLL)
@@ -144,43 +144,34 @@ def _factor_and_forward(bands, b, half_band: int):
 
 def _forward_substitute(chol, b, half_band: int):
     """``y = L^{-1} b``."""
-    d = b.shape[1]
 
     def step(ys, xs):
-        l_t, b_t = xs
+        row, b_t = xs
         acc = b_t
         for m in range(1, half_band + 1):
-            acc = acc - l_t[m] * ys[m - 1]
-        y_t = acc / l_t[0]
-        if half_band:
-            ys = jnp.concatenate([y_t[None], ys[:-1]], axis=0)
-        return ys, y_t
+            acc = acc - row[m] * ys[m - 1]
+        y_t = acc * row[0]
+        return ((y_t,) + ys[:-1] if half_band else ys), y_t
 
-    _, y = lax.scan(step, jnp.zeros((half_band, d), b.dtype), (chol, b), unroll=_UNROLL)
+    y0 = (jnp.zeros_like(b[0]),) * half_band
+    _, y = lax.scan(step, y0, (chol, b), unroll=_UNROLL)
     return y
 
 
 def _back_substitute(chol, y, half_band: int):
-    """``x = L^{-T} y``; ``L^T[t, t + m] = chol[t + m, m]``."""
-    n, d = y.shape
-    upper = jnp.stack([_shift(chol[:, m], m) for m in range(1, half_band + 1)], axis=1) if (
-        half_band > 0
-    ) else jnp.zeros((n, 0, d), y.dtype)
+    """``x = L^{-T} y``; ``L^T[t, t + m] = L[t + m, t] = chol[m][t + m]``."""
+    upper = tuple(_shift(chol[m], m) for m in range(1, half_band + 1))
 
     def step(xs_next, xs):
-        diag, up, y_t = xs  # xs_next[i] = x[t + 1 + i]
+        inv_diag, up, y_t = xs  # xs_next[i] = x[t + 1 + i]
         acc = y_t
         for m in range(1, half_band + 1):
             acc = acc - up[m - 1] * xs_next[m - 1]
-        x_t = acc / diag
-        if half_band:
-            xs_next = jnp.concatenate([x_t[None], xs_next[:-1]], axis=0)
-        return xs_next, x_t
+        x_t = acc * inv_diag
+        return ((x_t,) + xs_next[:-1] if half_band else xs_next), x_t
 
-    _, x = lax.scan(
-        step, jnp.zeros((half_band, d), y.dtype), (chol[:, 0], upper, y), reverse=True,
-        unroll=_UNROLL,
-    )
+    x0 = (jnp.zeros_like(y[0]),) * half_band
+    _, x = lax.scan(step, x0, (chol[0], upper, y), reverse=True, unroll=_UNROLL)
     return x
 
 
