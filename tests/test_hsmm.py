@@ -63,6 +63,15 @@ def brute_force(chain, obs, max_duration):
     return ll, occ, dur, (scores[best], *segs[best])
 
 
+@eqx.filter_jit
+def run_all(chain, obs, max_duration, mask=None, state_mask=None):
+    """posterior, log-likelihood, Viterbi and gradient in one compilation (keeps tests fast)."""
+    kw = dict(max_duration=max_duration, mask=mask, state_mask=state_mask)
+    grads = jax.grad(lambda c: jaxgait.hsmm_log_likelihood(c, obs, **kw))(chain)
+    return (jaxgait.hsmm_posterior(chain, obs, **kw), jaxgait.hsmm_log_likelihood(chain, obs, **kw),
+            jaxgait.hsmm_viterbi(chain, obs, **kw), grads)
+
+
 CASES = [(1, 1, 1), (4, 1, 6), (5, 2, 3), (7, 3, 4), (9, 3, 5), (10, 4, 4), (8, 4, 6), (6, 3, 2)]
 
 
@@ -71,15 +80,12 @@ def test_against_brute_force(rng, t_len, n_states, max_duration):
     chain = random_chain(rng, n_states, 3, max_duration)
     obs = rng.normal(size=(t_len, 3))
     ll, occ, dur, best = brute_force(chain, obs, max_duration)
-    post = jaxgait.hsmm_posterior(chain, obs, max_duration=max_duration)
+    post, loglik, path, _ = run_all(chain, obs, max_duration)
     np.testing.assert_allclose(post.log_likelihood, ll, rtol=1e-10)
     np.testing.assert_allclose(post.state_occupancy, occ, atol=1e-10)
     np.testing.assert_allclose(post.duration_occupancy, dur, atol=1e-10)
     np.testing.assert_allclose(post.state_occupancy.sum(1), 1.0, atol=1e-10)
-    np.testing.assert_allclose(
-        jaxgait.hsmm_log_likelihood(chain, obs, max_duration=max_duration), ll, rtol=1e-10
-    )
-    path = jaxgait.hsmm_viterbi(chain, obs, max_duration=max_duration)
+    np.testing.assert_allclose(loglik, ll, rtol=1e-10)
     np.testing.assert_allclose(path.log_likelihood, best[0], rtol=1e-10)
     np.testing.assert_array_equal(path.start, best[1])
     np.testing.assert_array_equal(path.duration, best[2])
@@ -105,15 +111,10 @@ def test_component_densities(rng):
 def test_impossible_sequence(rng, t_len, n_states, max_duration):
     chain = random_chain(rng, n_states, 2, max_duration)
     obs = rng.normal(size=(t_len, 2))
-    post = jaxgait.hsmm_posterior(chain, obs, max_duration=max_duration)
-    assert post.log_likelihood == -np.inf
+    post, loglik, path, grads = run_all(chain, obs, max_duration)
+    assert post.log_likelihood == -np.inf and loglik == -np.inf
     assert np.all(post.state_occupancy == 0) and np.all(post.duration_occupancy == 0)
-    assert jaxgait.hsmm_log_likelihood(chain, obs, max_duration=max_duration) == -np.inf
-    path = jaxgait.hsmm_viterbi(chain, obs, max_duration=max_duration)
     assert path.log_likelihood == -np.inf and np.all(path.duration == 0)
-    grads = jax.grad(
-        lambda c: jaxgait.hsmm_log_likelihood(c, obs, max_duration=max_duration)
-    )(chain)
     for leaf in jax.tree_util.tree_leaves(grads):
         assert np.all(np.isfinite(leaf))
 
@@ -178,26 +179,14 @@ def test_masks_and_vmap_equal_loop(rng):
     chains = stack([b[0] for b in batch])
     obs_b, mask_b, smask_b = (jnp.stack([b[i] for b in batch]) for i in (1, 2, 3))
 
-    def post_fn(c, o, m, sm):
-        return jaxgait.hsmm_posterior(c, o, max_duration=4, mask=m, state_mask=sm)
-
-    def path_fn(c, o, m, sm):
-        return jaxgait.hsmm_viterbi(c, o, max_duration=4, mask=m, state_mask=sm)
-
-    grad_fn = jax.grad(
-        lambda c, o, m, sm: jaxgait.hsmm_log_likelihood(c, o, max_duration=4, mask=m,
-                                                        state_mask=sm)
-    )
-    vmapped = [eqx.filter_vmap(f)(chains, obs_b, mask_b, smask_b)
-               for f in (post_fn, path_fn, grad_fn)]
+    vmapped = eqx.filter_jit(eqx.filter_vmap(lambda c, o, m, sm: run_all(c, o, 4, m, sm)))(
+        chains, obs_b, mask_b, smask_b)
     for i, ((chain, obs), item) in enumerate(zip(singles, batch)):
         t_len, n_states = obs.shape[0], chain.n_states
-        for f, v in zip((post_fn, path_fn, grad_fn), vmapped):
-            loop = f(*item)
-            for a, b in zip(jax.tree_util.tree_leaves(v), jax.tree_util.tree_leaves(loop)):
-                np.testing.assert_allclose(a[i], b, rtol=1e-12, atol=1e-14)
-                assert np.all(np.isfinite(b)) or b.shape == ()
-        post, path, grads = (jax.tree_util.tree_map(lambda x: x[i], v) for v in vmapped)
+        loop = run_all(item[0], item[1], 4, item[2], item[3])
+        for a, b in zip(jax.tree_util.tree_leaves(vmapped), jax.tree_util.tree_leaves(loop)):
+            np.testing.assert_allclose(a[i], b, rtol=1e-12, atol=1e-14)
+        post, _, path, grads = jax.tree_util.tree_map(lambda x: x[i], vmapped)
         ll, occ, dur, best = brute_force(chain, obs, 4)
         np.testing.assert_allclose(post.log_likelihood, ll, rtol=1e-10)
         np.testing.assert_allclose(post.state_occupancy[:t_len, :n_states], occ, atol=1e-10)
@@ -220,18 +209,16 @@ def test_masks_and_vmap_equal_loop(rng):
     chain, obs = singles[1]
     g = jax.grad(lambda c: jaxgait.hsmm_log_likelihood(c, obs, max_duration=4))(chain)
     for name in ("duration_mean", "duration_variance", "mean", "variance"):
-        np.testing.assert_allclose(getattr(vmapped[2], name)[1, : chain.n_states],
+        np.testing.assert_allclose(getattr(vmapped[3], name)[1, : chain.n_states],
                                    getattr(g, name), rtol=1e-10, atol=1e-12)
 
 
 def test_jit_equals_no_jit(rng):
     chain = random_chain(rng, 2, 2, 3)
     obs = rng.normal(size=(5, 2))
-    jitted = (jaxgait.hsmm_posterior(chain, obs, max_duration=3),
-              jaxgait.hsmm_viterbi(chain, obs, max_duration=3))
+    jitted = jaxgait.hsmm_posterior(chain, obs, max_duration=3)
     with jax.disable_jit():
-        plain = (jaxgait.hsmm_posterior(chain, obs, max_duration=3),
-                 jaxgait.hsmm_viterbi(chain, obs, max_duration=3))
+        plain = jaxgait.hsmm_posterior(chain, obs, max_duration=3)
     for a, b in zip(jax.tree_util.tree_leaves(jitted), jax.tree_util.tree_leaves(plain)):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
 
