@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import functools
 from typing import TYPE_CHECKING
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -13,7 +15,13 @@ from ._types import Array, ArrayLike, Float
 if TYPE_CHECKING:
     from ._motion import Skeleton
 
-__all__ = ["forward_kinematics", "world_transforms", "depth_levels"]
+__all__ = [
+    "forward_kinematics",
+    "world_transforms",
+    "world_transforms_numpy",
+    "end_site_positions",
+    "depth_levels",
+]
 
 
 def depth_levels(parents: tuple[int, ...]) -> list[np.ndarray]:
@@ -100,3 +108,32 @@ def end_site_positions(
     return pos_w[:, par] + jnp.einsum(
         "tjab,jb->tja", rot_w[:, par], jnp.asarray(skeleton.end_site_offsets, pos_w.dtype)
     )
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _world_transforms_jit(parents, offsets, root_positions, rotations):
+    return world_transforms(parents, offsets, root_positions, rotations)
+
+
+def world_transforms_numpy(
+    skeleton: Skeleton, root_positions: np.ndarray, rotations: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Host-side float64 :func:`world_transforms` (numpy in, numpy out), compiled once per
+    skeleton and power-of-two frame bucket (frames are padded), so that reading many takes of
+    different lengths does not recompile for each length."""
+    root_positions = np.asarray(root_positions, np.float64)
+    rotations = np.asarray(rotations, np.float64)
+    n_frames = rotations.shape[0]
+    if n_frames == 0:
+        j = skeleton.n_joints
+        return np.zeros((0, j, 3, 3)), np.zeros((0, j, 3))
+    padded = max(32, 1 << (n_frames - 1).bit_length())
+    pad = padded - n_frames
+    root_p = np.concatenate([root_positions, np.repeat(root_positions[-1:], pad, axis=0)])
+    rot_p = np.concatenate([rotations, np.repeat(rotations[-1:], pad, axis=0)])
+    with jax.enable_x64(True):
+        rot_w, pos_w = _world_transforms_jit(
+            tuple(skeleton.parents), jnp.asarray(skeleton.offsets), jnp.asarray(root_p),
+            jnp.asarray(rot_p),
+        )
+        return np.array(rot_w[:n_frames]), np.array(pos_w[:n_frames])

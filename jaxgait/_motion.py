@@ -2,14 +2,60 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .errors import ShapeError
 
-__all__ = ["Skeleton", "Motion"]
+__all__ = ["Skeleton", "Motion", "normalize_heading"]
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _jit_apply(fn, *args):
+    return fn(*args)
+
+
+def on_frames(fn, *arrays: np.ndarray) -> np.ndarray:
+    """``fn(*arrays)`` in float64 on the host, jitted once per power-of-two frame bucket.
+
+    ``fn`` (a module-level function, static) maps arrays with a leading ``frames`` axis to one
+    with a leading ``frames`` axis, frame-causally (padding is appended by repeating the last
+    frame and cut off again), e.g. rotation conversions and ``make_expmap_continuous``. Host
+    code that handles takes of many lengths uses this instead of op-by-op jnp calls, which
+    would recompile every primitive for every new length.
+    """
+    n = arrays[0].shape[0]
+    if n == 0:
+        with jax.enable_x64(True):
+            return np.array(fn(*[jnp.asarray(a, jnp.float64) for a in arrays]))
+    padded = max(32, 1 << (n - 1).bit_length())
+    args = [
+        np.concatenate([a, np.repeat(a[-1:], padded - n, axis=0)]).astype(np.float64)
+        for a in arrays
+    ]
+    with jax.enable_x64(True):
+        return np.array(_jit_apply(fn, *[jnp.asarray(a) for a in args])[:n], dtype=np.float64)
+
+
+def _matrices_to_continuous_expmaps(matrices):
+    from ._rotations import make_expmap_continuous, matrix_to_expmap
+
+    return make_expmap_continuous(matrix_to_expmap(matrices))
+
+
+def matrices_to_continuous_expmaps(matrices: np.ndarray) -> np.ndarray:
+    """Rotation matrices `(frames, ..., 3, 3)` to exp maps `(frames, ..., 3)`, continuous."""
+    return on_frames(_matrices_to_continuous_expmaps, np.asarray(matrices, np.float64))
+
+
+def _expmap_to_matrix(r):
+    from ._rotations import expmap_to_matrix
+
+    return expmap_to_matrix(r)
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,15 +185,9 @@ class Motion:
 
     def positions(self) -> np.ndarray:
         """World joint positions ``(frames, joints, 3)`` in metres (float64, numpy)."""
-        from ._kinematics import forward_kinematics
+        from ._kinematics import world_transforms_numpy
 
-        import jax
-
-        with jax.enable_x64(True):
-            out = forward_kinematics(
-                self.skeleton, jnp.asarray(self.root_positions), jnp.asarray(self.rotations)
-            )
-            return np.asarray(out)
+        return world_transforms_numpy(self.skeleton, self.root_positions, self.rotations)[1]
 
     def slice(self, start: int, stop: int) -> Motion:
         """Frames ``start:stop`` as a new Motion."""
@@ -156,8 +196,135 @@ class Motion:
             self.length_unit,
         )
 
+    def select_joints(self, names, *, max_position_error: float = 1e-6) -> Motion:
+        """Keep only the joints ``names`` (in skeleton order), with their world positions.
+
+        Each kept joint ``k`` gets as parent its nearest kept ancestor ``a`` (the topmost kept
+        joint becomes the root). Its new local rotation is ``R_w[a]^T R_w[k]``, i.e. the
+        rotations of the dropped joints between ``a`` and ``k`` composed with ``k``'s own, so
+        kept joints keep their world rotations exactly. Its new offset is
+        ``mean_t R_w[a]^T (p_w[k] - p_w[a])``. That vector is constant over time (and the world
+        positions preserved exactly) unless a dropped joint between ``a`` and ``k`` rotates
+        while ``k`` is away from it; a single fixed offset cannot represent that, so the
+        deviation ``max_t |R_w[a]^T (p_w[k] - p_w[a]) - offset|`` is checked against
+        ``max_position_error`` (metres) and a :class:`jaxgait.ConfigurationError` names the
+        joint when it is larger (raise the bound to accept the approximation, or keep the
+        intermediate joint). End Sites of kept joints are kept; those of dropped joints go.
+
+        **Arguments:**
+
+        - `names`: joint names to keep (any order; the skeleton's order is kept).
+        - `max_position_error`: metres; largest tolerated change of a kept joint's position.
+
+        **Returns:** a new :class:`Motion` with `rotations` `(frames, len(names), 3)`.
+
+        ```python
+        legs = motion.select_joints(["Hips", "UpperLeg_L", "LowerLeg_L", "Foot_L"])
+        ```
+        """
+        from ._kinematics import world_transforms_numpy
+        from .errors import ConfigurationError
+
+        skel = self.skeleton
+        if isinstance(names, str):
+            names = [names]
+        wanted = {skel.index(n) for n in names}
+        keep = [j for j in range(skel.n_joints) if j in wanted]
+        rot_w, pos_w = world_transforms_numpy(skel, self.root_positions, self.rotations)
+
+        def kept_ancestor(j):
+            p = skel.parents[j]
+            while p >= 0 and p not in wanted:
+                p = skel.parents[p]
+            return p
+
+        anc = {k: kept_ancestor(k) for k in keep}
+        roots = [k for k in keep if anc[k] < 0]
+        if len(roots) != 1:
+            raise ConfigurationError(
+                f"the kept joints must form one tree; {[skel.names[k] for k in roots]} have no "
+                "kept ancestor. Keep a common ancestor of them (e.g. the root)."
+            )
+        new = {old: i for i, old in enumerate(keep)}
+        parents, offsets, local = [], [], []
+        for k in keep:
+            a = anc[k]
+            if a < 0:
+                parents.append(-1)
+                offsets.append(skel.offsets[k])
+                local.append(rot_w[:, k])
+                continue
+            parents.append(new[a])
+            ra_t = np.swapaxes(rot_w[:, a], -1, -2)
+            rel = np.einsum("tab,tb->ta", ra_t, pos_w[:, k] - pos_w[:, a])
+            off = rel.mean(axis=0) if self.n_frames else skel.offsets[k]
+            if self.n_frames:
+                err = float(np.max(np.linalg.norm(rel - off, axis=-1)))
+                if err > max_position_error:
+                    raise ConfigurationError(
+                        f"dropping the joints between {skel.names[a]!r} and {skel.names[k]!r} "
+                        f"moves {skel.names[k]!r} by up to {err:.3g} m (a dropped joint "
+                        "rotates and no fixed offset reproduces that); keep the intermediate "
+                        f"joint or pass max_position_error >= {err:.3g}"
+                    )
+            offsets.append(off)
+            local.append(ra_t @ rot_w[:, k])
+        es = [(new[p], o) for p, o in zip(skel.end_site_parents, skel.end_site_offsets) if p in new]
+        skeleton = Skeleton(
+            names=tuple(skel.names[k] for k in keep),
+            parents=tuple(parents),
+            offsets=np.array(offsets, dtype=np.float64).reshape(-1, 3),
+            end_site_parents=tuple(p for p, _ in es),
+            end_site_offsets=np.array([o for _, o in es], dtype=np.float64).reshape(-1, 3),
+        )
+        local = np.stack(local, axis=1)
+        root_positions = pos_w[:, roots[0]]
+        rotations = matrices_to_continuous_expmaps(local)
+        return Motion(skeleton, self.fps, root_positions, rotations, self.length_unit)
+
     def __repr__(self) -> str:
         return (
             f"Motion({self.n_frames} frames at {self.fps:g} fps, {self.duration:.2f} s, "
             f"{self.skeleton.n_joints} joints)"
         )
+
+
+def normalize_heading(motion: Motion) -> Motion:
+    """Rotate a take about the vertical (Y) axis to walk along +Z, starting at the origin.
+
+    With ``d`` the horizontal displacement of the root from the first to the last frame and
+    ``psi = atan2(d_x, d_z)`` its heading, every frame is rotated by ``R = R_Y(-psi)``:
+    ``p'(t) = R (p(t) - p_h(0))`` with ``p_h(0) = (p_x(0), 0, p_z(0))`` (the height is kept)
+    and root rotation ``R'(t) = R R(t)``; other joints' local rotations are unchanged, so
+    every world position is rotated by ``R`` about the start point. A take whose root moves
+    less than 1 mm horizontally is only translated.
+
+    **Arguments:**
+
+    - `motion`: a :class:`Motion` (Y up, metres).
+
+    **Returns:** the rotated :class:`Motion` (same skeleton, `root_positions` `(frames, 3)`,
+    `rotations` `(frames, joints, 3)`), root rotation exp maps made continuous again.
+
+    ```python
+    motion = jaxgait.normalize_heading(jaxgait.read_bvh("walk.bvh"))
+    motion.root_positions[-1]   # ~ (0, h, distance walked)
+    ```
+    """
+    root = motion.root_positions
+    if motion.n_frames == 0:
+        return motion
+    d = root[-1] - root[0]
+    start = np.array([root[0, 0], 0.0, root[0, 2]])
+    if np.hypot(d[0], d[2]) < 1e-3:
+        rot = np.eye(3)
+    else:
+        psi = np.arctan2(d[0], d[2])
+        c, s = np.cos(-psi), np.sin(-psi)
+        rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    new_root = (root - start) @ rot.T
+    root_joints = [j for j, p in enumerate(motion.skeleton.parents) if p < 0]
+    rotations = motion.rotations.copy()
+    m = on_frames(_expmap_to_matrix, rotations[:, root_joints])
+    rotations[:, root_joints] = matrices_to_continuous_expmaps(rot @ m)
+    return Motion(motion.skeleton, motion.fps, new_root, rotations, motion.length_unit)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from jaxgait import Motion, Skeleton, forward_kinematics
@@ -110,3 +111,92 @@ def test_float32_motion_with_float64_skeleton_stays_float32(rng):
             skel, jnp.zeros((2, 3), jnp.float32), jnp.zeros((2, 4, 3), jnp.float32)
         )
     assert out.dtype == jnp.float32 and ends.dtype == jnp.float32
+
+
+# ----------------------------------------------------------------------------------------------
+# Motion.select_joints and normalize_heading
+
+
+def _random_motion(rng, skel, n_frames=20):
+    root = np.cumsum(rng.normal(size=(n_frames, 3)) * 0.05, axis=0)
+    t = np.linspace(0, 2, n_frames)[:, None, None]
+    phase = rng.normal(size=(1, skel.n_joints, 3))
+    rot = rng.normal(size=(1, skel.n_joints, 3)) + 0.5 * np.sin(3 * t + phase)
+    return Motion(skel, 30.0, root, rot)
+
+
+def test_select_joints_exact_when_dropped_joints_do_not_move_kept_ones(rng):
+    # 0 -> 1 -> 2 -> 3 and 0 -> 4 -> 5. Joint 2 (dropped) sits where joint 3 is (zero offset of
+    # 3): its rotation changes 3's world rotation but not 3's position -> exact.
+    offsets = rng.normal(size=(6, 3)) * 0.3
+    offsets[3] = 0.0
+    skel = Skeleton(
+        [f"j{i}" for i in range(6)], [-1, 0, 1, 2, 0, 4], offsets,
+        end_site_parents=(3, 5, 2), end_site_offsets=rng.normal(size=(3, 3)),
+    )
+    motion = _random_motion(rng, skel)
+    sub = motion.select_joints(["j0", "j1", "j3", "j4"])  # drops j2 (inner) and j5 (leaf)
+    assert sub.skeleton.names == ("j0", "j1", "j3", "j4")
+    assert sub.skeleton.parents == (-1, 0, 1, 0)
+    full = motion.positions()
+    np.testing.assert_allclose(sub.positions(), full[:, [0, 1, 3, 4]], atol=1e-12)
+    # World rotations of kept joints are kept too: the End Site under j3 lands where it did.
+    ends_full = np.asarray(end_site_positions(skel, motion.root_positions, motion.rotations))
+    ends_sub = np.asarray(end_site_positions(sub.skeleton, sub.root_positions, sub.rotations))
+    assert sub.skeleton.end_site_parents == (2,)
+    np.testing.assert_allclose(ends_sub[:, 0], ends_full[:, 0], atol=1e-12)
+    assert np.max(np.linalg.norm(np.diff(sub.rotations, axis=0), axis=-1)) < 1.5
+
+
+def test_select_joints_dropping_the_root_and_constant_inner_joint(rng):
+    skel = Skeleton([f"j{i}" for i in range(4)], [-1, 0, 1, 2], rng.normal(size=(4, 3)))
+    motion = _random_motion(rng, skel)
+    rot = motion.rotations.copy()
+    rot[:, 2] = rot[0, 2]  # the dropped inner joint is static: exact
+    motion = Motion(skel, 30.0, motion.root_positions, rot)
+    sub = motion.select_joints(["j1", "j3"])
+    assert sub.skeleton.parents == (-1, 0)
+    np.testing.assert_allclose(sub.positions(), motion.positions()[:, [1, 3]], atol=1e-12)
+
+
+def test_select_joints_rejects_unrepresentable_drop(rng):
+    from jaxgait.errors import ConfigurationError, ShapeError
+
+    skel = Skeleton([f"j{i}" for i in range(3)], [-1, 0, 1], rng.normal(size=(3, 3)))
+    motion = _random_motion(rng, skel)
+    with pytest.raises(ConfigurationError, match="'j0' and 'j2'"):
+        motion.select_joints(["j0", "j2"])
+    approx = motion.select_joints(["j0", "j2"], max_position_error=np.inf)
+    err = np.max(np.linalg.norm(approx.positions()[:, 1] - motion.positions()[:, 2], axis=-1))
+    assert 1e-3 < err < 2 * np.linalg.norm(skel.offsets[2])
+    with pytest.raises(ShapeError, match="no joint named 'nope'"):
+        motion.select_joints(["j0", "nope"])
+    two = Skeleton(["a", "b", "c"], [-1, 0, 0], rng.normal(size=(3, 3)))
+    with pytest.raises(ConfigurationError, match="one tree"):
+        _random_motion(rng, two).select_joints(["b", "c"])
+
+
+@pytest.mark.parametrize("heading", [0.0, 0.7, np.pi, -2.0])
+def test_normalize_heading_walks_along_plus_z_from_origin(heading, rng):
+    from jaxgait import normalize_heading
+
+    skel = _random_skeleton(rng, 5)
+    n = 40
+    forward = np.stack([np.sin(heading) * np.ones(n), np.zeros(n), np.cos(heading) * np.ones(n)], 1)
+    root = np.array([3.0, 0.9, -2.0]) + np.linspace(0, 4, n)[:, None] * forward
+    root += rng.normal(size=(n, 3)) * 0.01
+    motion = Motion(skel, 30.0, root, rng.normal(size=(n, 5, 3)))
+    out = normalize_heading(motion)
+    p0, p1 = out.root_positions[0], out.root_positions[-1]
+    np.testing.assert_allclose(p0[[0, 2]], 0.0, atol=1e-12)
+    np.testing.assert_allclose(p0[1], root[0, 1])  # height kept
+    np.testing.assert_allclose(p1[0], 0.0, atol=1e-12)
+    assert p1[2] > 3.9
+    # Every world position is the original one rotated about Y (a rigid motion): distances
+    # between joints and heights are unchanged, and the rotation is the same for all frames.
+    a, b = motion.positions(), out.positions()
+    np.testing.assert_allclose(b[..., 1], a[..., 1], atol=1e-12)
+    ref = Rotation.from_euler("y", -np.arctan2(root[-1, 0] - root[0, 0], root[-1, 2] - root[0, 2]))
+    start = np.array([root[0, 0], 0, root[0, 2]])
+    want = ref.apply((a - start).reshape(-1, 3)).reshape(a.shape)
+    np.testing.assert_allclose(b, want, atol=1e-10)

@@ -1,0 +1,662 @@
+"""BVH motion files: :func:`read_bvh` and :func:`write_bvh` (host side, numpy).
+
+The reader accepts any hierarchy (one ROOT), End Sites, 0 to 6 channels per joint in any order,
+any rotation channel order, CRLF / LF / CR line ends, tabs or spaces. Rotation channels are
+intrinsic Euler angles in degrees applied in the order listed (``Zrotation Xrotation Yrotation``
+means ``R = R_Z @ R_X @ R_Y``); position channels *replace* the joint's OFFSET (the common
+reading of the format, and what ``bvhio``, Blender and MotionBuilder do).
+
+Position channels on non-root joints
+------------------------------------
+A :class:`jaxgait.Motion` carries a translation over time only for its root. So:
+
+- constant position channels on a non-root joint (e.g. the Bandai-Namco files, where every joint
+  has 6 channels and the non-root ones repeat the bone offset) become that joint's offset;
+- changing position channels on a joint whose ancestors form a plain chain (each has this one
+  child and no End Site, e.g. a dummy ``joint_Root`` above ``Hips``) make that joint the root:
+  the ancestors' transforms are folded, frame by frame, into its root position and rotation and
+  the ancestors are removed from the skeleton (they carry no other joint, so every remaining
+  joint keeps its world position exactly; only the removed ancestors' own positions are gone);
+- any other changing non-root translation cannot be represented and raises :class:`BVHError`
+  naming the joint (never silently dropped).
+
+Length unit
+-----------
+Lengths are stored in metres. ``length_unit`` (``"m"``, ``"cm"``, ``"mm"``, ``"in"``, ``"ft"``)
+says what the file uses; if omitted it is inferred from the size of the skeleton (its largest
+joint-to-joint distance along the bones, about a person's height or arm span): below 10 units
+metres, below 1000 centimetres, below 10000 millimetres. ``Motion.length_unit`` records the
+choice, e.g. ``"cm (inferred)"`` or ``"cm"``. (Inches cannot be told from centimetres by size;
+pass ``length_unit="in"``.)
+
+Parsing is linear in the file size and the MOTION block is converted by numpy in one call; the
+frame count in the header is checked against the data, never used to allocate memory.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from .._motion import Motion, Skeleton, matrices_to_continuous_expmaps, on_frames
+from .._rotations import (
+    expmap_to_matrix,
+    matrix_to_euler,
+)
+from ..errors import BVHError, ConfigurationError
+from ._atomic import atomic_path
+
+__all__ = ["read_bvh", "write_bvh", "LENGTH_UNITS"]
+
+LENGTH_UNITS: dict[str, float] = {
+    "m": 1.0,
+    "cm": 0.01,
+    "mm": 0.001,
+    "in": 0.0254,
+    "inch": 0.0254,
+    "ft": 0.3048,
+}
+"""Metres per unit for the length units :func:`read_bvh` and :func:`write_bvh` accept."""
+
+_CHANNELS = {
+    "xposition": ("p", 0),
+    "yposition": ("p", 1),
+    "zposition": ("p", 2),
+    "xrotation": ("r", 0),
+    "yrotation": ("r", 1),
+    "zrotation": ("r", 2),
+}
+_FRAMES_RE = re.compile(r"^\s*frames\s*:?\s*(\S*)\s*$", re.IGNORECASE)
+_FRAME_TIME_RE = re.compile(r"^\s*frame\s+time\s*:?\s*(\S*)\s*$", re.IGNORECASE)
+
+
+class _Joint:
+    __slots__ = ("name", "parent", "offset", "channels", "line")
+
+    def __init__(self, name, parent, line):
+        self.name = name
+        self.parent = parent
+        self.offset = None
+        self.channels = None
+        self.line = line
+
+
+# ----------------------------------------------------------------------------------------------
+# reading
+
+
+def _parse_hierarchy(lines: list[str], end: int, path):
+    """Parse lines[0:end] (the HIERARCHY part). Returns joints and end sites (parent, offset)."""
+    toks: list[tuple[str, int]] = []
+    for i in range(end):
+        parts = lines[i].split()
+        if not parts:
+            continue
+        lineno = i + 1
+        if parts[0].upper() in ("ROOT", "JOINT"):
+            rest = parts[1:]
+            brace = bool(rest) and rest[-1] == "{"
+            if brace:
+                rest = rest[:-1]
+            if not rest:
+                raise BVHError(f"{parts[0]} without a joint name", path=path, line=lineno)
+            toks.append((parts[0].upper(), lineno))
+            toks.append((" ".join(rest), lineno))
+            if brace:
+                toks.append(("{", lineno))
+        else:
+            toks.extend((p, lineno) for p in parts)
+    last_line = end if end > 0 else 1
+    pos = 0
+
+    def take(what: str) -> tuple[str, int]:
+        nonlocal pos
+        if pos >= len(toks):
+            raise BVHError(
+                f"the file ends inside the HIERARCHY while expecting {what} (truncated file?)",
+                path=path,
+                line=last_line,
+            )
+        tok = toks[pos]
+        pos += 1
+        return tok
+
+    def expect(word: str) -> int:
+        tok, ln = take(repr(word))
+        if tok.upper() != word.upper():
+            raise BVHError(f"expected {word!r}, found {tok!r}", path=path, line=ln)
+        return ln
+
+    def numbers(n: int, what: str, ln0: int) -> list[float]:
+        out = []
+        for _ in range(n):
+            tok, ln = take(f"{n} numbers after {what}")
+            try:
+                x = float(tok)
+            except ValueError:
+                raise BVHError(
+                    f"{what} needs {n} numbers, found {tok!r}", path=path, line=ln
+                ) from None
+            if not math.isfinite(x):
+                raise BVHError(f"{what} value {tok!r} is not finite", path=path, line=ln)
+            out.append(x)
+        return out
+
+    expect("HIERARCHY")
+    tok, ln = take("ROOT")
+    if tok != "ROOT":
+        raise BVHError(f"expected 'ROOT' after HIERARCHY, found {tok!r}", path=path, line=ln)
+    name, ln = take("the root's name")
+    joints: list[_Joint] = []
+    end_sites: list[tuple[int, list[float], int]] = []
+    stack: list[int] = []  # open joints (indices); -2 marks an open End Site
+
+    def open_joint(name, ln):
+        if any(j.name == name for j in joints):
+            raise BVHError(f"joint name {name!r} is used twice", path=path, line=ln)
+        parent = stack[-1] if stack else -1
+        joints.append(_Joint(name, parent, ln))
+        expect("{")
+        stack.append(len(joints) - 1)
+
+    open_joint(name, ln)
+    while stack:
+        j = joints[stack[-1]]
+        tok, ln = take("'}' closing joint " + repr(j.name))
+        key = tok.upper()
+        if key == "OFFSET":
+            if j.offset is not None:
+                raise BVHError(f"joint {j.name!r} has two OFFSETs", path=path, line=ln)
+            j.offset = numbers(3, "OFFSET", ln)
+        elif key == "CHANNELS":
+            if j.channels is not None:
+                raise BVHError(f"joint {j.name!r} has two CHANNELS lines", path=path, line=ln)
+            count_tok, cln = take("the channel count")
+            try:
+                count = int(count_tok)
+            except ValueError:
+                raise BVHError(
+                    f"CHANNELS needs a channel count, found {count_tok!r}", path=path, line=cln
+                ) from None
+            if not 0 <= count <= 6:
+                raise BVHError(
+                    f"joint {j.name!r} declares {count} channels; a joint has 0 to 6",
+                    path=path,
+                    line=cln,
+                )
+            chans = []
+            for _ in range(count):
+                c, cl = take(f"{count} channel names")
+                if c.lower() not in _CHANNELS or cl != cln:
+                    raise BVHError(
+                        f"joint {j.name!r}: CHANNELS {count} is followed by "
+                        f"{len(chans)} channel names then {c!r}; the count must equal the "
+                        "number of names (Xposition, Yposition, Zposition, Xrotation, "
+                        "Yrotation, Zrotation)",
+                        path=path,
+                        line=cln,
+                    )
+                if c.lower() in chans:
+                    raise BVHError(f"joint {j.name!r} repeats channel {c}", path=path, line=cl)
+                chans.append(c.lower())
+            if pos < len(toks) and toks[pos][1] == cln:
+                raise BVHError(
+                    f"joint {j.name!r}: CHANNELS {count} is followed by more than {count} "
+                    f"channel names ({toks[pos][0]!r}); fix the count",
+                    path=path,
+                    line=cln,
+                )
+            j.channels = chans
+        elif key == "JOINT":
+            name, nln = take("a joint name")
+            _check_complete(j, path)
+            open_joint(name, nln)
+        elif key == "END":
+            site, sln = take("'Site'")
+            if site.upper() != "SITE":
+                raise BVHError(f"expected 'End Site', found 'End {site}'", path=path, line=sln)
+            _check_complete(j, path)
+            expect("{")
+            expect("OFFSET")
+            off = numbers(3, "End Site OFFSET", ln)
+            expect("}")
+            end_sites.append((stack[-1], off, ln))
+        elif key == "}":
+            _check_complete(j, path)
+            stack.pop()
+        else:
+            raise BVHError(
+                f"unexpected {tok!r} inside joint {j.name!r} (expected OFFSET, CHANNELS, "
+                "JOINT, End Site or '}')",
+                path=path,
+                line=ln,
+            )
+    if pos < len(toks):
+        tok, ln = toks[pos]
+        if tok == "ROOT":
+            raise BVHError(
+                "a second ROOT: files with several skeletons are not supported; split the file",
+                path=path,
+                line=ln,
+            )
+        raise BVHError(f"unexpected {tok!r} after the hierarchy's end", path=path, line=ln)
+    return joints, end_sites
+
+
+def _check_complete(j: _Joint, path) -> None:
+    if j.offset is None:
+        raise BVHError(f"joint {j.name!r} has no OFFSET", path=path, line=j.line)
+    if j.channels is None:
+        j.channels = []
+
+
+def _parse_motion(lines: list[str], start: int, n_channels: int, path):
+    """Parse 'Frames:', 'Frame Time:' and the frame lines after the MOTION line (index start)."""
+    i = start + 1
+    header = []
+    while len(header) < 2 and i < len(lines):
+        if lines[i].strip():
+            header.append(i)
+        i += 1
+    if len(header) < 2:
+        raise BVHError(
+            "the MOTION section needs 'Frames: N' and 'Frame Time: dt' lines (truncated file?)",
+            path=path,
+            line=len(lines),
+        )
+    m = _FRAMES_RE.match(lines[header[0]])
+    try:
+        if m is None:
+            raise ValueError
+        n_frames = int(m.group(1))
+        if n_frames < 0:
+            raise ValueError
+    except ValueError:
+        raise BVHError(
+            f"expected 'Frames: N' with N a whole number >= 0, found {lines[header[0]].strip()!r}",
+            path=path,
+            line=header[0] + 1,
+        ) from None
+    m = _FRAME_TIME_RE.match(lines[header[1]])
+    try:
+        if m is None:
+            raise ValueError
+        frame_time = float(m.group(1))
+        if not (math.isfinite(frame_time) and frame_time > 0):
+            raise ValueError
+    except ValueError:
+        raise BVHError(
+            "expected 'Frame Time: dt' with dt > 0 seconds, found "
+            f"{lines[header[1]].strip()!r}",
+            path=path,
+            line=header[1] + 1,
+        ) from None
+    data_idx = [k for k in range(i, len(lines)) if lines[k].strip()]
+    if len(data_idx) < n_frames:
+        last = data_idx[-1] + 1 if data_idx else header[1] + 1
+        raise BVHError(
+            f"the header says Frames: {n_frames} but only {len(data_idx)} frame lines follow "
+            "(truncated file?)",
+            path=path,
+            line=last,
+        )
+    if len(data_idx) > n_frames:
+        raise BVHError(
+            f"frame count mismatch: the header says Frames: {n_frames} but "
+            f"{len(data_idx)} frame lines follow; line {data_idx[n_frames] + 1} is frame "
+            f"{n_frames + 1}. Fix the 'Frames:' line.",
+            path=path,
+            line=header[0] + 1,
+        )
+    rows = [lines[k].split() for k in data_idx]
+    counts = np.fromiter(map(len, rows), dtype=np.int64, count=len(rows))
+    bad = np.flatnonzero(counts != n_channels)
+    if bad.size:
+        k = int(bad[0])
+        raise BVHError(
+            f"frame {k + 1} has {counts[k]} values but the HIERARCHY declares "
+            f"{n_channels} channels",
+            path=path,
+            line=data_idx[k] + 1,
+        )
+    flat = [tok for row in rows for tok in row]
+    try:
+        values = np.array(flat, dtype=np.float64).reshape(len(rows), n_channels)
+    except ValueError:
+        for k, row in enumerate(rows):
+            for tok in row:
+                try:
+                    float(tok)
+                except ValueError:
+                    raise BVHError(
+                        f"frame {k + 1}: {tok!r} is not a number", path=path, line=data_idx[k] + 1
+                    ) from None
+        raise  # pragma: no cover - numpy and float() disagree
+    finite = np.isfinite(values)
+    if not finite.all():
+        k = int(np.flatnonzero(~finite.all(axis=1))[0])
+        c = int(np.flatnonzero(~finite[k])[0])
+        raise BVHError(
+            f"frame {k + 1}, channel {c + 1}: value {rows[k][c]!r} is not finite",
+            path=path,
+            line=data_idx[k] + 1,
+        )
+    return values, frame_time
+
+
+def _axis_matrices(axis: int, angle: np.ndarray) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    m = np.zeros(angle.shape + (3, 3))
+    a, b = [(1, 2), (2, 0), (0, 1)][axis]
+    m[..., axis, axis] = 1.0
+    m[..., a, a] = c
+    m[..., b, b] = c
+    m[..., a, b] = -s
+    m[..., b, a] = s
+    return m
+
+
+def _tree_size(parents, offsets, es_parents, es_offsets) -> float:
+    """Longest path between two nodes along the bones (weighted tree diameter)."""
+    n = len(parents)
+    down = np.zeros(n)  # longest downward path from each joint
+    best = 0.0
+    # leaf lengths hanging below each joint: children joints and end sites
+    branches: list[list[float]] = [[] for _ in range(n)]
+    for p, off in zip(es_parents, es_offsets):
+        branches[p].append(float(np.linalg.norm(off)))
+    for j in range(n - 1, -1, -1):
+        br = sorted(branches[j], reverse=True)
+        down[j] = br[0] if br else 0.0
+        best = max(best, sum(br[:2]))
+        p = parents[j]
+        if p >= 0:
+            branches[p].append(down[j] + float(np.linalg.norm(offsets[j])))
+    return best
+
+
+def _length_scale(length_unit, size: float, path) -> tuple[float, str]:
+    if length_unit is None:
+        if size < 10:
+            unit = "m"
+        elif size < 1000:
+            unit = "cm"
+        elif size < 10000:
+            unit = "mm"
+        else:
+            raise BVHError(
+                f"cannot infer the length unit of a skeleton {size:g} units across; pass "
+                f"length_unit= (one of {sorted(LENGTH_UNITS)})",
+                path=path,
+            )
+        return LENGTH_UNITS[unit], f"{unit} (inferred)"
+    unit = str(length_unit).strip().lower()
+    if unit not in LENGTH_UNITS:
+        raise ConfigurationError(
+            f"length_unit {length_unit!r} is not one of {sorted(LENGTH_UNITS)} (or None to "
+            "infer it from the skeleton's size)"
+        )
+    return LENGTH_UNITS[unit], unit
+
+
+def read_bvh(path: str | os.PathLike, *, length_unit: str | None = None) -> Motion:
+    """Read a BVH file into a :class:`jaxgait.Motion` (metres, exponential maps, continuous).
+
+    A joint with rotation channels ``(a_1, a_2, a_3)`` about axes ``(A_1, A_2, A_3)`` (in the
+    order listed) gets the local rotation ``R = R_{A_1}(a_1) R_{A_2}(a_2) R_{A_3}(a_3)``,
+    stored as the exponential map ``r`` with ``exp([r]_x) = R``, chosen frame to frame closest
+    to the previous frame's (Grassia 1998) so that the series is continuous. See the module
+    documentation for position channels on non-root joints and the length unit.
+
+    **Arguments:**
+
+    - `path`: the ``.bvh`` file.
+    - `length_unit`: the file's length unit (``"m"``, ``"cm"``, ``"mm"``, ``"in"``, ``"ft"``), or
+      ``None`` to infer it from the skeleton's size (recorded in ``Motion.length_unit``).
+
+    **Returns:** a :class:`jaxgait.Motion` with `root_positions` `(frames, 3)` and `rotations`
+    `(frames, joints, 3)`; joints in the file's order (less folded static ancestors).
+
+    **Raises:** :class:`jaxgait.BVHError` (naming the file and line) for malformed files.
+
+    ```python
+    motion = jaxgait.read_bvh("walk.bvh")            # e.g. Motion(273 frames at 30 fps, ...)
+    motion.length_unit                                # "cm (inferred)"
+    ```
+    """
+    path = Path(path)
+    raw = path.read_bytes()
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        text = raw.decode("latin-1")
+    if "\x00" in text:
+        raise BVHError("the file contains NUL bytes: not a text BVH file", path=path)
+    lines = text.splitlines()
+    motion_at = next((i for i, ln in enumerate(lines) if ln.strip().upper() == "MOTION"), None)
+    if motion_at is None:
+        # Parse the hierarchy anyway: a truncated hierarchy gets the more precise message.
+        _parse_hierarchy(lines, len(lines), path)
+        raise BVHError(
+            "no MOTION section after the HIERARCHY (truncated file?)", path=path, line=len(lines)
+        )
+    joints, end_sites = _parse_hierarchy(lines, motion_at, path)
+    n_channels = sum(len(j.channels) for j in joints)
+    values, frame_time = _parse_motion(lines, motion_at, n_channels, path)
+    n_frames, n_joints = values.shape[0], len(joints)
+
+    # Local translation (file units) and rotation matrix of every joint, every frame.
+    trans = np.empty((n_frames, n_joints, 3))
+    local = np.empty((n_frames, n_joints, 3, 3))
+    col = 0
+    for k, j in enumerate(joints):
+        trans[:, k] = j.offset
+        m = np.broadcast_to(np.eye(3), (n_frames, 3, 3))
+        for c in j.channels:
+            kind, axis = _CHANNELS[c]
+            if kind == "p":
+                trans[:, k, axis] = values[:, col]
+            else:
+                m = m @ _axis_matrices(axis, np.deg2rad(values[:, col]))
+            col += 1
+        local[:, k] = m
+
+    def constant(a: np.ndarray, scale: float) -> bool:
+        return n_frames == 0 or float(np.max(np.ptp(a, axis=0))) <= 1e-9 * max(1.0, scale)
+
+    parents = [j.parent for j in joints]
+    moving = [
+        k
+        for k in range(1, n_joints)
+        if not constant(trans[:, k], float(np.max(np.abs(trans[:, k]), initial=0.0)))
+    ]
+    root = 0
+    if moving:
+        k = moving[0]
+        chain = []
+        a = parents[k]
+        while a >= 0:
+            chain.append(a)
+            a = parents[a]
+        chain.reverse()  # root ... parent of k
+        reason = None
+        if len(moving) > 1:
+            reason = f"joints {[joints[m].name for m in moving]} all have changing positions"
+        for a in chain:
+            kids = [c for c in range(n_joints) if parents[c] == a]
+            if len(kids) != 1 or any(p == a for p, _, _ in end_sites):
+                reason = reason or f"its ancestor {joints[a].name!r} has other children"
+        if reason:
+            raise BVHError(
+                f"joint {joints[k].name!r} has position channels that change over time, and "
+                f"{reason}; jaxgait's Motion stores a translation over time only for the root. "
+                "Remove those channels or make that joint the ROOT.",
+                path=path,
+                line=joints[k].line,
+            )
+        # Fold the chain above k (joints with no other children) into k's root position and
+        # rotation, frame by frame (vectorised over frames).
+        rot = np.broadcast_to(np.eye(3), (n_frames, 3, 3))
+        pos = np.zeros((n_frames, 3))
+        for a in chain:
+            pos = pos + np.einsum("tab,tb->ta", rot, trans[:, a])
+            rot = rot @ local[:, a]
+        trans[:, k] = pos + np.einsum("tab,tb->ta", rot, trans[:, k])
+        local[:, k] = rot @ local[:, k]
+        root = k
+    # Keep joint `root` and its subtree (everything, when root == 0).
+    keep = [c for c in range(n_joints) if c == root or _below(parents, c, root)]
+    new_index = {old: i for i, old in enumerate(keep)}
+    new_parents = [-1 if c == root else new_index[parents[c]] for c in keep]
+    # Offsets: the (constant) local translations, i.e. position channels where present.
+    if n_frames:
+        offsets = np.array(trans[0, keep], dtype=np.float64)
+    else:
+        offsets = np.array([joints[c].offset for c in keep], dtype=np.float64)
+    es = [(new_index[p], off) for p, off, _ in end_sites if p in new_index]
+    es_parents = [p for p, _ in es]
+    es_offsets = np.array([off for _, off in es], dtype=np.float64).reshape(-1, 3)
+
+    root_translation = trans[:, root]
+    if root == 0 and n_frames and not any(_CHANNELS[c][0] == "p" for c in joints[0].channels):
+        root_translation = np.broadcast_to(np.asarray(joints[0].offset), (n_frames, 3))
+    if root != 0:
+        offsets[0] = joints[root].offset
+    size = _tree_size(new_parents, offsets, es_parents, es_offsets)
+    metres, unit = _length_scale(length_unit, size, path)
+
+    skeleton = Skeleton(
+        names=tuple(joints[c].name for c in keep),
+        parents=tuple(new_parents),
+        offsets=offsets * metres,
+        end_site_parents=tuple(es_parents),
+        end_site_offsets=es_offsets * metres,
+    )
+    fps = 1.0 / frame_time
+    if abs(fps - round(fps)) < 1e-4 * fps:  # "Frame Time: 0.0333333" means 30 fps
+        fps = float(round(fps))
+    rotations = matrices_to_continuous_expmaps(local[:, keep])
+    return Motion(skeleton, fps, np.array(root_translation) * metres, rotations, unit)
+
+
+def _below(parents, c: int, a: int) -> bool:
+    p = parents[c]
+    while p >= 0:
+        if p == a:
+            return True
+        p = parents[p]
+    return False
+
+
+# ----------------------------------------------------------------------------------------------
+# writing
+
+
+def _unit_of(motion: Motion, length_unit) -> tuple[float, str]:
+    if length_unit is not None:
+        unit = str(length_unit).strip().lower()
+    else:
+        unit = (motion.length_unit or "m").split()[0].strip().lower()
+        if unit not in LENGTH_UNITS:
+            unit = "m"
+    if unit not in LENGTH_UNITS:
+        raise ConfigurationError(
+            f"length_unit {length_unit!r} is not one of {sorted(LENGTH_UNITS)}"
+        )
+    return LENGTH_UNITS[unit], unit
+
+
+def _expmap_to_zxy(r):
+    return matrix_to_euler(expmap_to_matrix(r), "ZXY")
+
+
+def write_bvh(
+    path: str | os.PathLike,
+    motion: Motion,
+    *,
+    length_unit: str | None = None,
+    precision: int = 9,
+) -> None:
+    """Write a :class:`jaxgait.Motion` as a standard BVH file (atomically).
+
+    The root gets 6 channels ``Xposition Yposition Zposition Zrotation Xrotation Yrotation``,
+    every other joint 3 rotation channels ``Zrotation Xrotation Yrotation`` (degrees, the order
+    most tools expect), with ``R = R_Z R_X R_Y`` recovered from each exponential map. Joints are
+    written depth first (the order :func:`read_bvh` returns them in); End Sites are kept.
+
+    **Arguments:**
+
+    - `path`: the file to write (replaced atomically: temporary file, fsync, rename).
+    - `motion`: the motion (`root_positions` `(frames, 3)`, `rotations` `(frames, joints, 3)`).
+    - `length_unit`: unit of the file's lengths; default: the unit the motion was read in
+      (first word of ``motion.length_unit``), metres otherwise.
+    - `precision`: significant digits of every number.
+
+    **Returns:** nothing.
+
+    ```python
+    jaxgait.write_bvh("walk_copy.bvh", jaxgait.read_bvh("walk.bvh"))
+    ```
+    """
+    metres, _ = _unit_of(motion, length_unit)
+    scale = 1.0 / metres
+    skel = motion.skeleton
+    children = [[] for _ in range(skel.n_joints)]
+    for j, p in enumerate(skel.parents):
+        if p >= 0:
+            children[p].append(j)
+    roots = [j for j, p in enumerate(skel.parents) if p < 0]
+    if len(roots) != 1:
+        raise ConfigurationError(f"a BVH file has one ROOT; this skeleton has {len(roots)} roots")
+    sites = [[] for _ in range(skel.n_joints)]
+    for p, off in zip(skel.end_site_parents, skel.end_site_offsets):
+        sites[p].append(off)
+
+    def fmt(x) -> str:
+        return " ".join(f"{float(v) * scale:.{precision}g}" for v in x)
+
+    out = io.StringIO()
+    out.write("HIERARCHY\n")
+    order: list[int] = []
+    # Iterative depth-first walk: (joint, depth, closing?)
+    todo: list[tuple[int, int, bool]] = [(roots[0], 0, False)]
+    while todo:
+        j, depth, closing = todo.pop()
+        ind = "\t" * depth
+        if closing:
+            out.write(f"{ind}}}\n")
+            continue
+        order.append(j)
+        kind = "ROOT" if depth == 0 else "JOINT"
+        out.write(f"{ind}{kind} {skel.names[j]}\n{ind}{{\n")
+        out.write(f"{ind}\tOFFSET {fmt(skel.offsets[j])}\n")
+        if depth == 0:
+            out.write(
+                f"{ind}\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
+            )
+        else:
+            out.write(f"{ind}\tCHANNELS 3 Zrotation Xrotation Yrotation\n")
+        for off in sites[j]:
+            out.write(f"{ind}\tEnd Site\n{ind}\t{{\n{ind}\t\tOFFSET {fmt(off)}\n{ind}\t}}\n")
+        todo.append((j, depth, True))
+        for c in reversed(children[j]):
+            todo.append((c, depth + 1, False))
+
+    n_frames = motion.n_frames
+    euler = np.degrees(on_frames(_expmap_to_zxy, motion.rotations))
+    columns = [motion.root_positions * scale] + [euler[:, j] for j in order]
+    values = np.concatenate(columns, axis=1) if n_frames else np.zeros((0, 3 + 3 * len(order)))
+    out.write("MOTION\n")
+    out.write(f"Frames: {n_frames}\n")
+    out.write(f"Frame Time: {1.0 / motion.fps:.10g}\n")
+    np.savetxt(out, values, fmt=f"%.{precision}g", delimiter=" ")
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", newline="\n", encoding="utf-8") as f:
+            f.write(out.getvalue())
+            f.flush()
+            os.fsync(f.fileno())
