@@ -37,8 +37,23 @@ from ._rotations import (
 from ._kinematics import forward_kinematics as forward_kinematics
 
 # --- data: BVH, steps, database (issue 3) --------------------------------------------------
-from ._steps import STEP_MODELS as STEP_MODELS
+from ._motion import normalize_heading as normalize_heading
+from ._steps import (
+    STEP_MODELS as STEP_MODELS,
+    StepSegmentation as StepSegmentation,
+    detect_steps as detect_steps,
+    find_feet as find_feet,
+    foot_contacts as foot_contacts,
+    heel_strikes as heel_strikes,
+)
 from .io.bvh import read_bvh as read_bvh, write_bvh as write_bvh
+from .io.database import (
+    BuildReport as BuildReport,
+    GaitDatabase as GaitDatabase,
+    Take as Take,
+    TakeKey as TakeKey,
+    build_database as build_database,
+)
 # (data exports go here)
 
 # --- synthetic walker (issue 4) --------------------------------------------------------------
