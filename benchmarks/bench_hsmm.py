@@ -33,6 +33,17 @@ def timeit(fn, repeats):
     return float(np.median(times)), float(np.min(times))
 
 
+def timeit_pair(fn_a, fn_b, repeats):
+    """Time two functions alternately (so that load from other processes hits both alike)."""
+    ta, tb = [], []
+    for _ in range(repeats):
+        for fn, acc in ((fn_a, ta), (fn_b, tb)):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn())
+            acc.append(time.perf_counter() - t0)
+    return (float(np.median(ta)), float(np.min(ta))), (float(np.median(tb)), float(np.min(tb)))
+
+
 def first_call(fn):
     t0 = time.perf_counter()
     jax.block_until_ready(fn())
@@ -125,9 +136,9 @@ def main():
     post_fn = lambda: jaxgait.hsmm_posterior(chain, obs, max_duration=DMAX)
     print(f"\n(a) hsmm_posterior T={T} S={S} max_duration={DMAX} D={F}")
     print(f"compile + first call: {first_call(post_fn):.2f} s")
-    ours = timeit(post_fn, reps)
     ref_out = numpy_posterior(*raw[:4], raw[4], DMAX)
-    ref = timeit(lambda: numpy_posterior(*raw[:4], raw[4], DMAX), max(2, reps // 3))
+    ours, ref = timeit_pair(post_fn, lambda: numpy_posterior(*raw[:4], raw[4], DMAX),
+                            max(3, reps // 2))
     got = post_fn()
     err = float(np.abs(np.asarray(got.state_occupancy, np.float64) - ref_out[1]).max())
     print(f"  agreement with the reference: |dloglik|/|loglik| "
@@ -141,12 +152,11 @@ def main():
         lambda c: jaxgait.hsmm_log_likelihood(c, obs, max_duration=DMAX)))
     print(f"compile + first call: log_likelihood {first_call(lambda: ll_fn(chain)):.2f} s, "
           f"value_and_grad {first_call(lambda: grad_fn(chain)):.2f} s")
-    fwd = timeit(lambda: ll_fn(chain), reps)
-    grd = timeit(lambda: grad_fn(chain), reps)
+    fwd, grd = timeit_pair(lambda: ll_fn(chain), lambda: grad_fn(chain), reps)
     print(f"hsmm_log_likelihood forward: jaxgait {fwd[0] * 1e3:.2f} ms, ratio posterior/forward "
           f"{ours[0] / fwd[0]:.2f}")
-    print(f"grad vs forward: value_and_grad {grd[0] * 1e3:.2f} ms, forward {fwd[0] * 1e3:.2f} ms, "
-          f"ratio {grd[0] / fwd[0]:.2f}")
+    print(f"grad vs forward: value_and_grad {grd[0] * 1e3:.2f} ms (min {grd[1] * 1e3:.2f}), "
+          f"forward {fwd[0] * 1e3:.2f} ms (min {fwd[1] * 1e3:.2f}), ratio {grd[0] / fwd[0]:.2f}")
     path_fn = lambda: jaxgait.hsmm_viterbi(chain, obs, max_duration=DMAX)
     first_call(path_fn)
     vit = timeit(path_fn, reps)

@@ -32,6 +32,17 @@ def timeit(fn, repeats):
     return float(np.median(times)), float(np.min(times))
 
 
+def timeit_pair(fn_a, fn_b, repeats):
+    """Time two functions alternately (so that load from other processes hits both alike)."""
+    ta, tb = [], []
+    for _ in range(repeats):
+        for fn, acc in ((fn_a, ta), (fn_b, tb)):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn())
+            acc.append(time.perf_counter() - t0)
+    return (float(np.median(ta)), float(np.min(ta))), (float(np.median(tb)), float(np.min(tb)))
+
+
 def first_call(fn):
     t0 = time.perf_counter()
     jax.block_until_ready(fn())
@@ -107,11 +118,10 @@ def main():
     print(f"\nmlpg T={T} D={D} (HTS windows)")
     fwd = lambda: jaxgait.mlpg(m_j, v_j)
     print(f"compile + first call: {first_call(fwd):.2f} s")
-    ours = timeit(fwd, reps)
     ref_scipy = scipy_mlpg(mean, variance, windows)
     err = np.abs(np.asarray(fwd(), np.float64) - ref_scipy).max() / np.abs(ref_scipy).max()
     print(f"  agreement with scipy: max relative error {err:.1e}")
-    sc = timeit(lambda: scipy_mlpg(mean, variance, windows), max(5, reps // 4))
+    ours, sc = timeit_pair(fwd, lambda: scipy_mlpg(mean, variance, windows), max(5, reps // 4))
     report("mlpg vs scipy solveh_banded per dim (band built in numpy)", ours, sc, "scipy")
     ab, rhs = numpy_band(mean, variance, windows)
     so = timeit(lambda: [scipy.linalg.solveh_banded(ab[:, :, k], rhs[:, k]) for k in range(D)],
@@ -129,10 +139,10 @@ def main():
     vg = eqx.filter_jit(jax.value_and_grad(loss, argnums=(0, 1)))
     print(f"compile + first call: loss {first_call(lambda: fwd_loss(m_j, v_j)):.2f} s, "
           f"value_and_grad {first_call(lambda: vg(m_j, v_j)):.2f} s")
-    f_t = timeit(lambda: fwd_loss(m_j, v_j), reps)
-    g_t = timeit(lambda: vg(m_j, v_j), reps)
-    print(f"grad vs forward: value_and_grad {g_t[0] * 1e3:.3f} ms, forward {f_t[0] * 1e3:.3f} ms, "
-          f"ratio {g_t[0] / f_t[0]:.2f}")
+    f_t, g_t = timeit_pair(lambda: fwd_loss(m_j, v_j), lambda: vg(m_j, v_j), reps)
+    print(f"grad vs forward: value_and_grad {g_t[0] * 1e3:.3f} ms (min {g_t[1] * 1e3:.3f}), "
+          f"forward {f_t[0] * 1e3:.3f} ms (min {f_t[1] * 1e3:.3f}), ratio {g_t[0] / f_t[0]:.2f} "
+          f"(of mins {g_t[1] / f_t[1]:.2f})")
 
     B = 123
     mb = jnp.asarray(rng.normal(size=(B, 400, 3 * D)), args.dtype)
