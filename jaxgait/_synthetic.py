@@ -336,7 +336,7 @@ _KNEE_KEYS = {
              (60, 42), (66, 58), (71, 68), (75, 68), (82, 52), (88, 30), (94, 10)],
 }
 # Ankle plantarflexion (+) in swing (local angle, degrees; only 60-100 % is used).
-_ANKLE_SWING_KEYS = [(0, 0), (60, 14), (66, 10), (72, 3), (80, -3), (90, -2), (97, 0)]
+_ANKLE_SWING_KEYS = [(0, 0), (60, 14), (66, 8), (72, -2), (80, -8), (90, -6), (97, -2)]
 
 _HIP_C = {k: _fit_fourier(v) for k, v in _HIP_KEYS.items()}
 _KNEE_C = {k: _fit_fourier(v) for k, v in _KNEE_KEYS.items()}
@@ -512,13 +512,13 @@ def _style_sigma(style: str, subject: SyntheticSubject) -> float:
 def _make_take(subject: SyntheticSubject, style: str, fps: float, n_steps: int | None,
                rng: np.random.Generator) -> _Take:
     skel = subject.skeleton()
-    sigma = float(np.clip(_style_sigma(style, subject) + rng.normal(0.0, 0.04), -1.5, 1.5))
+    sigma = float(np.clip(_style_sigma(style, subject) + rng.normal(0.0, 0.03), -1.5, 1.5))
     h = subject.height
     leg_len = (_THIGH + _SHANK) * subject.leg * h + _ANKLE_H * h * subject.foot
     # Cadence: steps/s ~ (v / v0)^0.45 at fixed leg length; between subjects ~ sqrt(g / leg).
-    v_rel = 1.0 + 0.37 * sigma  # 0.63 slow, 1 normal, 1.37 fast (relative speed)
+    v_rel = 1.0 + 0.33 * sigma  # 0.67 slow, 1 normal, 1.33 fast (relative speed)
     step_freq = 1.86 * v_rel**0.45 * math.sqrt(0.92 / leg_len) * subject.cadence_factor
-    step_freq *= 1.0 + rng.normal(0.0, 0.015)
+    step_freq *= 1.0 + rng.normal(0.0, 0.01)
     stride_t = 2.0 / step_freq
     stance = float(_quad(sigma, 0.635, 0.61, 0.585)) + subject.stance_bias
     if n_steps is None:
@@ -528,21 +528,23 @@ def _make_take(subject: SyntheticSubject, style: str, fps: float, n_steps: int |
     first = int(rng.integers(0, 2))  # 0: left foot swings first
     # --- gait clock s(t) (steps), amplitude a(t) ---------------------------------------------
     # Standing until t_go; ds/dt ramps from 0 to `rate` over `ramp` s (a slower first step);
-    # from s = n - 1/2 the clock eases out (cubic, C1) to rest at s = n + 0.08.
+    # from s = n - 1/2 the clock eases out (quadratic, C1) to rest at s = n + 0.08.
     t_go = float(rng.uniform(0.4, 0.8))
     rate = 2.0 / stride_t  # steps per second
     n = n_steps
     ramp = 0.3
     s1, span = n - 0.5, 0.58
     t1 = t_go + ramp / 2 + s1 / rate
-    dur = 3.0 * span / rate
+    dur = 2.0 * span / rate
     n_frames = int(math.ceil((t1 + dur + float(rng.uniform(0.5, 0.8))) * fps))
     t = np.arange(n_frames) / fps
     tau = np.clip(t - t_go, 0.0, None)
     s_lin = np.where(tau < ramp, rate * tau**2 / (2 * ramp), rate * (tau - ramp / 2))
     uu = np.clip((t - t1) / dur, 0.0, 1.0)
-    s = np.where(t < t1, s_lin, s1 + span * (1.0 - (1.0 - uu) ** 3))
+    s = np.where(t < t1, s_lin, s1 + span * (1.0 - (1.0 - uu) ** 2))
     a = _smoothstep(s / 1.2) * (1.0 - _smoothstep((s - (n - 1.35)) / (1.35 + span - 0.5)))
+    # the legs keep their gait amplitude longer: the closing step is still a real swing
+    a_leg = _smoothstep(s / 0.5) * (1.0 - _smoothstep((s - (n - 0.9)) / 1.0))
 
     # heel strikes: first frame with s >= k
     hs = np.array([int(np.argmax(s >= k)) for k in range(1, n + 1)])
@@ -576,8 +578,10 @@ def _make_take(subject: SyntheticSubject, style: str, fps: float, n_steps: int |
     elb_m = float(_quad(sigma, 14.0, 20.0, 34.0)) * subject.elbow_gain
     elb_a = float(_quad(sigma, 4.0, 8.0, 14.0)) * subject.elbow_gain
 
-    def stand_blend(gait, standing):
-        return standing + a * (gait - standing)
+    swing_curves = np.zeros((2, n_frames, 4))  # hip (x, y, z), knee x; degrees
+
+    def stand_blend(gait, standing, amp=a):
+        return standing + amp * (gait - standing)
 
     for side in range(2):
         name = _SIDES[side]
@@ -590,14 +594,16 @@ def _make_take(subject: SyntheticSubject, style: str, fps: float, n_steps: int |
         knee = np.maximum(knee, 1.0)
         hip_std = tilt + 0.0  # standing: thigh vertical
         jl = _J[name + "UpLeg"]
-        ang[:, jl, 0] = -stand_blend(hip, stand["tilt"])
+        ang[:, jl, 0] = -stand_blend(hip, stand["tilt"], a_leg)
         # hip adduction in stance (loading response), abduction in swing
         abd = -(subject.hip_adduction + 1.5) - 4.0 * np.cos(2 * np.pi * (ui - 0.15)) * (
             1.0 + 0.2 * sigma) + sub_h(2, ui, 0.5)
-        ang[:, jl, 2] = mir * stand_blend(abd, -1.0 - subject.hip_adduction)
-        ang[:, jl, 1] = mir * stand_blend(
-            -2.0 + 4.0 * np.cos(2 * np.pi * (ui - 0.1)) + sub_h(3, ui, 0.5), -2.0)
-        ang[:, _J[name + "Leg"], 0] = stand_blend(knee, 2.0)
+        ang[:, jl, 2] = mir * stand_blend(abd, -1.0 - subject.hip_adduction, a_leg)
+        hip_rot = -2.0 + 4.0 * np.cos(2 * np.pi * (ui - 0.1)) + sub_h(3, ui, 0.5)
+        ang[:, jl, 1] = mir * stand_blend(hip_rot, -2.0)
+        ang[:, _J[name + "Leg"], 0] = stand_blend(knee, 2.0, a_leg)
+        # a swinging leg always makes a full swing (clearance), whatever the step's length
+        swing_curves[side] = np.stack([-hip, mir * hip_rot, mir * abd, knee], -1)
         # arms: the left arm swings forward with the right leg (phase of the other leg)
         uo = np.mod(phase[1 - side] + 0.03, 1.0)
         flex = arm_m + arm_a * np.cos(2 * np.pi * uo) + sub_h(4 + side, uo, 0.8)
@@ -631,26 +637,28 @@ def _make_take(subject: SyntheticSubject, style: str, fps: float, n_steps: int |
     ang[:, 3, 1] = a * (0.2 * pel_yaw)
     ang *= _DEG
 
-    # --- legs: foot design, anchoring, IK ---------------------------------------------------
-    swing_ankle = _fourier_basis(np.stack(u)) @ _ANKLE_SWING_C  # (2, T) degrees
-    u_ff = float(_quad(sigma, 0.10, 0.08, 0.065))
-    u_ho = float(_quad(sigma, 0.42, 0.36, 0.31))
-    p_to = float(_quad(sigma, 42.0, 50.0, 56.0)) * _DEG
-    toe_out = subject.toe_out * _DEG
-    contact = np.zeros((2, n_frames), bool)
-    for side in range(2):
-        contact[side] = np.mod(u[side], 1.0) < 0.6
+    # --- legs: footprints, prescribed root path, analytic leg IK ----------------------------
+    swing_ankle = (_fourier_basis(np.stack(u)) @ _ANKLE_SWING_C) * _DEG  # (2, T) radians
+    feet = _FootDesign(
+        u_ff=float(_quad(sigma, 0.10, 0.08, 0.065)),
+        u_ho=float(_quad(sigma, 0.38, 0.32, 0.27)),
+        p_to=float(_quad(sigma, 46.0, 52.0, 58.0)) * _DEG,
+        land=float(_quad(sigma, 10.0, 14.0, 18.0)) * _DEG,
+        toe_out=subject.toe_out * _DEG,
+    )
+    contact = np.mod(u, 1.0) < 0.6
     # standing at both ends: both feet down before the first toe off and after the last strike
     for side in range(2):
         swing_idx = np.flatnonzero(~contact[side])
-        if swing_idx.size:
-            contact[side, : swing_idx[0]] = True
-            last_hs = hs[strike_foot == side]
-            if last_hs.size:
-                contact[side, last_hs[-1]:] = True
-        # feet that never left the ground keep contact (cannot happen with n >= 3)
-    motion_root, ang = _solve_legs(skel, ang, a, u, contact, hs, strike_foot, first,
-                                   swing_ankle, u_ff, u_ho, p_to, toe_out, stance, stride_t, fps)
+        contact[side, : swing_idx[0]] = True
+        contact[side, hs[strike_foot == side][-1]:] = True
+    # step length from the target speed: v = step length x step frequency, so that stride
+    # length grows ~ v ** 0.55 and cadence ~ v ** 0.45 (Grieve & Gear 1966)
+    speed_target = 1.30 * v_rel * math.sqrt(leg_len / 0.92) * subject.cadence_factor
+    step_len = speed_target / step_freq * (1.0 + rng.normal(0.0, 0.007))
+    sway = float(_quad(sigma, 0.028, 0.022, 0.017)) * subject.pelvis_gain**0.5
+    motion_root, ang = _solve_legs(skel, ang, swing_curves * _DEG, a_leg, s, u, contact, hs,
+                                   strike_foot, swing_ankle, feet, step_len, sway, rng)
     # exp maps, root starting at the origin of the ground plane
     rot = _matrix_to_expmap(_euler(ang))
     root = motion_root - np.array([motion_root[0, 0], 0.0, motion_root[0, 2]])
@@ -678,213 +686,227 @@ def _leg_chain(skel, side):
     return j_hip, j_hip + 1, j_hip + 2, j_hip + 3
 
 
-def _solve_legs(skel, ang, a, u, contact, hs, strike_foot, first, swing_ankle, u_ff, u_ho,
-                p_to, toe_out, stance, stride_t, fps):
-    """Place the root on the stance foot, solve ankles / toes, correct the free leg by IK."""
+@dataclass(frozen=True)
+class _FootDesign:
+    """Stance-foot pitch profile (Perry's rockers), in template phase ``u`` (toe off at 0.6)."""
+
+    u_ff: float  # foot flat (end of the heel rocker)
+    u_ho: float  # heel off (start of the forefoot rocker)
+    p_to: float  # foot pitch at toe off (heel up), radians
+    land: float  # foot pitch at heel strike (toes up), radians
+    toe_out: float  # foot progression angle, radians
+
+    def pitch(self, u, a):
+        """World pitch of the foot about its own X axis (> 0: heel up, < 0: toes up)."""
+        uu = np.mod(u, 1.0)
+        rock = -self.land * (1.0 - np.clip(uu / self.u_ff, 0.0, 1.0)) ** 2
+        rise = self.p_to * (np.clip((uu - self.u_ho) / (0.6 - self.u_ho), 0.0, 1.0)) ** 1.6
+        # swing frames get the landing pose: the "virtual" stance of the coming footprint
+        return a * np.where(uu >= 0.6, -self.land, np.where(uu < self.u_ff, rock, rise))
+
+
+def _hermite(c0, m0, c1, m1, tau):
+    """Cubic Hermite on ``tau`` in [0, 1] with values ``c0, c1`` and slopes ``m0, m1``."""
+    t2, t3 = tau * tau, tau * tau * tau
+    return ((2 * t3 - 3 * t2 + 1) * c0 + (t3 - 2 * t2 + tau) * m0 + (-2 * t3 + 3 * t2) * c1
+            + (t3 - t2) * m1)
+
+
+def _root_progress(s, n):
+    """Forward pelvis progress in step lengths: 0 standing, ``s - 1/2`` walking, ``n - 1`` at
+    the end; its derivative in ``s`` is a smoothstep up over the first step and down over the
+    last, so the pelvis accelerates and decelerates smoothly (C1 in the clock)."""
+
+    def g(x):  # integral of the smoothstep
+        return x**3 - 0.5 * x**4
+
+    c0 = np.clip(s, 0.0, 1.0)
+    cn = np.clip(s - (n - 1), 0.0, 1.0)
+    return g(c0) + np.clip(s - 1.0, 0.0, n - 2.0) + cn - g(cn)
+
+
+# Tuning of the leg solver (fractions): how far (in step lengths) the walking pelvis leads the
+# midpoint of the footprints; how much of the unloading foot's heel rise follows from its knee
+# curve (the rest is the prescribed rocker profile); the part of a swing over which the toe-off
+# mismatch between the stance solution and the swing curves decays.
+_LEAD = 0.05
+_FOLLOW = 0.15
+_SPLIT = 0.45
+
+
+def _solve_legs(skel, ang, swing_curves, a, s, u, contact, hs, strike_foot, swing_ankle, feet,
+                step_len, sway, rng):
+    """Root path and leg angles: stance legs by analytic IK, swing legs by the curves.
+
+    The root (pelvis) moves along +Z at ``step_len`` per step of the clock, sways laterally
+    towards the stance foot and has the height at which the weight-bearing leg has its knee
+    curve's flexion. Every stance foot has a fixed footprint; its world orientation is the
+    rocker profile of ``feet`` pivoting about the heel (landing) or the toe joint (heel rise),
+    so the ankle position is known, and hip and knee follow from two-link IK in the plane
+    given by the hip's rotation curve. Swing legs play the Fourier curves plus a cubic
+    Hermite correction that meets the stance solutions at toe off and heel strike in value
+    and rate (C1), so the landing foot arrives exactly on its footprint.
+    """
     n_frames = ang.shape[0]
+    n = len(hs)
     offs = skel.offsets
     heel = _heel(skel)
-    toe_joint = offs[_J["LeftToe"]].copy()  # toe joint in the (left == right) foot frame
-    cycle_frames = stride_t * fps
-    local = _euler(ang)  # (T, J, 3, 3), legs' foot/toe rows are placeholders (zeros -> I)
-    root_rot = local[:, 0]
-    flat = [_ry(np.full(n_frames, toe_out)), _ry(np.full(n_frames, -toe_out))]
-    corr = np.zeros((2, n_frames, 3))  # (hip x, hip z, knee x) corrections, radians
-
-    def leg_pos(side, frames, root_pos, dcorr, foot_world=None, ankle_local=None):
-        """Ankle world position and foot world rotation of one leg at ``frames``."""
-        jh, jk, ja, _ = _leg_chain(skel, side)
-        e_h = ang[frames, jh].copy()
-        e_k = ang[frames, jk].copy()
-        e_h[:, 0] += dcorr[:, 0]
-        e_h[:, 2] += dcorr[:, 1]
-        e_k[:, 0] += dcorr[:, 2]
-        r0 = root_rot[frames]
-        r_h = r0 @ _euler(e_h)
-        r_k = r_h @ _euler(e_k)
-        p = root_pos + np.einsum("tab,b->ta", r0, offs[jh])
-        p = p + np.einsum("tab,b->ta", r_h, offs[jk]) + np.einsum("tab,b->ta", r_k, offs[ja])
-        if foot_world is None:
-            foot_world = r_k @ ankle_local
-        return p, foot_world, r_k
-
-    def ik(side, frames, root_pos, target_fn, base, iters=8):
-        """Damped Gauss-Newton on (hip x, hip z, knee x): residual = target_fn(ankle, R_foot)."""
-        d = base.copy()
-        for _ in range(iters):
-            r0 = target_fn(*leg_pos_wrapped(side, frames, root_pos, d))
-            jac = np.empty((len(frames), r0.shape[1], 3))
-            for c in range(3):
-                dd = d.copy()
-                dd[:, c] += 1e-5
-                jac[:, :, c] = (target_fn(*leg_pos_wrapped(side, frames, root_pos, dd)) - r0) / 1e-5
-            if state.get("lock_knee"):
-                jac[:, :, 2] = 0.0
-            jt = np.swapaxes(jac, 1, 2)
-            rhs = np.einsum("tab,tb->ta", jt, r0)[..., None]
-            step = np.linalg.solve(jt @ jac + 1e-4 * np.eye(3), rhs)[..., 0]
-            d = d - step
-            if np.max(np.abs(r0)) < 1e-6:
-                break
-        return d
-
-    state = {}
-
-    def leg_pos_wrapped(side, frames, root_pos, d):
-        p, fw, _ = leg_pos(side, frames, root_pos, d, foot_world=state.get("fw"),
-                           ankle_local=state.get("al"))
-        return p, fw
-
-    # foot world rotations during contact (design) and ankle-local rotations in swing
-    foot_world = np.tile(np.eye(3), (2, n_frames, 1, 1))
-    ankle_local = np.tile(np.eye(3), (2, n_frames, 1, 1))
-    toe_local = np.zeros((2, n_frames, 3))
-    for side in range(2):
-        uu = np.mod(u[side], 1.0)
-        lift = np.where((uu >= u_ho) & (uu < 0.6), ((uu - u_ho) / (0.6 - u_ho)) ** 2, 0.0)
-        lift = lift * a * p_to  # toe-down pitch of the foot in heel rise
-        foot_world[side] = flat[side] @ _rx(lift)
-        toe_local[side, :, 0] = -lift
-        ankle_local[side] = _rx(swing_ankle[side] * _DEG * a)
-
-    root = np.zeros((n_frames, 3))
-    anchors = [0] + list(hs)  # anchor interval starts
-    # The stance foot of the stop step stays the anchor to the end: the closing foot lands
-    # beside it (under the pelvis) and is held there, so that the final stance is reachable.
-    anchor_foot = [1 - strike_foot[0]] + list(strike_foot[:-1]) + [1 - strike_foot[-1]]
-    ends = list(hs) + [n_frames]
-    # anchor position of the first interval: heel of the anchor foot at the ground, root above
-    prev_contact_pt = {}  # side -> (kind, world point) of a foot that was the anchor
-    for k, (i0, i1, f) in enumerate(zip(anchors, ends, anchor_foot)):
-        g = 1 - f
-        fr = np.arange(i0, min(i1 + 1, n_frames))  # include the next strike frame
-        uu = np.mod(u[f, fr], 1.0)
-        # heel rocker: the foot turns from its landing orientation to flat
-        final = k == len(hs) and k > 0
-        if k > 0 and not final:
-            state["fw"] = None
-            state["al"] = ankle_local[f, i0:i0 + 1]
-            _, r_land, _ = leg_pos(f, np.array([i0]), np.zeros((1, 3)), corr[f, i0:i0 + 1],
-                                   ankle_local=ankle_local[f, i0:i0 + 1])
-            rel = r_land[0].T @ flat[f][i0]
-            w = _matrix_to_expmap(rel)
-            bl = _smoothstep(np.where(uu < 0.5, uu, 0.0) / u_ff)[:, None]
-            rocker = np.einsum("ab,tbc->tac", r_land[0], _expmap_to_matrix(w[None] * bl))
-            in_rocker = (uu < u_ff) & (uu < 0.5)
-            foot_world[f, fr[in_rocker]] = rocker[in_rocker]
-        _, fw, _ = leg_pos(f, fr, np.zeros((len(fr), 3)), corr[f, fr], foot_world=foot_world[f, fr])
-        ank_rel, _, _ = leg_pos(f, fr, np.zeros((len(fr), 3)), corr[f, fr],
-                                foot_world=foot_world[f, fr])
-        heel_rel = ank_rel + np.einsum("tab,b->ta", foot_world[f, fr], heel)
-        toe_rel = ank_rel + np.einsum("tab,b->ta", foot_world[f, fr], toe_joint)
-        on_toe = (uu >= u_ho) & (uu < 0.6)
-        if k == 0:
-            # standing start: the heel of the anchor foot is the contact point
-            kind, pt = "heel", np.array([0.0, 0.0, 0.0])
-            pt = pt.copy()
-            pt[1] = 0.0
-            start_root = pt - heel_rel[0]
-            kind, pt = ("toe", start_root + toe_rel[0]) if on_toe[0] else ("heel", pt)
-        elif final:
-            kind, pt = prev_contact_pt[f]
-        else:
-            pt = root[i0] + heel_rel[0]  # on the ground up to the landing solve's tolerance
-            kind = "heel"
-        for m in range(len(fr)):
-            if kind == "heel" and on_toe[m]:
-                # switch to the toe joint, continuous with the heel-anchored root
-                mm = max(m - 1, 0)  # the last flat frame: heel and toe both on the ground
-                pt = pt - heel_rel[mm] + toe_rel[mm]
-                kind = "toe"
-            elif kind == "toe" and not on_toe[m] and uu[m] < u_ho:
-                r_now = pt - toe_rel[m]
-                pt = r_now + heel_rel[m]
-                pt[1] = 0.0
-                kind = "heel"
-            root[fr[m]] = pt - (heel_rel[m] if kind == "heel" else toe_rel[m])
-        prev_contact_pt[f] = (kind, pt.copy())
-        # --- the other leg: hold it on the ground while in contact (IK) ------------------
-        seg = np.arange(i0, min(i1 + 1, n_frames))
-        cont = contact[g, seg]
-        hold = seg[cont & (np.cumsum(~cont) == 0)]  # contact frames from the interval start
-        if hold.size:
-            if g in prev_contact_pt:
-                gkind, gpt = prev_contact_pt[g]
-            else:
-                ank0, _, _ = leg_pos(g, hold[:1], root[hold[:1]], corr[g, hold[:1]],
-                                     foot_world=foot_world[g, hold[:1]])
-                gkind = "toe" if np.mod(u[g, hold[0]], 1.0) >= u_ho else "heel"
-                gpt = ank0[0] + foot_world[g, hold[0]] @ (toe_joint if gkind == "toe" else heel)
-            off_pt = toe_joint if gkind == "toe" else heel
-            state["fw"] = foot_world[g, hold]
-            state["al"] = None
-
-            def res(p, fwm, gpt=gpt, off_pt=off_pt):
-                return p + np.einsum("tab,b->ta", fwm, off_pt) - gpt
-
-            corr[g, hold] = ik(g, hold, root[hold], res, corr[g, hold])
-            state["fw"] = None
-            last = hold[-1]
-            d_to = corr[g, last].copy()
-            after = np.arange(last + 1, n_frames)
-            fade = 1.0 - _smoothstep((after - last) / (0.12 * cycle_frames))
-            corr[g, after] += d_to[None] * fade[:, None]
-            prev_contact_pt.pop(g, None)
-        # --- landing of the other leg at the next strike -----------------------------------
-        if k < len(hs) and i1 < n_frames:
-            j = np.array([i1])
-            state["fw"] = None
-            state["al"] = ankle_local[g, j]
-            p0, fw0 = leg_pos_wrapped(g, j, root[j], corr[g, j])
-            target = p0 + np.einsum("tab,b->ta", fw0, heel)
-            target[:, 1] = 0.0
-
-            def res_land(p, fwm, target=target):
-                # only the height matters: the foot lands where the swing brought it
-                return (p + np.einsum("tab,b->ta", fwm, heel) - target)[:, 1:2]
-
-            d_land = ik(g, j, root[j], res_land, np.zeros((1, 3)))[0]
-            knee_now = ang[i1, _leg_chain(skel, g)[1], 0] + corr[g, i1, 2]
-            if knee_now + d_land[2] < 2.0 * _DEG:  # never hyperextend: land with the hip only
-                state["lock_knee"] = True
-                d_land = ik(g, j, root[j], res_land, np.zeros((1, 3)))[0]
-                state["lock_knee"] = False
-            state["al"] = None
-            win = 0.18 * cycle_frames
-            fr_all = np.arange(n_frames)
-            wgt = np.where(fr_all <= i1, _smoothstep(1.0 - (i1 - fr_all) / win),
-                           1.0 - _smoothstep((fr_all - i1) / win))
-            corr[g] += d_land[None] * wgt[:, None]
-    # --- final angles: corrections, ankles and toes ------------------------------------------
-    for side in range(2):
-        jh, jk, ja, jt = _leg_chain(skel, side)
-        ang[:, jh, 0] += corr[side, :, 0]
-        ang[:, jh, 2] += corr[side, :, 1]
-        ang[:, jk, 0] += corr[side, :, 2]
+    toe_joint = offs[_J["LeftToe"]].copy()
+    ankle_h = -heel[1]
+    jh0 = _J["LeftUpLeg"]
+    thigh, shank = -offs[jh0 + 1, 1], -offs[jh0 + 2, 1]
     local = _euler(ang)
-    rw, _ = _fk(skel.parents, offs, np.zeros((n_frames, 3)), local)
-    for side in range(2):
-        jh, jk, ja, jt = _leg_chain(skel, side)
-        shank = rw[:, jk]
-        in_c = contact[side]
-        al = np.where(in_c[:, None, None], np.swapaxes(shank, 1, 2) @ foot_world[side],
-                      ankle_local[side])
-        e = _to_euler(al)
-        # blend the swing ankle from its toe-off value (continuity), and the toes likewise
-        uu = np.mod(u[side], 1.0)
-        toff = np.flatnonzero(in_c[:-1] & ~in_c[1:])
-        tl = toe_local[side].copy()
-        for tf in toff:
-            nxt = np.flatnonzero(in_c[tf + 1:])
-            stop = tf + 1 + (nxt[0] if nxt.size else n_frames - tf - 1)
-            fr = np.arange(tf + 1, stop)
-            wgt = 1.0 - _smoothstep((fr - tf) / (0.10 * cycle_frames))
-            # start the swing from the stance value, then relax to the swing curve
-            e[fr] += (e[tf] - e[tf + 1])[None] * wgt[:, None]
-            tl[fr] += (tl[tf] - tl[tf + 1])[None] * wgt[:, None]
-        _ = uu
-        ang[:, ja] = e
-        ang[:, jt] = tl
+    r_pel = local[:, 0]
+    side_sign = np.array([1.0, -1.0])  # left = +X
+    # --- root path --------------------------------------------------------------------------
+    stance_b = 1 - strike_foot[0]  # stance foot of the first step
+    root = np.zeros((n_frames, 3))
+    # walking, the pelvis leads the midpoint of the feet a little (the leading shank is near
+    # vertical at heel strike, the trailing foot is on its toes)
+    root[:, 2] = step_len * (_root_progress(s, n) + _LEAD * a)
+    root[:, 0] = a * sway * side_sign[stance_b] * np.sin(np.pi * s)
+    # --- footprints (flat-foot ankle positions), per foot and frame ---------------------------
+    half_width = 0.75 * abs(offs[_J["LeftUpLeg"], 0])
+    prints = np.zeros((2, n + 1, 3))  # footprint 0: standing; k: strike k of the foot
+    prints[:, :, 1] = ankle_h
+    for f in range(2):
+        prints[f, :, 0] = side_sign[f] * half_width
+    strike_z = step_len * np.minimum(np.arange(1, n + 1), n - 1.0)
+    strike_z = strike_z + rng.normal(0.0, 0.004, n) * (np.arange(1, n + 1) < n - 1)
+    flat_ankle = np.zeros((2, n_frames, 3))
+    for f in range(2):
+        ks = np.flatnonzero(strike_foot == f)  # strike indices (0-based) of this foot
+        pts = np.concatenate([prints[f, :1], np.column_stack(
+            [prints[f, ks + 1, 0], prints[f, ks + 1, 1], strike_z[ks]])])
+        # footprint in use at each frame: the last strike at or before it (the next one in
+        # swing, so that swing frames carry the coming landing as a virtual stance)
+        idx = np.searchsorted(hs[ks], np.arange(n_frames), side="right")
+        swing = ~contact[f]
+        idx = np.where(swing, np.minimum(idx + 1, len(ks)), idx)
+        flat_ankle[f] = pts[idx]
+    # --- stance feet: orientation and ankle positions ----------------------------------------
+    pitch = feet.pitch(u, a[None])  # (2, T)
+    r_flat = np.stack([_ry(np.full(n_frames, side_sign[f] * feet.toe_out)) for f in range(2)])
+    r_foot = r_flat @ _rx(pitch)
+    pivot = np.where((pitch < 0)[..., None], heel, toe_joint)  # (2, T, 3)
+    ankle = flat_ankle + np.einsum("ftab,ftb->fta", r_flat - r_foot, pivot)
+    # --- root height: the weight-bearing leg has its knee curve's flexion -----------------------
+    hip_off = np.einsum("tab,fb->fta", r_pel, offs[[jh0, jh0 + 4]])
+    knee_curve = np.maximum(ang[:, [jh0 + 1, jh0 + 5], 0].T, 2.0 * _DEG)  # (2, T)
+
+    def hip_height(ankle_pos, knee_angle):
+        """Root height at which a leg with this ankle position has this knee flexion."""
+        reach = np.sqrt(thigh**2 + shank**2 + 2 * thigh * shank * np.cos(knee_angle))
+        horiz = root[None, :, [0, 2]] + hip_off[..., [0, 2]] - ankle_pos[..., [0, 2]]
+        h2 = np.sum(horiz**2, -1)
+        vert = np.sqrt(np.maximum(reach**2 - h2, (0.5 * reach) ** 2))
+        return ankle_pos[..., 1] + vert - hip_off[..., 1]
+
+    # swing frames (virtual stance on the coming footprint) use the knee flexion of the landing
+    ar = np.where(contact, np.arange(n_frames)[None], n_frames - 1)
+    next_contact = np.minimum.accumulate(ar[:, ::-1], axis=1)[:, ::-1]
+    knee_curve = np.where(contact, knee_curve, np.take_along_axis(knee_curve, next_contact, 1))
+    delta = 0.07
+    uu = np.mod(u, 1.0)
+    # true gait phase of each leg (heel strikes of the other leg at exactly 1/2)
+    true_phase = s[None] / 2 + 0.5 * (np.arange(2) == strike_foot[0])[:, None]
+    v = np.mod(true_phase + 2 * delta, 1.0)  # the landing leg takes the weight by its strike
+    weight = _smoothstep(v / (2 * delta)) - _smoothstep((v - 0.5) / (2 * delta))
+    # a swing leg's "virtual" height is the one it will have at its coming heel strike, so the
+    # pelvis descends smoothly to where the landing leg reaches its footprint
+    height = hip_height(ankle, knee_curve)
+    height = np.where(contact, height, np.take_along_axis(height, next_contact, 1))
+    height = np.sum(weight * height, 0)
+    root[:, 1] = height
+    hip_w = root[None] + hip_off
+    # --- pre-swing: the heel rise follows from the knee curve ---------------------------------
+    # From late stance on, the unloading leg keeps its knee curve's flexion and the foot pivots
+    # about the toe joint to wherever that puts the ankle (the heel rises as the knee flexes):
+    # |hip - (mtp + R_flat Rx(p) q)| = reach  <=>  P cos p + Q sin p = K, solved for p.
+    mtp = flat_ankle + np.einsum("ftab,b->fta", r_flat, toe_joint)
+    h_loc = np.einsum("ftba,ftb->fta", r_flat, hip_w - mtp)  # hip in the flat-foot frame
+    q = -toe_joint
+    reach = np.sqrt(thigh**2 + shank**2 + 2 * thigh * shank * np.cos(knee_curve))
+    kk = 0.5 * (np.sum(h_loc**2, -1) + q @ q - reach**2)
+    pp = h_loc[..., 1] * q[1] + h_loc[..., 2] * q[2]
+    qq = h_loc[..., 2] * q[1] - h_loc[..., 1] * q[2]
+    phi = np.arctan2(qq, pp)
+    acos = np.arccos(np.clip(kk / np.hypot(pp, qq), -1.0, 1.0))
+    sol = np.stack([phi - acos, phi + acos])
+    sol = np.mod(sol + np.pi, 2 * np.pi) - np.pi
+    solved = np.where(np.abs(sol[0] - pitch) < np.abs(sol[1] - pitch), sol[0], sol[1])
+    solved = 0.5 * (solved + np.sqrt(solved**2 + (2.0 * _DEG) ** 2)) - 1.0 * _DEG  # >= ~0
+    late = (np.mod(true_phase, 1.0) >= 0.5 - 2 * delta - 0.01) & (uu < 0.6) & contact
+    follow = (1.0 - weight) * _FOLLOW
+    pitch = np.where(late, (1.0 - follow) * pitch + follow * a[None] * solved, pitch)
+    r_foot = r_flat @ _rx(pitch)
+    pivot = np.where((pitch < 0)[..., None], heel, toe_joint)
+    ankle = flat_ankle + np.einsum("ftab,ftb->fta", r_flat - r_foot, pivot)
+    # --- analytic two-link IK of both legs at every frame ------------------------------------
+    e = ankle - hip_w
+    d = np.linalg.norm(e, axis=-1)
+    cos_k = (d**2 - thigh**2 - shank**2) / (2 * thigh * shank)
+    knee = np.arccos(np.clip(cos_k, -1.0, 1.0))
+    beta = np.arccos(np.clip((thigh**2 + d**2 - shank**2) / (2 * thigh * d), -1.0, 1.0))
+    dhat = e / d[..., None]
+    hip_rot = ang[:, [jh0, jh0 + 4], 1].T  # hip internal rotation curves
+    hint = np.einsum("tab,ftb->fta", r_pel, _ry(hip_rot)[..., :, 2])
+    nrm = hint - np.sum(hint * dhat, -1, keepdims=True) * dhat
+    nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+    t_dir = np.cos(beta)[..., None] * dhat + np.sin(beta)[..., None] * nrm
+    z_ax = -np.sin(beta)[..., None] * dhat + np.cos(beta)[..., None] * nrm
+    y_ax = -t_dir
+    x_ax = np.cross(y_ax, z_ax)
+    r_thigh = np.stack([x_ax, y_ax, z_ax], -1)
+    r_shank = r_thigh @ _rx(knee)
+    hip_ik = _to_euler(np.swapaxes(r_pel, -1, -2)[None] @ r_thigh)  # (2, T, 3)
+    ankle_ik = _to_euler(np.swapaxes(r_shank, -1, -2) @ r_foot)
+    toe_ik = -np.maximum(pitch, 0.0)  # the toes stay flat on the ground in heel rise
+    # --- assemble: stance = IK, swing = curves + C1 Hermite correction ------------------------
+    for f in range(2):
+        jh, jk, ja, jt = _leg_chain(skel, f)
+        st = np.concatenate([hip_ik[f], knee[f][:, None], ankle_ik[f], toe_ik[f][:, None]], -1)
+        sw = np.concatenate([swing_curves[f], swing_ankle[f][:, None],
+                             np.zeros((n_frames, 3))], -1)
+        out = np.where(contact[f][:, None], st, sw)
+        c = contact[f].astype(int)
+        offs_idx = np.flatnonzero(np.diff(c) == -1)  # last contact frame before a swing
+        for i0 in offs_idx:
+            i1 = i0 + 1 + int(np.argmax(contact[f, i0 + 1:]))
+            gap = i1 - i0
+            tau = (np.arange(i0 + 1, i1) - i0) / gap
+            c0, c1 = st[i0] - sw[i0], st[i1] - sw[i1]
+            m0 = ((st[i0] - st[i0 - 1]) - (sw[i0] - sw[i0 - 1])) * gap
+            m0[7] = 0.0  # the toes: no overshoot into extension after toe off
+            m1 = ((st[i1 + 1] - st[i1]) - (sw[i1 + 1] - sw[i1])) * gap
+            # the toe-off mismatch decays over the first part of the swing, the landing one
+            # builds up over the last part (value and rate matched at both ends)
+            w0, w1 = _SPLIT, 1.0 - _SPLIT
+            zero = np.zeros_like(c0)
+            w_to = np.full(8, w0)
+            w_to[7] = 0.8  # the toes extend longer (clearance just after toe off)
+            tau_to = np.clip(tau[:, None] / w_to, 0, 1)
+            out[i0 + 1:i1] += _hermite(c0, m0 * w_to, zero, zero, tau_to)
+            out[i0 + 1:i1] += _hermite(zero, zero, c1, m1 * w1,
+                                       np.clip((tau - w0) / w1, 0, 1)[:, None])
+        ang[:, jh] = out[:, 0:3]
+        ang[:, jk] = 0.0
+        ang[:, jk, 0] = out[:, 3]
+        ang[:, ja] = out[:, 4:7]
+        ang[:, jt] = 0.0
+        ang[:, jt, 0] = out[:, 7]
+    # --- swing clearance: dorsiflex the ankle wherever the toe tip would touch the floor ---------
+    tip_off = skel.end_site_offsets[3]
+    margin, width = 0.004, 0.003
+    for _ in range(3):
+        rw, pw = _fk(skel.parents, offs, root, _euler(ang))
+        for f in range(2):
+            _, _, ja, jt = _leg_chain(skel, f)
+            tip = pw[:, jt] + np.einsum("tab,b->ta", rw[:, jt], tip_off)
+            lever = np.maximum(np.linalg.norm((tip - pw[:, ja])[:, [0, 2]], axis=-1), 0.1)
+            short = margin - tip[:, 1]
+            lift = width * np.logaddexp(0.0, short / width) - width * math.log(2.0)
+            ang[:, ja, 0] -= np.where(contact[f], 0.0, np.maximum(lift, 0.0) / lever)
     return root, ang
 
 

@@ -84,8 +84,14 @@ def _gait_numbers(motion, steps):
     e = _euler_deg(motion)
     knee = e[i0:i1, motion.skeleton.index("LeftLeg"), 1]
     arm = e[i0:i1, motion.skeleton.index("LeftArm"), 1]  # shoulder flexion / extension
+    c = np.asarray(steps.contacts)[i0:i1]
+    _, pw = _world(motion)
+    sk = motion.skeleton
+    trunk = pw[i0:i1, sk.index("Neck")] - pw[i0:i1, sk.index("Hips")]
+    lean = np.degrees(np.arctan2(trunk[:, 2], trunk[:, 1])).mean()  # forward tilt of the trunk
     return dict(speed=speed, cadence=cadence, step_len=step_len, step_t=step_t.mean(),
-                knee_peak=knee.max(), arm_range=np.ptp(arm))
+                knee_peak=knee.max(), arm_range=np.ptp(arm), double_support=c.all(1).mean(),
+                trunk_lean=lean)
 
 
 def test_speed_effects_per_subject(takes):
@@ -93,7 +99,7 @@ def test_speed_effects_per_subject(takes):
         g = [_gait_numbers(*takes[s, st][:2]) for st in STYLES]
         sp = [x["speed"] for x in g]
         assert sp[0] < sp[1] < sp[2], (s, sp)
-        assert 0.45 < sp[0] and sp[2] < 2.3, (s, sp)
+        assert 0.6 < sp[0] and sp[2] < 2.0, (s, sp)
         for q in ("cadence", "step_len", "knee_peak", "arm_range"):
             v = [x[q] for x in g]
             assert v[0] < v[1] < v[2], (s, q, v)
@@ -101,7 +107,13 @@ def test_speed_effects_per_subject(takes):
         # the measured speed is what the generator reports
         np.testing.assert_allclose(takes[s, "normal"][2]["speed"] > 0, True)
         # knee peak swing flexion in the published range (Kirtley 1985: ~55-70 degrees)
-        assert 50 < g[0]["knee_peak"] and g[2]["knee_peak"] < 80
+        assert 48 < g[0]["knee_peak"] and g[2]["knee_peak"] < 75
+        # double support shrinks with speed (Murray et al. 1966): both feet down, steady part
+        ds = [x["double_support"] for x in g]
+        assert ds[0] > ds[1] > ds[2] and 0.1 < ds[2] and ds[0] < 0.45, (s, ds)
+        # trunk leans forward more with speed (Murray et al. 1970)
+        lean = [x["trunk_lean"] for x in g]
+        assert lean[0] < lean[1] < lean[2], (s, lean)
 
 
 def test_step_grammar_and_contacts(takes):
@@ -142,3 +154,132 @@ def test_subjects_differ_and_bad_style_is_reported():
     assert 1.55 <= min(heights) and max(heights) <= 1.95 and np.std(heights) > 0.04
     with pytest.raises(jaxgait.ConfigurationError, match="unknown synthetic style"):
         syn.synthetic_take(0, "jog", key=k)
+
+
+def _foot_points(motion):
+    """Heel, toe joint and toe tip world positions per side: (2, 3, T, 3), by the loop FK."""
+    skel = motion.skeleton
+    rw, pw = _world(motion)
+    heel_local = syn._heel(skel)
+    out = []
+    for name in ("Left", "Right"):
+        jf, jt = skel.index(name + "Foot"), skel.index(name + "Toe")
+        heel = pw[:, jf] + np.einsum("tab,b->ta", rw[:, jf], heel_local)
+        tip = pw[:, jt] + np.einsum("tab,b->ta", rw[:, jt], skel.end_site_offsets[3])
+        out.append((heel, pw[:, jt], tip))
+    return out
+
+
+def test_stance_foot_does_not_slip(takes):
+    """A point of the foot that is on the ground does not move while it stays there (< 1 cm)."""
+    for (s, st), (motion, steps, _) in takes.items():
+        c = np.asarray(steps.contacts)
+        mtp_h = _foot_points(motion)[0][1][0, 1]  # standing: the toe joint's height
+        for side, (heel, toe, _) in enumerate(_foot_points(motion)):
+            d = np.diff(np.r_[0, c[:, side].astype(int), 0])
+            for a, e in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+                on_heel = heel[a:e, 1] < 0.005  # heel on the ground
+                on_toe = toe[a:e, 1] < mtp_h + 0.005  # toe joint on the ground
+                assert on_heel.any() or on_toe.any(), (s, st, side, a)
+                for pts, on in ((heel[a:e], on_heel), (toe[a:e], on_toe)):
+                    if on.sum() > 1:
+                        slip = np.ptp(pts[on][:, [0, 2]], axis=0).max()
+                        assert slip < 0.01, (s, st, side, a, e, slip)
+
+
+def test_feet_stay_above_the_floor_and_land_on_it(takes):
+    for (s, st), (motion, steps, _) in takes.items():
+        c = np.asarray(steps.contacts)
+        for side, (heel, _, tip) in enumerate(_foot_points(motion)):
+            assert min(heel[:, 1].min(), tip[:, 1].min()) > -0.005, (s, st, side)
+            # every heel strike puts the heel on the floor
+            strikes = np.flatnonzero(c[1:, side] & ~c[:-1, side]) + 1
+            np.testing.assert_allclose(heel[strikes, 1], 0.0, atol=1e-6)
+
+
+def test_joints_stay_in_anatomical_ranges(takes):
+    """Every Euler angle (scipy, ZXY) stays in JOINT_RANGES (AAOS / Soucie et al. 2011)."""
+    for (s, st), (motion, _, _) in takes.items():
+        e = _euler_deg(motion)  # [z, x, y]
+        for j, name in enumerate(motion.skeleton.names):
+            key = name.replace("Right", "Left")
+            (xl, xh), (yl, yh), (zl, zh) = syn.JOINT_RANGES[key]
+            x, y, z = e[:, j, 1], e[:, j, 2], e[:, j, 0]
+            if name.startswith("Right"):  # mirror: y and z change sign
+                y, z = -y, -z
+            assert xl <= x.min() and x.max() <= xh, (s, st, name, "x", x.min(), x.max())
+            assert yl <= y.min() and y.max() <= yh, (s, st, name, "y", y.min(), y.max())
+            assert zl <= z.min() and z.max() <= zh, (s, st, name, "z", z.min(), z.max())
+
+
+def test_expmaps_and_root_are_continuous(takes):
+    """Frame-to-frame exp-map change < 0.35 rad at 30 fps (the fastest real motion, the foot
+    at toe off of fast walking, turns ~10 rad/s); no flips; the root has no speed spikes."""
+    for (s, st), (motion, steps, attrs) in takes.items():
+        r = motion.rotations
+        assert np.linalg.norm(r, axis=-1).max() < np.pi - 0.5  # far from the 2 pi ambiguity
+        jump = np.linalg.norm(np.diff(r, axis=0), axis=-1).max()
+        assert jump < 0.35, (s, st, jump)
+        with jax.enable_x64(True):
+            cont = np.asarray(jaxgait.make_expmap_continuous(np.asarray(r)))
+        np.testing.assert_allclose(cont, r, atol=1e-9)
+        v = np.linalg.norm(np.diff(motion.root_positions[:, [0, 2]], axis=0), axis=1) * motion.fps
+        assert v.max() < 1.3 * attrs["speed"], (s, st, v.max(), attrs["speed"])
+        acc = np.abs(np.diff(motion.root_positions, 2, axis=0)).max() * motion.fps**2
+        assert acc < 12.0, (s, st, acc)  # m/s^2: no jerks of the pelvis
+
+
+def test_detect_steps_recovers_true_boundaries(takes):
+    """B's detector (contacts from foot heights and speeds) finds the generator's steps."""
+    for (s, st), (motion, steps, _) in takes.items():
+        found = jaxgait.detect_steps(motion)
+        assert found.labels == steps.labels, (s, st, found.labels, steps.labels)
+        gap = np.abs(np.asarray(found.boundaries) - np.asarray(steps.boundaries)).max()
+        assert gap <= 2, (s, st, found.boundaries, steps.boundaries)
+
+
+def test_all_default_subjects_order_their_speeds():
+    """41 subjects of the default database: slow < normal < fast, all in 0.6-2.0 m/s, medians
+    near the literature's (Murray et al. 1966: ~1.3-1.4 m/s free speed), small take spread."""
+    key = jax.random.key(0)
+    seed = syn._seed_from_key(key)
+    speeds = np.zeros((41, 3, 2))
+    for i in range(41):
+        subject = syn._subject_from_seed(seed, i)
+        for k, st in enumerate(STYLES):
+            for take in range(2):
+                _, _, attrs = syn._synthetic_take_with_attrs(
+                    subject, st, take=take, fps=30.0, n_steps=4, key=None, seed=seed
+                )
+                speeds[i, k, take] = attrs["speed"]
+    mean = speeds.mean(-1)
+    assert np.all(mean[:, 0] < mean[:, 1]) and np.all(mean[:, 1] < mean[:, 2])
+    assert speeds.min() > 0.6 and speeds.max() < 2.0
+    med = np.median(mean, axis=0)
+    assert 0.75 < med[0] < 1.0 and 1.15 < med[1] < 1.45 and 1.55 < med[2] < 1.9, med
+    spread = np.abs(np.diff(speeds, axis=-1))[..., 0] / mean
+    assert spread.max() < 0.06, spread.max()  # take-to-take within a few percent
+
+
+def test_small_database_writes_and_reopens(tmp_path):
+    key = jax.random.key(1)
+    path = syn.synthetic_database(tmp_path / "walks.h5", n_subjects=2, takes_per_style=2,
+                                  key=key, progress=False)
+    with jaxgait.GaitDatabase.open(path) as db:
+        assert db.subjects == ["s01", "s02"]
+        assert db.styles == sorted(STYLES)
+        assert len(db.takes()) == 2 * 3 * 2
+        assert len(db.takes(subject="s02", style="fast")) == 2
+        take = db.load(("s01", "normal", 1))
+        subject = syn.synthetic_subject(0, key=key)
+        motion, steps = syn.synthetic_take(subject, "normal", take=1, key=key)
+        assert take.motion.skeleton == motion.skeleton
+        np.testing.assert_allclose(take.motion.rotations, motion.rotations)
+        np.testing.assert_array_equal(take.steps.boundaries, steps.boundaries)
+        assert take.steps.labels == steps.labels
+        assert take.attrs["speed"] > 0 and take.attrs["subject_name"] == "s01"
+        fast = [db.load(k).attrs["speed"] for k in db.takes(subject="s01", style="fast")]
+        slow = [db.load(k).attrs["speed"] for k in db.takes(subject="s01", style="slow")]
+        assert min(fast) > max(slow)
+    with pytest.raises(jaxgait.errors.DatabaseError, match="exists"):
+        syn.synthetic_database(path, n_subjects=1, takes_per_style=1, key=key, progress=False)
