@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+from _bandai_cache import read_cached
 from conftest import BANDAI
 from scipy.spatial.transform import Rotation
 
@@ -40,7 +41,7 @@ ALL_FILES = sorted(BANDAI.glob("*/*.bvh")) if BANDAI.is_dir() else []
 @pytest.mark.realdata
 @pytest.mark.parametrize("path", ALL_FILES, ids=[p.name for p in ALL_FILES])
 def test_real_file_matches_bvhio_and_round_trips(path, tmp_path, bandai_dir):
-    motion = read_bvh(path)
+    motion = read_cached(path)
     assert motion.length_unit == "cm (inferred)"
     assert motion.fps == 30.0
     ours = _positions_by_name(motion)
