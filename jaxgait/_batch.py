@@ -96,7 +96,7 @@ def synthesize_batch(
     first_foot: str = "left",
     n_frames: int | None = None,
     relaxed: bool = False,
-    temperature: float = 1.0,
+    temperature: float = 0.25,
     mesh: Mesh | None = None,
 ) -> SynthesisArrays:
     """Synthesize ``interpolate(bank_a[i], bank_b[i], interps[k])`` for every ``i, k`` at once.

@@ -138,7 +138,7 @@ def relaxed_speed(
     labels: Int[ArrayLike, " steps"],
     *,
     n_frames: int,
-    temperature: float = 1.0,
+    temperature: float = 0.25,
 ) -> Float[Array, ""]:
     """Steady walking speed (m/s) of the relaxed synthesis of ``interpolate(a, b, interp)``.
 
@@ -167,7 +167,7 @@ def fit_interp_to_speed(
     first_foot: str = "left",
     init: float = 0.5,
     bounds: tuple[float, float] = (-2.0, 3.0),
-    temperature: float = 1.0,
+    temperature: float = 0.25,
     rtol: float = 1e-6,
     atol: float = 1e-6,
     max_steps: int = 50,
@@ -200,15 +200,42 @@ def fit_interp_to_speed(
     dtype = model_a.mean.dtype
     target = jnp.asarray(target_speed, dtype)
 
-    def fn(t, args):
-        a, b = args
-        return _relaxed_speed(a, b, t, labels, n_frames, temperature) - target
-
-    sol = _root_find(fn, (model_a, model_b), jnp.asarray(init, dtype), bounds, rtol, atol,
-                     max_steps)
+    objective = _SpeedError(n_frames, float(temperature))
+    sol = _root_find(objective, (model_a, model_b, labels, target), jnp.asarray(init, dtype),
+                     bounds, rtol, atol, max_steps)
     t = sol.value
     speed = relaxed_speed(model_a, model_b, t, labels, n_frames=n_frames, temperature=temperature)
     return SpeedFit(float(t), float(speed), int(sol.stats["num_steps"]))
+
+
+class _SpeedError(eqx.Module):
+    """``relaxed_speed(a, b, t) - target`` whose JVP is computed by reverse mode.
+
+    Newton linearises its function in forward mode, but the MLPG solve has a custom VJP (an
+    adjoint solve) and no JVP rule; for a scalar input one reverse pass gives the same
+    derivative. The models are constants here. A module with static fields, so that repeated
+    fits share one compilation.
+    """
+
+    n_frames: int = eqx.field(static=True)
+    temperature: float = eqx.field(static=True)
+
+    def _value(self, t, args):
+        a, b, labels, target = args
+        return _relaxed_speed(a, b, t, labels, self.n_frames, self.temperature) - target
+
+    def __call__(self, t, args):
+        @jax.custom_jvp
+        def value(t, args):
+            return self._value(t, args)
+
+        @value.defjvp
+        def _jvp(primals, tangents):
+            t, args = primals
+            v, slope = jax.value_and_grad(self._value)(t, args)
+            return v, slope * tangents[0]
+
+        return value(t, args)
 
 
 @eqx.filter_jit
@@ -242,7 +269,7 @@ def _observations_and_labels(model: GaitModel, motion: Motion, labels, steps):
         )
     static = jnp.asarray(motion.rotations.reshape(motion.n_frames, -1), model.mean.dtype)
     obs = delta_features(static, windows=model.windows)
-    # pad to a multiple of 64 frames (masked), so walks of similar length share one compilation
+    # pad to a multiple of 128 frames (masked), so walks of similar length share one compilation
     n = obs.shape[0]
     padded = int(np.ceil(n / _PAD) * _PAD)
     obs = jnp.concatenate([obs, jnp.zeros((padded - n, obs.shape[1]), obs.dtype)], axis=0)
@@ -250,7 +277,7 @@ def _observations_and_labels(model: GaitModel, motion: Motion, labels, steps):
     return obs, mask, jnp.asarray(idx)
 
 
-_PAD = 64
+_PAD = 128
 
 
 def _log_likelihood(model: GaitModel, labels, obs, mask, max_duration):

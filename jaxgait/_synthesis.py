@@ -17,7 +17,8 @@ Durations (:func:`state_durations`):
 
 Two paths share one jittable core, :func:`synthesize_arrays`:
 
-- the **integer path** (default, for rendering): ``d = max(round(d), 1)`` frames; frame ``t``
+- the **integer path** (default, for rendering): whole frames, rounded on the cumulative times
+  (:func:`integer_durations`, at least one frame per state); frame ``t``
   belongs to state ``s`` when ``ends[s-1] <= t < ends[s]`` with ``ends = cumsum(d)``. The walk
   may be padded to a static ``n_frames`` (for jit and batches): frames past the walk's end are
   decoupled from it (every window row with a tap there gets precision zero), so padding never
@@ -28,8 +29,11 @@ Two paths share one jittable core, :func:`synthesize_arrays`:
   ``r_ts = sigmoid((t + 1/2 - ends[s-1]) / tau) - sigmoid((t + 1/2 - ends[s]) / tau)``
   (the last state is open ended: the walker stands after the walk), and the frame-level mean and
   variance are ``sum_s r_ts mu_s`` and ``sum_s r_ts v_s``. With integer durations and
-  ``tau -> 0`` it is the integer path; for ``tau ~ 1`` frame every output (poses, root, speed)
-  is smooth in the durations and so in ``interp``.
+  ``tau -> 0`` it is the integer path; for ``tau > 0`` every output (poses, root, speed)
+  is smooth in the durations and so in ``interp``. The default ``tau = 0.25`` frame keeps the
+  relaxed speed within ~1% of the integer path's (soft boundaries blur poses and blend the two
+  feet's velocities at a hand-over, which shortens strides: ``tau = 1`` loses ~9% of the speed
+  of a slow walk) while its derivative stays well defined.
 
 Variability: with a ``key``, state durations are drawn from their Gaussians (clipped at one
 frame) and the trajectory is drawn from the trajectory model: MLPG is linear in the means, so
@@ -152,8 +156,17 @@ def state_durations(
 
 
 def integer_durations(durations: Float[ArrayLike, " states"]) -> Int[Array, " states"]:
-    """Round state durations to whole frames, at least one: ``max(round(d), 1)``."""
-    return jnp.maximum(jnp.round(jnp.asarray(durations)), 1).astype(jnp.int32)
+    """Whole-frame state durations, at least one frame each, rounded on the cumulative times.
+
+    ``ends = round(cumsum(max(d, 1)))`` and ``d_int = diff([0, ends])``: every boundary is the
+    nearest frame to its continuous time, so step and walk durations are within one frame of
+    the continuous ones (rounding every state separately can move a 5-state step by 2.5
+    frames, 10% of a fast step). Each increment of the cumulative sum is >= 1, so every
+    ``d_int >= 1``.
+    """
+    d = jnp.maximum(jnp.asarray(durations), 1)
+    ends = jnp.round(jnp.cumsum(d)).astype(jnp.int32)
+    return jnp.diff(ends, prepend=jnp.zeros((1,), jnp.int32))
 
 
 def _soft_durations(d: Array) -> Array:
@@ -216,7 +229,7 @@ def synthesize_arrays(
     *,
     n_frames: int,
     relaxed: bool = False,
-    temperature: float = 1.0,
+    temperature: float = 0.25,
     key: PRNGKeyArray | None = None,
     limits: JointLimits | None = None,
 ) -> SynthesisArrays:
@@ -349,7 +362,7 @@ def synthesize_walk(
     speed_factor: float | None = None,
     key: PRNGKeyArray | None = None,
     relaxed: bool = False,
-    temperature: float = 1.0,
+    temperature: float = 0.25,
     limits: JointLimits | None = None,
     pad_to: int | None = None,
 ) -> SynthesizedWalk:
@@ -459,7 +472,7 @@ def synthesize(
     speed_factor: float | None = None,
     key: PRNGKeyArray | None = None,
     relaxed: bool = False,
-    temperature: float = 1.0,
+    temperature: float = 0.25,
     limits: JointLimits | None = None,
     pad_to: int | None = None,
 ) -> Motion:
