@@ -145,3 +145,37 @@ def test_sigkill_mid_write_leaves_previous_file_complete(tmp_path, rng):
         with GaitDatabase.open(path) as db:
             assert db.takes() == [TakeKey("old", "x", 0)]
             db.load(db.takes()[0])
+
+
+@pytest.mark.realdata
+def test_build_database_from_real_files_reports_failures(tmp_path, bandai_dir, capsys):
+    from jaxgait import build_database, detect_steps, normalize_heading, read_bvh
+
+    d2 = bandai_dir / "dataset-2"
+    good = [d2 / "dataset-2_walk_normal_001.bvh", d2 / "dataset-2_walk_active_001.bvh",
+            d2 / "dataset-2_walk_normal_002.bvh"]
+    broken = tmp_path / "broken.bvh"
+    broken.write_bytes(good[0].read_bytes()[:20000])
+    entries = [(good[0], "s1", "normal"), (broken, "s1", "normal"), (good[1], "s1", "fast"),
+               (tmp_path / "missing.bvh", "s2", "slow"), (good[2], "s1", "normal")]
+    out = tmp_path / "real.h5"
+    report = build_database(out, entries, progress=False)
+    assert [p for p, _ in report.failures] == [str(broken), str(tmp_path / "missing.bvh")]
+    assert "broken.bvh, line" in report.failures[0][1]
+    assert "broken.bvh" in capsys.readouterr().out  # printed, not silently dropped
+    with GaitDatabase.open(out) as db:
+        assert db.takes() == [TakeKey("s1", "fast", 0), TakeKey("s1", "normal", 0),
+                              TakeKey("s1", "normal", 1)]
+        take = db.load(TakeKey("s1", "normal", 1))
+    # Stored = read -> normalise -> detect, independently recomputed here.
+    motion = normalize_heading(read_bvh(good[2]))
+    np.testing.assert_allclose(take.motion.root_positions, motion.root_positions, atol=1e-12)
+    np.testing.assert_array_equal(take.steps.boundaries, detect_steps(motion).boundaries)
+    assert take.steps.labels == detect_steps(motion).labels
+    assert take.motion.length_unit == "cm (inferred)"
+    # Walks along +Z from the origin (normal_002 walks towards -Z in the file).
+    raw = read_bvh(good[2]).root_positions
+    assert raw[-1, 2] - raw[0, 2] < -5.0
+    end = take.motion.root_positions[-1]
+    assert end[2] > 8.0 and abs(end[0]) < 1e-9
+    np.testing.assert_allclose(take.motion.root_positions[0, [0, 2]], 0.0, atol=1e-12)

@@ -239,7 +239,10 @@ class GaitDatabase:
         where = f"{self.path}: take {subject}/{style}/{take}"
         if not isinstance(motion, Motion):
             raise DatabaseError(f"{where}: expected a jaxgait.Motion, got {type(motion).__name__}")
-        if not (np.all(np.isfinite(motion.rotations)) and np.all(np.isfinite(motion.root_positions))):
+        finite = np.all(np.isfinite(motion.rotations)) and np.all(
+            np.isfinite(motion.root_positions)
+        )
+        if not finite:
             raise DatabaseError(f"{where}: the motion has NaN or infinite values")
         b = np.asarray(steps.boundaries, dtype=np.int64)
         if b.size and (b[0] < 0 or b[-1] > motion.n_frames):
@@ -398,13 +401,9 @@ def build_database(
     """
     from tqdm.auto import tqdm
 
+    from .._motion import normalize_heading
     from .._steps import detect_steps
     from .bvh import read_bvh
-
-    try:
-        from .._motion import normalize_heading
-    except ImportError:  # pragma: no cover - lives in _motion in this version
-        from .._steps import normalize_heading  # type: ignore
 
     entries = list(entries)
     if not entries:
