@@ -220,13 +220,17 @@ def test_expmaps_and_root_are_continuous(takes):
         assert np.linalg.norm(r, axis=-1).max() < np.pi - 0.5  # far from the 2 pi ambiguity
         jump = np.linalg.norm(np.diff(r, axis=0), axis=-1).max()
         assert jump < 0.35, (s, st, jump)
-        with jax.enable_x64(True):
-            cont = np.asarray(jaxgait.make_expmap_continuous(np.asarray(r)))
-        np.testing.assert_allclose(cont, r, atol=1e-9)
         v = np.linalg.norm(np.diff(motion.root_positions[:, [0, 2]], axis=0), axis=1) * motion.fps
         assert v.max() < 1.3 * attrs["speed"], (s, st, v.max(), attrs["speed"])
         acc = np.abs(np.diff(motion.root_positions, 2, axis=0)).max() * motion.fps**2
         assert acc < 12.0, (s, st, acc)  # m/s^2: no jerks of the pelvis
+    # continuity = the Grassia-continuous version of the series is the series itself (one call
+    # on all takes' common frames: "frames *rest 3")
+    n = min(m.n_frames for m, _, _ in takes.values())
+    r = np.stack([m.rotations[:n] for m, _, _ in takes.values()], axis=1)
+    with jax.enable_x64(True):
+        cont = np.asarray(jaxgait.make_expmap_continuous(r))
+    np.testing.assert_allclose(cont, r, atol=1e-9)
 
 
 def test_detect_steps_recovers_true_boundaries(takes):
@@ -283,3 +287,23 @@ def test_small_database_writes_and_reopens(tmp_path):
         assert min(fast) > max(slow)
     with pytest.raises(jaxgait.errors.DatabaseError, match="exists"):
         syn.synthetic_database(path, n_subjects=1, takes_per_style=1, key=key, progress=False)
+
+
+def test_fig1_joint_curves_plot(takes, tmp_path):
+    """Fig. 1: one curve per kept step and exp-map component, the step's own frames."""
+    from jaxgait import render
+
+    walks = {st: takes[0, st][:2] for st in STYLES}
+    fig = render.plot_joint_curves(walks, "LeftLeg", labels=("left",), time="fraction")
+    axes = fig.axes
+    assert len(axes) == 3
+    n_left = sum(lab == "left" for st in STYLES for lab in walks[st][1].labels)
+    assert all(len(ax.lines) == n_left for ax in axes)
+    motion, steps = walks["slow"]
+    b, j = np.asarray(steps.boundaries), motion.skeleton.index("LeftLeg")
+    i = steps.labels.index("left")
+    np.testing.assert_allclose(axes[1].lines[0].get_ydata(), motion.rotations[b[i]:b[i + 1], j, 1])
+    out = render.save_joint_curves(tmp_path / "fig1.png", walks, "LeftUpLeg")
+    assert out.stat().st_size > 10_000
+    with pytest.raises(jaxgait.ConfigurationError, match="no step labelled"):
+        render.plot_joint_curves(walks, "LeftLeg", labels=("jump",))

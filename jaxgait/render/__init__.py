@@ -14,6 +14,8 @@ from ._figures import plot_steps_comparison as plot_steps_comparison
 from ._figures import save_figure as save_figure
 from ._figures import save_speed_vs_interp as save_speed_vs_interp
 from ._figures import save_steps_comparison as save_steps_comparison
+from ._plots import plot_joint_curves as plot_joint_curves
+from ._plots import save_joint_curves as save_joint_curves
 from ._stick import StickFigure as StickFigure
 from ._stick import plot_strips as plot_strips
 from ._stick import render_strip as render_strip
