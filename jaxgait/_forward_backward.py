@@ -23,8 +23,18 @@ loses all float32 precision on long sequences). The backward variable
 **Precision.** Every frame's log-likelihoods are shifted by :math:`c_t = \max_s \log b_s(o_t)`,
 so the scan's numbers stay near zero instead of growing like the total log-likelihood
 (``~1e5`` for a 1000-frame, 162-dim walk, where a float32 ulp is already ``1e-2``); the shift is
-added back as :math:`\sum_t c_t` at the end. Posteriors are
-:math:`\exp(\hat\alpha + \hat\beta - \hat L)` of these shifted quantities.
+added back as :math:`\sum_t c_t` at the end. Segment posteriors are
+:math:`\exp(\hat\alpha_{s-1} + \log p_s + E_s + \hat\beta_s)` of these shifted quantities,
+normalised per state (each state of the chain occurs exactly once, so its segment posteriors sum
+to one; normalising by their own total instead of by the likelihood cancels the rounding that
+the forward and backward passes accumulate independently). Measured: float32 posteriors within
+~1e-4 of float64 at T=1000, S=30, D=162; without the shift, ~7e-3. The shift is the per-frame
+best state, so a chain that fits the data much worse than its best single state for many frames
+lets the shifted numbers drift (by that misfit); posteriors stay exact in float64.
+
+**Layout.** Segments are indexed by (duration, start frame); the forward pass turns them into
+(duration, end frame) and the backward pass the other way by pad-and-reshape skews, so no step
+gathers.
 
 **Gradients.** The log-likelihood has a custom VJP: its gradient with respect to the frame
 log-likelihoods is the state occupancy and with respect to the log duration pmf the duration
@@ -425,6 +435,7 @@ def hsmm_posterior(
     The valid chain must start in state 0 at frame 0 and end its last valid state at the last
     valid frame. Pad ragged sequences / label sequences to a static size and batch with
     ``eqx.filter_vmap``.
+
     **Returns:**
 
     :class:`HSMMPosterior` with `log_likelihood ()`, `state_occupancy (frames, states)`,
@@ -469,6 +480,7 @@ def hsmm_log_likelihood(
     The valid chain must start in state 0 at frame 0 and end its last valid state at the last
     valid frame. Pad ragged sequences / label sequences to a static size and batch with
     ``eqx.filter_vmap``.
+
     **Returns:**
 
     `()` scalar in the dtype of the model.
@@ -508,6 +520,7 @@ def hsmm_viterbi(
     The valid chain must start in state 0 at frame 0 and end its last valid state at the last
     valid frame. Pad ragged sequences / label sequences to a static size and batch with
     ``eqx.filter_vmap``.
+
     **Returns:**
 
     :class:`ViterbiPath` with `log_likelihood ()`, `start (states,)`, `duration (states,)`.
