@@ -1,0 +1,120 @@
+"""Batch synthesis: vmapped grid == loop of single calls; sharded over 4 devices == 1 device."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from _synthesis_fixtures import fit_uniform_model, procedural_skeleton, procedural_take
+
+from jaxgait._batch import synthesize_batch
+from jaxgait._interpolation import interpolate
+from jaxgait._synthesis import state_durations, synthesize_arrays, synthesize_walk, walk_labels
+from jaxgait.errors import ShapeError
+
+N_STEPS = 4
+INTERPS = (-0.5, 0.4, 1.5)
+
+
+def _bank(style, n=3):
+    models = []
+    for i in range(n):
+        skel = procedural_skeleton(1.0 + 0.05 * i)
+        takes = [procedural_take(style, 6, first_foot=f) for f in ("left", "right")]
+        models.append(fit_uniform_model(takes, skel, 30.0))
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *models)
+
+
+@pytest.fixture(scope="module")
+def banks():
+    return _bank("slow"), _bank("fast")
+
+
+def test_batch_equals_the_loop_of_single_calls(banks):
+    a, b = banks
+    out = synthesize_batch(a, b, jnp.asarray(INTERPS), n_steps=N_STEPS)
+    n_frames = out.rotations.shape[2]
+    assert out.rotations.shape[:2] == (3, len(INTERPS))
+    lab = walk_labels(N_STEPS)
+    for i in range(3):
+        for k, t in enumerate(INTERPS):
+            m = interpolate(a[i], b[i], t)
+            ref = synthesize_arrays(m, lab, state_durations(m, lab), n_frames=n_frames)
+            np.testing.assert_allclose(out.rotations[i, k], ref.rotations, atol=1e-10)
+            np.testing.assert_allclose(out.root_positions[i, k], ref.root_positions, atol=1e-10)
+            np.testing.assert_allclose(out.speed[i, k], ref.speed, rtol=1e-10)
+            assert int(out.n_valid[i, k]) == int(ref.n_valid)
+    # and the trimmed rows are the walks synthesize() renders
+    walk = synthesize_walk(interpolate(a[1], b[1], INTERPS[2]), n_steps=N_STEPS)
+    n = walk.motion.n_frames
+    np.testing.assert_allclose(out.rotations[1, 2, :n], walk.motion.rotations, atol=1e-9)
+    np.testing.assert_allclose(out.root_positions[1, 2, :n], walk.motion.root_positions,
+                               atol=1e-9)
+
+
+def test_batch_checks_its_banks(banks):
+    a, b = banks
+    with pytest.raises(ShapeError):
+        synthesize_batch(a, b[0], jnp.asarray(INTERPS))
+    with pytest.raises(ShapeError):
+        synthesize_batch(a, b, jnp.ones((2, 2)))
+
+
+def test_loop_over_subjects_does_not_recompile(banks):
+    a, b = banks
+    lab = walk_labels(N_STEPS)
+
+    @eqx.debug.assert_max_traces(max_traces=1)
+    def one(m):
+        return synthesize_arrays(m, lab, state_durations(m, lab), n_frames=160).speed
+
+    fn = eqx.filter_jit(one)
+    speeds = [float(fn(interpolate(a[i], b[i], 0.5))) for i in range(3)]
+    assert np.all(np.isfinite(speeds))
+
+
+_SHARDED = textwrap.dedent(
+    """
+    import sys
+    sys.path.insert(0, {tests!r})
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+    import numpy as np
+    from jax.sharding import Mesh
+    from test_batch import _bank
+    from jaxgait._batch import synthesize_batch
+    assert len(jax.devices()) == 4, jax.devices()
+    a, b = _bank("slow", 3), _bank("fast", 3)
+    grid = jnp.asarray({interps!r})
+    single = synthesize_batch(a, b, grid, n_steps={n_steps})
+    mesh = Mesh(np.array(jax.devices()), ("models",))
+    sharded = synthesize_batch(a, b, grid, n_steps={n_steps}, mesh=mesh)
+    for name in ("rotations", "root_positions", "speed", "n_valid"):
+        x, y = np.asarray(getattr(single, name)), np.asarray(getattr(sharded, name))
+        assert x.shape == y.shape, (name, x.shape, y.shape)
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+    print("SHARDED_OK", len(sharded.rotations.sharding.device_set))
+    """
+)
+
+
+def test_sharded_batch_equals_one_device():
+    tests = str(Path(__file__).resolve().parent)
+    code = _SHARDED.format(tests=tests, interps=INTERPS, n_steps=N_STEPS)
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
+    env["JAX_PLATFORMS"] = "cpu"
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(tests).parent), env.get("PYTHONPATH", "")])
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "SHARDED_OK" in proc.stdout
