@@ -410,3 +410,21 @@ def test_real_file_truncated_mid_number(tmp_path, bandai_dir):
 
 def test_bvh_error_is_value_error():
     assert issubclass(BVHError, ValueError)
+
+
+def test_zero_frames_and_jittered_constant_channels(tmp_path, rng):
+    spec = _chain_spec(3)
+    path = tmp_path / "empty.bvh"
+    path.write_text(_bvh_text(spec, np.zeros((0, 12))))
+    empty = read_bvh(path)
+    assert empty.n_frames == 0 and empty.skeleton.n_joints == 3
+    write_bvh(tmp_path / "empty2.bvh", empty)
+    assert read_bvh(tmp_path / "empty2.bvh").n_frames == 0
+    # Non-root position channels that differ only by print round-off are an offset.
+    spec = [spec[0], ("j1", 0, [0.0, 10.0, 1.0], ["Xposition", "Yposition", "Zposition",
+                                                   "Zrotation", "Xrotation", "Yrotation"], None)]
+    values = _random_values(spec, 6, rng)
+    values[:, 6:9] = [3.0, 10.0, 1.0] + rng.uniform(-1e-6, 1e-6, size=(6, 3))
+    path.write_text(_bvh_text(spec, values))
+    motion = read_bvh(path, length_unit="m")
+    np.testing.assert_allclose(motion.skeleton.offsets[1], [3.0, 10.0, 1.0], atol=2e-6)

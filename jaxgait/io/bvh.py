@@ -467,7 +467,8 @@ def read_bvh(path: str | os.PathLike, *, length_unit: str | None = None) -> Moti
         local[:, k] = m
 
     def constant(a: np.ndarray, scale: float) -> bool:
-        return n_frames == 0 or float(np.max(np.ptp(a, axis=0))) <= 1e-9 * max(1.0, scale)
+        # Constant up to printing round-off (1e-6 relative): such channels become an offset.
+        return n_frames == 0 or float(np.max(np.ptp(a, axis=0))) <= 1e-6 * max(1.0, scale)
 
     parents = [j.parent for j in joints]
     moving = [
