@@ -89,5 +89,35 @@ from ._model import HTS_WINDOWS as HTS_WINDOWS, GaitModel as GaitModel
 
 # --- synthesis, interpolation, control (issue 6) --------------------------------------------
 # (synthesis exports go here)
+from ._interpolation import interpolate as interpolate, mix as mix
+from ._synthesis import (
+    SynthesisArrays as SynthesisArrays,
+    SynthesizedWalk as SynthesizedWalk,
+    integer_durations as integer_durations,
+    measure_slip as measure_slip,
+    state_durations as state_durations,
+    synthesize as synthesize,
+    synthesize_arrays as synthesize_arrays,
+    synthesize_walk as synthesize_walk,
+    walk_labels as walk_labels,
+)
+from ._root import root_trajectory as root_trajectory, stance_foot_slip as stance_foot_slip
+from ._limits import (
+    JointLimits as JointLimits,
+    apply_joint_limits as apply_joint_limits,
+    count_limit_violations as count_limit_violations,
+    learn_joint_limits as learn_joint_limits,
+)
+from ._control import (
+    SpeedFit as SpeedFit,
+    estimate_interp as estimate_interp,
+    estimate_mix as estimate_mix,
+    fit_interp_to_speed as fit_interp_to_speed,
+    relaxed_speed as relaxed_speed,
+    step_duration_statistics as step_duration_statistics,
+    step_durations as step_durations,
+    walking_speed as walking_speed,
+)
+from ._batch import synthesize_batch as synthesize_batch
 
 __version__ = "0.1.0"

@@ -45,9 +45,9 @@ _CONTACT_SOFTNESS = 0.001  # metres: temperature of the soft minimum over foot p
 
 def _side(name: str) -> str | None:
     low = name.lower()
-    if "left" in low or re.search(r"(^l_|_l$|^l(?=[A-Z]))", name) or low.endswith(".l"):
+    if "left" in low or re.search(r"(^l_|_l$|\.l$)", low) or re.match(r"l[A-Z]", name):
         return "left"
-    if "right" in low or re.search(r"(^r_|_r$|^r(?=[A-Z]))", name) or low.endswith(".r"):
+    if "right" in low or re.search(r"(^r_|_r$|\.r$)", low) or re.match(r"r[A-Z]", name):
         return "right"
     return None
 
@@ -69,7 +69,7 @@ def foot_joints(
         if not ankle:
             raise ShapeError(
                 f"no {side} ankle joint found among {list(joint_names)}; name it like "
-                f"'{side.capitalize()}Foot' or pass feet= explicitly"
+                f"'{side.capitalize()}Foot', 'Foot_{side[0].upper()}' or '{side.capitalize()}Ankle'"
             )
         a = ankle[0]
         toes = [j for j, n in enumerate(joint_names)
