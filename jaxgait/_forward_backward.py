@@ -29,8 +29,9 @@ normalised per state (each state of the chain occurs exactly once, so its segmen
 to one; normalising by their own total instead of by the likelihood cancels the rounding that
 the forward and backward passes accumulate independently). Measured: float32 posteriors within
 ~1e-4 of float64 at T=1000, S=30, D=162; without the shift, ~7e-3. The shift is the per-frame
-best state, so a chain that fits the data much worse than its best single state for many frames
-lets the shifted numbers drift (by that misfit); posteriors stay exact in float64.
+best state among those that can occupy that frame, so a chain whose best segmentation fits
+much worse than that state for many frames lets the shifted numbers drift (by that misfit);
+float64 is exact regardless.
 
 **Layout.** Segments are indexed by (duration, start frame); the forward pass turns them into
 (duration, end frame) and the backward pass the other way by pad-and-reshape skews, so no step
@@ -221,11 +222,26 @@ def _frame_and_duration_terms(model, obs, max_duration, mask, state_mask):
 
 
 # -------------------------------------------------------------------------- the recursions
-def _shifted(logb, mask, state_mask):
-    """Per-frame shifted log-likelihoods ``e = logb - c`` (zero where padded) and ``c``."""
+def _shifted(logb, mask, state_mask, max_duration):
+    """Per-frame shifted log-likelihoods ``e = logb - c`` (zero where padded) and ``c``.
+
+    ``c_t`` is the best log-likelihood at frame t among the states that can occupy frame t in
+    some segmentation (state s needs s frames before it and the later states frames after it).
+    """
     valid = mask[:, None] & state_mask[None, :]
+    n_frames, n_states = logb.shape
+    tv, sv = jnp.sum(mask), jnp.sum(state_mask)
+    t = jnp.arange(n_frames)[:, None]
+    s = jnp.arange(n_states)[None, :]
+    after_t, after_s = tv - 1 - t, sv - 1 - s
+    reachable = (
+        (s <= t) & (t < (s + 1) * max_duration) & (after_s <= after_t)
+        & (after_t < (after_s + 1) * max_duration)
+    )
     neg_inf = jnp.array(-jnp.inf, logb.dtype)
-    c = jnp.max(jnp.where(valid, logb, neg_inf), axis=1)
+    c_reach = jnp.max(jnp.where(valid & reachable, logb, neg_inf), axis=1)
+    c_any = jnp.max(jnp.where(valid, logb, neg_inf), axis=1)
+    c = jnp.where(jnp.isfinite(c_reach), c_reach, c_any)
     c = lax.stop_gradient(jnp.where(jnp.isfinite(c), c, 0))
     e = jnp.where(valid, logb - c[:, None], 0)
     return e, c
@@ -310,7 +326,7 @@ def _read_end(alpha, n_frames, n_states):
 
 
 def _forward_loglik(logb, logp, mask, state_mask):
-    e, c = _shifted(logb, mask, state_mask)
+    e, c = _shifted(logb, mask, state_mask, logp.shape[1])
     alpha, _ = _forward(e, logp, use_max=False)
     end = _read_end(alpha, jnp.sum(mask), jnp.sum(state_mask))
     return end + jnp.sum(jnp.where(mask, c, 0))
@@ -321,7 +337,7 @@ def _posterior(logb, logp, mask, state_mask):
     max_duration = logp.shape[1]
     dtype = logb.dtype
     tv, sv = jnp.sum(mask), jnp.sum(state_mask)
-    e, c = _shifted(logb, mask, state_mask)
+    e, c = _shifted(logb, mask, state_mask, logp.shape[1])
     alpha, w = _forward(e, logp, use_max=False)
     end = _read_end(alpha, tv, sv)
     possible = jnp.isfinite(end)
@@ -383,7 +399,7 @@ _log_likelihood.defvjp(_log_likelihood_fwd, _log_likelihood_bwd)
 def _viterbi(logb, logp, mask, state_mask):
     n_frames, n_states = logb.shape
     tv, sv = jnp.sum(mask), jnp.sum(state_mask)
-    e, c = _shifted(logb, mask, state_mask)
+    e, c = _shifted(logb, mask, state_mask, logp.shape[1])
     (alpha, best), _ = _forward(e, logp, use_max=True)
     end = _read_end(alpha, tv, sv)
     possible = jnp.isfinite(end)
