@@ -38,6 +38,7 @@ def _positions_by_name(motion) -> dict[str, np.ndarray]:
 ALL_FILES = sorted(BANDAI.glob("*/*.bvh")) if BANDAI.is_dir() else []
 
 
+@pytest.mark.slow  # 100 files x bvhio: ~50 s of CPU
 @pytest.mark.realdata
 @pytest.mark.parametrize("path", ALL_FILES, ids=[p.name for p in ALL_FILES])
 def test_real_file_matches_bvhio_and_round_trips(path, tmp_path, bandai_dir):
