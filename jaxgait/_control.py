@@ -127,7 +127,7 @@ def _relaxed_frames(model_a, model_b, labels, lo, hi) -> int:
     # durations are affine in interp, so the longest walk on [lo, hi] is at an end.
     lengths = [float(jnp.sum(_soft_durations(state_durations(interpolate(model_a, model_b, t),
                                                              labels)))) for t in (lo, hi)]
-    return int(np.ceil(max(lengths))) + 8
+    return int(np.ceil((max(lengths) + 8) / 32) * 32)  # a multiple of 32: fewer compilations
 
 
 @eqx.filter_jit

@@ -107,6 +107,7 @@ _SHARDED = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_sharded_batch_equals_one_device():
     tests = str(Path(__file__).resolve().parent)
     code = _SHARDED.format(tests=tests, interps=INTERPS, n_steps=N_STEPS)

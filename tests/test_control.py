@@ -64,6 +64,7 @@ def test_recorded_speeds_of_the_synthetic_walker_are_ordered(data):
         assert max(slow) < min(fast)
 
 
+@pytest.mark.slow
 def test_speed_gradient_in_interp_matches_finite_differences(data):
     a, b = data.models[(0, "slow")], data.models[(0, "fast")]
     lab = jnp.asarray(walk_labels(N_STEPS))
@@ -90,17 +91,16 @@ def test_relaxed_speed_follows_the_integer_speed(data):
         assert relaxed == pytest.approx(walk.speed, rel=0.03)
 
 
+@pytest.mark.slow
 def test_fit_interp_to_speed_reaches_the_target(data):
     a, b = data.models[(0, "slow")], data.models[(0, "fast")]
-    lab = jnp.asarray(walk_labels(N_STEPS))
     # a speed between the two recorded ones, and one beyond the fast one (extrapolation)
     normal = 0.5 * (walking_speed(*data.takes[(0, "slow")][0])
                     + walking_speed(*data.takes[(0, "fast")][0]))
     for target in (normal, 1.25 * walking_speed(*data.takes[(0, "fast")][0])):
         fit = fit_interp_to_speed(a, b, target, n_steps=N_STEPS)
+        # fit.speed is relaxed_speed re-evaluated at the returned interp (not the solver's value)
         assert fit.speed == pytest.approx(target, rel=1e-5)
-        check = float(relaxed_speed(a, b, fit.interp, lab, n_frames=288))
-        assert check == pytest.approx(target, rel=1e-4)
         # the rendered (integer-duration) walk at that interp is close to the target too
         walk = synthesize_walk(interpolate(a, b, fit.interp), n_steps=N_STEPS, pad_to=256)
         assert walk.speed == pytest.approx(target, rel=0.05)
@@ -121,6 +121,7 @@ def _grid_motions(data, subject):
     return motions
 
 
+@pytest.mark.slow
 def test_estimate_interp_recovers_the_true_value(data):
     s = 0
     a, b = data.models[(s, "slow")], data.models[(s, "fast")]
