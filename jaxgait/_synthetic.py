@@ -517,7 +517,7 @@ def _make_take(subject: SyntheticSubject, style: str, fps: float, n_steps: int |
     leg_len = (_THIGH + _SHANK) * subject.leg * h + _ANKLE_H * h * subject.foot
     # Cadence: steps/s ~ (v / v0)^0.45 at fixed leg length; between subjects ~ sqrt(g / leg).
     v_rel = 1.0 + 0.33 * sigma  # 0.67 slow, 1 normal, 1.33 fast (relative speed)
-    step_freq = 1.86 * v_rel**0.45 * math.sqrt(0.92 / leg_len) * subject.cadence_factor
+    step_freq = 1.86 * v_rel**0.5 * math.sqrt(0.92 / leg_len) * subject.cadence_factor
     step_freq *= 1.0 + rng.normal(0.0, 0.01)
     stride_t = 2.0 / step_freq
     stance = float(_quad(sigma, 0.635, 0.61, 0.585)) + subject.stance_bias
@@ -528,12 +528,13 @@ def _make_take(subject: SyntheticSubject, style: str, fps: float, n_steps: int |
     first = int(rng.integers(0, 2))  # 0: left foot swings first
     # --- gait clock s(t) (steps), amplitude a(t) ---------------------------------------------
     # Standing until t_go; ds/dt ramps from 0 to `rate` over `ramp` s (a slower first step);
-    # from s = n - 1/2 the clock eases out (quadratic, C1) to rest at s = n + 0.08.
+    # from s = n - 0.3 the clock eases out (quadratic, C1) to rest at s = n + 0.08, so the
+    # closing foot still lands at about half the walking rate (it does not hover).
     t_go = float(rng.uniform(0.4, 0.8))
     rate = 2.0 / stride_t  # steps per second
     n = n_steps
     ramp = 0.3
-    s1, span = n - 0.5, 0.58
+    s1, span = n - 0.3, 0.38
     t1 = t_go + ramp / 2 + s1 / rate
     dur = 2.0 * span / rate
     n_frames = int(math.ceil((t1 + dur + float(rng.uniform(0.5, 0.8))) * fps))
@@ -542,9 +543,9 @@ def _make_take(subject: SyntheticSubject, style: str, fps: float, n_steps: int |
     s_lin = np.where(tau < ramp, rate * tau**2 / (2 * ramp), rate * (tau - ramp / 2))
     uu = np.clip((t - t1) / dur, 0.0, 1.0)
     s = np.where(t < t1, s_lin, s1 + span * (1.0 - (1.0 - uu) ** 2))
-    a = _smoothstep(s / 1.2) * (1.0 - _smoothstep((s - (n - 1.35)) / (1.35 + span - 0.5)))
+    a = _smoothstep(s / 1.2) * (1.0 - _smoothstep((s - (n - 1.35)) / 1.43))
     # the legs keep their gait amplitude longer: the closing step is still a real swing
-    a_leg = _smoothstep(s / 0.5) * (1.0 - _smoothstep((s - (n - 0.9)) / 1.0))
+    a_leg = _smoothstep(s / _A_START) * (1.0 - _smoothstep((s - (n - 0.6)) / 0.7))
 
     # heel strikes: first frame with s >= k
     hs = np.array([int(np.argmax(s >= k)) for k in range(1, n + 1)])
@@ -566,8 +567,11 @@ def _make_take(subject: SyntheticSubject, style: str, fps: float, n_steps: int |
     sub_h = lambda i, uu_, amp: amp * (harm[2 * i] * np.cos(2 * np.pi * uu_ + harm[2 * i + 1])
                                        + 0.5 * harm[(2 * i + 5) % _N_HARM]
                                        * np.cos(4 * np.pi * uu_ + harm[(2 * i + 7) % _N_HARM]))
-    hip_c = _quad(sigma, _HIP_C["slow"], _HIP_C["normal"], _HIP_C["fast"])
-    knee_c = _quad(sigma, _KNEE_C["slow"], _KNEE_C["normal"], _KNEE_C["fast"])
+    # leg-curve shapes follow the speed parameter inside the fitted range only (the quadratic
+    # blend would exaggerate them beyond it); speed itself keeps the whole sigma
+    shape = float(np.clip(sigma, -1.1, 1.1))
+    hip_c = _quad(shape, _HIP_C["slow"], _HIP_C["normal"], _HIP_C["fast"])
+    knee_c = _quad(shape, _KNEE_C["slow"], _KNEE_C["normal"], _KNEE_C["fast"])
     tilt = subject.pelvic_tilt + float(_quad(sigma, -0.5, 0.0, 1.0)) + 0.5 * take_noise[0]
     lean = float(_quad(sigma, 1.0, 3.0, 7.0)) + subject.lean + 0.5 * take_noise[1]
     stand = {"tilt": subject.pelvic_tilt - 1.0, "lean": 1.0 + subject.lean}
@@ -640,10 +644,10 @@ def _make_take(subject: SyntheticSubject, style: str, fps: float, n_steps: int |
     # --- legs: footprints, prescribed root path, analytic leg IK ----------------------------
     swing_ankle = (_fourier_basis(np.stack(u)) @ _ANKLE_SWING_C) * _DEG  # (2, T) radians
     feet = _FootDesign(
-        u_ff=float(_quad(sigma, 0.10, 0.08, 0.065)),
-        u_ho=float(_quad(sigma, 0.38, 0.32, 0.27)),
-        p_to=float(_quad(sigma, 46.0, 52.0, 58.0)) * _DEG,
-        land=float(_quad(sigma, 10.0, 14.0, 18.0)) * _DEG,
+        u_ff=float(_quad(shape, 0.10, 0.08, 0.065)),
+        u_ho=float(_quad(shape, 0.35, 0.29, 0.23)),
+        p_to=min(float(_quad(shape, 46.0, 52.0, 58.0)) * _PTO, 64.0) * _DEG,
+        land=float(_quad(shape, 10.0, 14.0, 18.0)) * _DEG,
         toe_out=subject.toe_out * _DEG,
     )
     contact = np.mod(u, 1.0) < 0.6
@@ -700,7 +704,7 @@ class _FootDesign:
         """World pitch of the foot about its own X axis (> 0: heel up, < 0: toes up)."""
         uu = np.mod(u, 1.0)
         rock = -self.land * (1.0 - np.clip(uu / self.u_ff, 0.0, 1.0)) ** 2
-        rise = self.p_to * (np.clip((uu - self.u_ho) / (0.6 - self.u_ho), 0.0, 1.0)) ** 1.6
+        rise = self.p_to * (np.clip((uu - self.u_ho) / (0.6 - self.u_ho), 0.0, 1.0)) ** _RISE
         # swing frames get the landing pose: the "virtual" stance of the coming footprint
         return a * np.where(uu >= 0.6, -self.land, np.where(uu < self.u_ff, rock, rise))
 
@@ -729,9 +733,14 @@ def _root_progress(s, n):
 # midpoint of the footprints; how much of the unloading foot's heel rise follows from its knee
 # curve (the rest is the prescribed rocker profile); the part of a swing over which the toe-off
 # mismatch between the stance solution and the swing curves decays.
-_LEAD = 0.05
+_LEAD = 0.04
 _FOLLOW = 0.15
 _SPLIT = 0.45
+_PTO = 1.15
+_RISE = 1.3
+_A_START = 1.2
+_DELTA = 0.13
+_DORSI = 16.0  # degrees of ankle dorsiflexion at which the heel must rise
 
 
 def _solve_legs(skel, ang, swing_curves, a, s, u, contact, hs, strike_foot, swing_ankle, feet,
@@ -785,7 +794,9 @@ def _solve_legs(skel, ang, swing_curves, a, s, u, contact, hs, strike_foot, swin
         idx = np.where(swing, np.minimum(idx + 1, len(ks)), idx)
         flat_ankle[f] = pts[idx]
     # --- stance feet: orientation and ankle positions ----------------------------------------
-    pitch = feet.pitch(u, a[None])  # (2, T)
+    # the feet roll at full amplitude from the first step on (no flat-footed first stance)
+    a_pitch = _smoothstep(s / 0.5) * (a > 0) * np.where(s > 1.0, a, 1.0)
+    pitch = feet.pitch(u, a_pitch[None])  # (2, T)
     r_flat = np.stack([_ry(np.full(n_frames, side_sign[f] * feet.toe_out)) for f in range(2)])
     r_foot = r_flat @ _rx(pitch)
     pivot = np.where((pitch < 0)[..., None], heel, toe_joint)  # (2, T, 3)
@@ -806,7 +817,7 @@ def _solve_legs(skel, ang, swing_curves, a, s, u, contact, hs, strike_foot, swin
     ar = np.where(contact, np.arange(n_frames)[None], n_frames - 1)
     next_contact = np.minimum.accumulate(ar[:, ::-1], axis=1)[:, ::-1]
     knee_curve = np.where(contact, knee_curve, np.take_along_axis(knee_curve, next_contact, 1))
-    delta = 0.07
+    delta = _DELTA
     uu = np.mod(u, 1.0)
     # true gait phase of each leg (heel strikes of the other leg at exactly 1/2)
     true_phase = s[None] / 2 + 0.5 * (np.arange(2) == strike_foot[0])[:, None]
@@ -838,29 +849,44 @@ def _solve_legs(skel, ang, swing_curves, a, s, u, contact, hs, strike_foot, swin
     solved = 0.5 * (solved + np.sqrt(solved**2 + (2.0 * _DEG) ** 2)) - 1.0 * _DEG  # >= ~0
     late = (np.mod(true_phase, 1.0) >= 0.5 - 2 * delta - 0.01) & (uu < 0.6) & contact
     follow = (1.0 - weight) * _FOLLOW
-    pitch = np.where(late, (1.0 - follow) * pitch + follow * a[None] * solved, pitch)
+    pitch = np.where(late, (1.0 - follow) * pitch + follow * a_pitch[None] * solved, pitch)
     r_foot = r_flat @ _rx(pitch)
     pivot = np.where((pitch < 0)[..., None], heel, toe_joint)
     ankle = flat_ankle + np.einsum("ftab,ftb->fta", r_flat - r_foot, pivot)
     # --- analytic two-link IK of both legs at every frame ------------------------------------
-    e = ankle - hip_w
-    d = np.linalg.norm(e, axis=-1)
-    cos_k = (d**2 - thigh**2 - shank**2) / (2 * thigh * shank)
-    knee = np.arccos(np.clip(cos_k, -1.0, 1.0))
-    beta = np.arccos(np.clip((thigh**2 + d**2 - shank**2) / (2 * thigh * d), -1.0, 1.0))
-    dhat = e / d[..., None]
     hip_rot = ang[:, [jh0, jh0 + 4], 1].T  # hip internal rotation curves
     hint = np.einsum("tab,ftb->fta", r_pel, _ry(hip_rot)[..., :, 2])
-    nrm = hint - np.sum(hint * dhat, -1, keepdims=True) * dhat
-    nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
-    t_dir = np.cos(beta)[..., None] * dhat + np.sin(beta)[..., None] * nrm
-    z_ax = -np.sin(beta)[..., None] * dhat + np.cos(beta)[..., None] * nrm
-    y_ax = -t_dir
-    x_ax = np.cross(y_ax, z_ax)
-    r_thigh = np.stack([x_ax, y_ax, z_ax], -1)
-    r_shank = r_thigh @ _rx(knee)
-    hip_ik = _to_euler(np.swapaxes(r_pel, -1, -2)[None] @ r_thigh)  # (2, T, 3)
-    ankle_ik = _to_euler(np.swapaxes(r_shank, -1, -2) @ r_foot)
+
+    def two_link(ankle, r_foot):
+        """Knee flexion, hip and ankle Euler angles placing the ankle at ``ankle``."""
+        e = ankle - hip_w
+        d = np.linalg.norm(e, axis=-1)
+        knee = np.arccos(np.clip((d**2 - thigh**2 - shank**2) / (2 * thigh * shank), -1, 1))
+        beta = np.arccos(np.clip((thigh**2 + d**2 - shank**2) / (2 * thigh * d), -1.0, 1.0))
+        dhat = e / d[..., None]
+        nrm = hint - np.sum(hint * dhat, -1, keepdims=True) * dhat
+        nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+        t_dir = np.cos(beta)[..., None] * dhat + np.sin(beta)[..., None] * nrm
+        z_ax = -np.sin(beta)[..., None] * dhat + np.cos(beta)[..., None] * nrm
+        y_ax = -t_dir
+        r_thigh = np.stack([np.cross(y_ax, z_ax), y_ax, z_ax], -1)
+        r_shank = r_thigh @ _rx(knee)
+        hip_ik = _to_euler(np.swapaxes(r_pel, -1, -2)[None] @ r_thigh)  # (2, T, 3)
+        return knee, hip_ik, _to_euler(np.swapaxes(r_shank, -1, -2) @ r_foot)
+
+    knee, hip_ik, ankle_ik = two_link(ankle, r_foot)
+    # The heel comes off the ground when the ankle reaches its dorsiflexion limit: wherever
+    # the flat / rising foot would need more than `_DORSI` degrees, raise the heel (about the
+    # toe joint) by the excess (a soft maximum: smooth in time).
+    excess = -_DORSI * _DEG - ankle_ik[..., 0]
+    soft = 1.5 * _DEG
+    raise_by = soft * np.logaddexp(0.0, excess / soft)
+    rolling = contact & (uu >= feet.u_ff) & (uu < 0.6)
+    pitch = np.where(rolling, pitch + raise_by, pitch)
+    r_foot = r_flat @ _rx(pitch)
+    pivot = np.where((pitch < 0)[..., None], heel, toe_joint)
+    ankle = flat_ankle + np.einsum("ftab,ftb->fta", r_flat - r_foot, pivot)
+    knee, hip_ik, ankle_ik = two_link(ankle, r_foot)
     toe_ik = -np.maximum(pitch, 0.0)  # the toes stay flat on the ground in heel rise
     # --- assemble: stance = IK, swing = curves + C1 Hermite correction ------------------------
     for f in range(2):
@@ -895,18 +921,25 @@ def _solve_legs(skel, ang, swing_curves, a, s, u, contact, hs, strike_foot, swin
         ang[:, ja] = out[:, 4:7]
         ang[:, jt] = 0.0
         ang[:, jt, 0] = out[:, 7]
-    # --- swing clearance: dorsiflex the ankle wherever the toe tip would touch the floor ---------
+    # --- swing clearance: wherever a swinging foot would touch the floor, dorsiflex the ankle
+    # (toe tip) or flex the hip (heel, just before landing) by the (soft) shortfall ---------------
     tip_off = skel.end_site_offsets[3]
     margin, width = 0.004, 0.003
+
+    def shortfall(height):
+        lift = width * np.logaddexp(0.0, (margin - height) / width) - width * math.log(2.0)
+        return np.maximum(lift, 0.0)
+
     for _ in range(3):
         rw, pw = _fk(skel.parents, offs, root, _euler(ang))
         for f in range(2):
-            _, _, ja, jt = _leg_chain(skel, f)
+            jh, _, ja, jt = _leg_chain(skel, f)
             tip = pw[:, jt] + np.einsum("tab,b->ta", rw[:, jt], tip_off)
             lever = np.maximum(np.linalg.norm((tip - pw[:, ja])[:, [0, 2]], axis=-1), 0.1)
-            short = margin - tip[:, 1]
-            lift = width * np.logaddexp(0.0, short / width) - width * math.log(2.0)
-            ang[:, ja, 0] -= np.where(contact[f], 0.0, np.maximum(lift, 0.0) / lever)
+            ang[:, ja, 0] -= np.where(contact[f], 0.0, shortfall(tip[:, 1]) / lever)
+            heel_w = pw[:, ja] + np.einsum("tab,b->ta", rw[:, ja], heel)
+            lever = np.maximum(np.linalg.norm((heel_w - pw[:, jh])[:, [0, 2]], axis=-1), 0.2)
+            ang[:, jh, 0] -= np.where(contact[f], 0.0, shortfall(heel_w[:, 1]) / lever)
     return root, ang
 
 

@@ -170,60 +170,68 @@ def _foot_points(motion):
     return out
 
 
-def test_stance_foot_does_not_slip(takes):
+def _check_no_slip(motion, steps, where):
     """A point of the foot that is on the ground does not move while it stays there (< 1 cm)."""
-    for (s, st), (motion, steps, _) in takes.items():
-        c = np.asarray(steps.contacts)
-        mtp_h = _foot_points(motion)[0][1][0, 1]  # standing: the toe joint's height
-        for side, (heel, toe, _) in enumerate(_foot_points(motion)):
-            d = np.diff(np.r_[0, c[:, side].astype(int), 0])
-            for a, e in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
-                on_heel = heel[a:e, 1] < 0.005  # heel on the ground
-                on_toe = toe[a:e, 1] < mtp_h + 0.005  # toe joint on the ground
-                assert on_heel.any() or on_toe.any(), (s, st, side, a)
-                for pts, on in ((heel[a:e], on_heel), (toe[a:e], on_toe)):
-                    if on.sum() > 1:
-                        slip = np.ptp(pts[on][:, [0, 2]], axis=0).max()
-                        assert slip < 0.01, (s, st, side, a, e, slip)
+    c = np.asarray(steps.contacts)
+    points = _foot_points(motion)
+    mtp_h = points[0][1][0, 1]  # standing: the toe joint's height
+    for side, (heel, toe, _) in enumerate(points):
+        d = np.diff(np.r_[0, c[:, side].astype(int), 0])
+        for a, e in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+            on_heel = heel[a:e, 1] < 0.005  # heel on the ground
+            on_toe = toe[a:e, 1] < mtp_h + 0.005  # toe joint on the ground
+            assert on_heel.any() or on_toe.any(), (where, side, a)
+            for pts, on in ((heel[a:e], on_heel), (toe[a:e], on_toe)):
+                if on.sum() > 1:
+                    slip = np.ptp(pts[on][:, [0, 2]], axis=0).max()
+                    assert slip < 0.01, (where, side, a, e, slip)
+    # feet above the floor (5 mm tolerance), every heel strike on it
+    for side, (heel, _, tip) in enumerate(points):
+        assert min(heel[:, 1].min(), tip[:, 1].min()) > -0.005, (where, side)
+        strikes = np.flatnonzero(c[1:, side] & ~c[:-1, side]) + 1
+        np.testing.assert_allclose(heel[strikes, 1], 0.0, atol=1e-6)
 
 
-def test_feet_stay_above_the_floor_and_land_on_it(takes):
-    for (s, st), (motion, steps, _) in takes.items():
-        c = np.asarray(steps.contacts)
-        for side, (heel, _, tip) in enumerate(_foot_points(motion)):
-            assert min(heel[:, 1].min(), tip[:, 1].min()) > -0.005, (s, st, side)
-            # every heel strike puts the heel on the floor
-            strikes = np.flatnonzero(c[1:, side] & ~c[:-1, side]) + 1
-            np.testing.assert_allclose(heel[strikes, 1], 0.0, atol=1e-6)
+def _check_ranges(motion, where):
+    """Every Euler angle (scipy, ZXY) stays in JOINT_RANGES (AAOS / Soucie et al. 2011)."""
+    e = _euler_deg(motion)  # [z, x, y]
+    for j, name in enumerate(motion.skeleton.names):
+        key = name.replace("Right", "Left")
+        (xl, xh), (yl, yh), (zl, zh) = syn.JOINT_RANGES[key]
+        x, y, z = e[:, j, 1], e[:, j, 2], e[:, j, 0]
+        if name.startswith("Right"):  # mirror: y and z change sign
+            y, z = -y, -z
+        assert xl <= x.min() and x.max() <= xh, (where, name, "x", x.min(), x.max())
+        assert yl <= y.min() and y.max() <= yh, (where, name, "y", y.min(), y.max())
+        assert zl <= z.min() and z.max() <= zh, (where, name, "z", z.min(), z.max())
+
+
+def _check_smooth(motion, attrs, where):
+    """Frame-to-frame exp-map change < 0.35 rad at 30 fps (the fastest real motion, the foot
+    at toe off of fast walking, turns ~10 rad/s); no flips; no speed spikes of the root."""
+    r = motion.rotations
+    assert np.linalg.norm(r, axis=-1).max() < np.pi - 0.5  # far from the 2 pi ambiguity
+    jump = np.linalg.norm(np.diff(r, axis=0), axis=-1).max()
+    assert jump < 0.35, (where, jump)
+    v = np.linalg.norm(np.diff(motion.root_positions[:, [0, 2]], axis=0), axis=1) * motion.fps
+    assert v.max() < 1.3 * attrs["speed"], (where, v.max(), attrs["speed"])
+    acc = np.abs(np.diff(motion.root_positions, 2, axis=0)).max() * motion.fps**2
+    assert acc < 15.0, (where, acc)  # m/s^2 (real walks, Bandai "active": ~14): no jerks
+
+
+def test_stance_foot_does_not_slip_and_feet_stay_above_floor(takes):
+    for where, (motion, steps, _) in takes.items():
+        _check_no_slip(motion, steps, where)
 
 
 def test_joints_stay_in_anatomical_ranges(takes):
-    """Every Euler angle (scipy, ZXY) stays in JOINT_RANGES (AAOS / Soucie et al. 2011)."""
-    for (s, st), (motion, _, _) in takes.items():
-        e = _euler_deg(motion)  # [z, x, y]
-        for j, name in enumerate(motion.skeleton.names):
-            key = name.replace("Right", "Left")
-            (xl, xh), (yl, yh), (zl, zh) = syn.JOINT_RANGES[key]
-            x, y, z = e[:, j, 1], e[:, j, 2], e[:, j, 0]
-            if name.startswith("Right"):  # mirror: y and z change sign
-                y, z = -y, -z
-            assert xl <= x.min() and x.max() <= xh, (s, st, name, "x", x.min(), x.max())
-            assert yl <= y.min() and y.max() <= yh, (s, st, name, "y", y.min(), y.max())
-            assert zl <= z.min() and z.max() <= zh, (s, st, name, "z", z.min(), z.max())
+    for where, (motion, _, _) in takes.items():
+        _check_ranges(motion, where)
 
 
 def test_expmaps_and_root_are_continuous(takes):
-    """Frame-to-frame exp-map change < 0.35 rad at 30 fps (the fastest real motion, the foot
-    at toe off of fast walking, turns ~10 rad/s); no flips; the root has no speed spikes."""
-    for (s, st), (motion, steps, attrs) in takes.items():
-        r = motion.rotations
-        assert np.linalg.norm(r, axis=-1).max() < np.pi - 0.5  # far from the 2 pi ambiguity
-        jump = np.linalg.norm(np.diff(r, axis=0), axis=-1).max()
-        assert jump < 0.35, (s, st, jump)
-        v = np.linalg.norm(np.diff(motion.root_positions[:, [0, 2]], axis=0), axis=1) * motion.fps
-        assert v.max() < 1.3 * attrs["speed"], (s, st, v.max(), attrs["speed"])
-        acc = np.abs(np.diff(motion.root_positions, 2, axis=0)).max() * motion.fps**2
-        assert acc < 12.0, (s, st, acc)  # m/s^2: no jerks of the pelvis
+    for where, (motion, _, attrs) in takes.items():
+        _check_smooth(motion, attrs, where)
     # continuity = the Grassia-continuous version of the series is the series itself (one call
     # on all takes' common frames: "frames *rest 3")
     n = min(m.n_frames for m, _, _ in takes.values())
@@ -231,6 +239,20 @@ def test_expmaps_and_root_are_continuous(takes):
     with jax.enable_x64(True):
         cont = np.asarray(jaxgait.make_expmap_continuous(r))
     np.testing.assert_allclose(cont, r, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_every_default_subject_is_clean():
+    """Slip, ranges and smoothness for all 41 subjects x 3 styles of the default key."""
+    key = jax.random.key(0)
+    for i in range(41):
+        for st in STYLES:
+            motion, steps, attrs = syn._synthetic_take_with_attrs(
+                i, st, take=i % 3, fps=30.0, n_steps=None, key=key
+            )
+            _check_no_slip(motion, steps, (i, st))
+            _check_ranges(motion, (i, st))
+            _check_smooth(motion, attrs, (i, st))
 
 
 def test_detect_steps_recovers_true_boundaries(takes):
