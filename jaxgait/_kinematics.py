@@ -49,23 +49,27 @@ def world_transforms(
     # The rotations' dtype wins (a float64 numpy skeleton must not promote float32 motion).
     offsets = jnp.asarray(offsets, local.dtype)
     root_positions = jnp.asarray(root_positions, local.dtype)
-    n_frames, n_joints = local.shape[0], local.shape[1]
-    rot_w = jnp.zeros((n_frames, n_joints, 3, 3), local.dtype)
-    pos_w = jnp.zeros((n_frames, n_joints, 3), local.dtype)
+    n_frames = local.shape[0]
     parents_np = np.asarray(parents)
-    for level in depth_levels(tuple(parents)):
-        par = parents_np[level]
-        if np.all(par < 0):
-            rot_w = rot_w.at[:, level].set(local[:, level])
-            pos_w = pos_w.at[:, level].set(
-                jnp.broadcast_to(root_positions[:, None, :], (n_frames, len(level), 3))
-            )
+    levels = depth_levels(tuple(parents))
+    # Scatter-free: each depth level is computed from the previous level's arrays (a parent is
+    # always exactly one level up), then the levels are concatenated and put back in joint order.
+    where = {}  # joint -> position inside its level
+    rots, poss = [], []
+    for d, level in enumerate(levels):
+        for i, j in enumerate(level):
+            where[int(j)] = i
+        if d == 0:
+            rots.append(local[:, level])
+            poss.append(jnp.broadcast_to(root_positions[:, None, :], (n_frames, len(level), 3)))
             continue
-        prot = rot_w[:, par]
-        rot_w = rot_w.at[:, level].set(prot @ local[:, level])
-        pos_w = pos_w.at[:, level].set(
-            pos_w[:, par] + jnp.einsum("tjab,jb->tja", prot, offsets[level])
-        )
+        idx = np.array([where[int(p)] for p in parents_np[level]])
+        prot = rots[-1][:, idx]
+        rots.append(jnp.sum(prot[..., :, :, None] * local[:, level][..., None, :, :], axis=-2))
+        poss.append(poss[-1][:, idx] + jnp.sum(prot * offsets[level][None, :, None, :], axis=-1))
+    order = np.argsort(np.concatenate(levels))
+    rot_w = jnp.concatenate(rots, axis=1)[:, order]
+    pos_w = jnp.concatenate(poss, axis=1)[:, order]
     return rot_w, pos_w
 
 
