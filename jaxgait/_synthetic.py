@@ -528,13 +528,13 @@ def _make_take(subject: SyntheticSubject, style: str, fps: float, n_steps: int |
     first = int(rng.integers(0, 2))  # 0: left foot swings first
     # --- gait clock s(t) (steps), amplitude a(t) ---------------------------------------------
     # Standing until t_go; ds/dt ramps from 0 to `rate` over `ramp` s (a slower first step);
-    # from s = n - 0.3 the clock eases out (quadratic, C1) to rest at s = n + 0.08, so the
+    # from s = n - 0.15 the clock eases out (quadratic, C1) to rest at s = n + 0.08, so the
     # closing foot still lands at about half the walking rate (it does not hover).
     t_go = float(rng.uniform(0.4, 0.8))
     rate = 2.0 / stride_t  # steps per second
     n = n_steps
     ramp = 0.3
-    s1, span = n - 0.3, 0.38
+    s1, span = n - 0.15, 0.23
     t1 = t_go + ramp / 2 + s1 / rate
     dur = 2.0 * span / rate
     n_frames = int(math.ceil((t1 + dur + float(rng.uniform(0.5, 0.8))) * fps))
