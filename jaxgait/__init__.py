@@ -58,6 +58,7 @@ from .io.database import (
 
 # --- synthetic walker (issue 4) --------------------------------------------------------------
 from ._synthetic import (
+    JOINT_RANGES as JOINT_RANGES,
     SYNTHETIC_JOINTS as SYNTHETIC_JOINTS,
     SYNTHETIC_STYLES as SYNTHETIC_STYLES,
     SyntheticSubject as SyntheticSubject,

@@ -5,25 +5,30 @@ not public, so jaxgait generates a database with the same structure. Every take 
 walking (``start_*``), walks a few cyclic steps and stops (``stop_*``) back to standing; the
 ground-truth step segmentation comes with it.
 
-How a take is made (host side, numpy, deterministic from a JAX key):
+How a take is made (host side, numpy, vectorised over frames, deterministic from a JAX key):
 
 1. A gait clock ``s(t)`` counts steps (heel strike ``k`` at ``s = k``); each leg's gait phase is
-   ``s / 2`` (plus one half for the other leg). An amplitude ``a(t)`` blends from the standing
-   pose into the cyclic gait over the first step and back over the last ones; the clock eases
-   out during the stop step.
+   ``s / 2`` (plus one half for the other leg). Amplitudes blend from the standing pose into
+   the cyclic gait over the first step and back over the last; the clock eases out after the
+   closing foot's landing.
 2. Every joint angle is a smooth periodic function of gait phase: hip and knee flexion are
    truncated Fourier series fitted to normative curves at three speeds; the other joints are
    one- or two-harmonic series. Coefficients depend (quadratically, so that normal is *not* the
    mean of slow and fast) on a speed parameter, and a smooth time warp moves toe-off to the
    speed's stance fraction. Subjects have their own posture offsets, gains and small harmonic
    perturbations ("style"); takes vary slightly.
-3. The stance foot's orientation in the world is prescribed (heel rocker, foot flat, heel rise
-   about the toe joint, Perry's three rockers) and the ankle and toe angles are solved from it.
-   The root follows the stance foot: the contact point (heel, then toe joint) is held fixed on
-   the ground and the root placed by forward kinematics, so stance feet cannot slide. The other
-   foot is held fixed during double support by a damped least-squares inverse kinematics
-   correction of its hip and knee, and brought exactly to the ground at heel strike the same
-   way; the corrections fade out smoothly.
+3. The legs are *placed*, not played. Footprints follow from the step length (target speed /
+   step frequency). The root (pelvis) moves along +Z at one step length per step (leading the
+   feet's midpoint a little), sways towards the stance foot, and has the height at which the
+   weight-bearing leg has its knee curve's flexion (a smooth hand-over between legs around
+   heel strike). Each stance foot's world orientation follows Perry's three rockers: heel
+   rocker (pivot on the heel), foot flat, heel rise (pivot on the toe joint) prescribed by
+   phase, partly following the knee curve, and started early wherever the ankle would pass
+   16 degrees of dorsiflexion. Hip and knee then follow from analytic two-link inverse
+   kinematics, so a stance foot cannot slide. Swing legs play the Fourier curves plus cubic
+   Hermite corrections that meet the stance solutions in value and rate at toe off and at heel
+   strike (the landing heel is exactly on its footprint); the ankle or hip is bent a little
+   wherever a swinging toe tip or heel would touch the floor.
 
 Published facts the generator follows (numbers in the tables below):
 
@@ -42,7 +47,10 @@ Published facts the generator follows (numbers in the tables below):
   Winter 1991; Lelas, Merriman, Riley & Kerrigan 2003, *Gait Posture* 17:106); shoulder and
   elbow swing grow strongly with speed (Murray, Sepic & Barnard 1967, *Phys. Ther.* 47:272);
   trunk forward lean increases with speed (Murray et al. 1970); pelvic rotation and obliquity
-  grow with speed (Murray et al. 1964, *J. Bone Joint Surg.* 46-A:335).
+  grow with speed (Murray et al. 1964, *J. Bone Joint Surg.* 46-A:335); vertical excursion of
+  the pelvis ~2-6 cm, lowest in double support (Saunders, Inman & Eberhart 1953, *J. Bone
+  Joint Surg.* 35-A:543); heel rise starts earlier and the foot leaves the ground at a steeper
+  angle with speed, late-stance dorsiflexion stays below ~15-20 degrees (Perry 1992).
 
 The code and the tables are ours; only the published ranges and trends are followed.
 """
