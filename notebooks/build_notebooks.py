@@ -19,7 +19,7 @@ PRIVATE = {  # name -> module, for what jaxgait/__init__.py does not export yet
     "fit_interp_to_speed": "_control", "walking_speed": "_control", "take_features": "_em",
     "interpolate": "_interpolation", "mix": "_interpolation",
     "count_limit_violations": "_limits", "learn_joint_limits": "_limits",
-    "synthesize_walk": "_synthesis",
+    "synthesize_walk": "_synthesis", "walk_labels": "_synthesis", "batch_frames": "_batch",
 }
 
 
@@ -237,15 +237,43 @@ average model on these and adapts it to every subject x speed.
 # ---------------------------------------------------------------------------------------- 02
 TRAIN = '''
 N_SUBJECTS, TAKES, EM_ITERATIONS = 4, 2, 3  # small settings: a minute on 2 CPU cores
-db_path = jg.synthetic_database(WORK / "nb_train.h5", n_subjects=N_SUBJECTS,
-                                takes_per_style=TAKES, key=jax.random.key(0), overwrite=True,
-                                progress=False)
+db_path = WORK / "nb_train.h5"
+if not db_path.exists():
+    jg.synthetic_database(db_path, n_subjects=N_SUBJECTS, takes_per_style=TAKES,
+                          key=jax.random.key(0), progress=False)
 t0 = time.perf_counter()
 # group_chunk=1: adapt one group at a time (vmapped chunks of groups crash XLA on CPU at the
 # time of writing; reported)
 average, bank, keys = train_gait_models(db_path, em_iterations=EM_ITERATIONS,
                                         sat_iterations=0, group_chunk=1, progress=False)
 print(f"average model + {len(keys)} adapted models in {time.perf_counter() - t0:.0f} s")
+save_model(WORK / "nb_average.h5", average)
+save_model(WORK / "nb_bank.h5", bank, metadata={"keys": [list(k) for k in keys]})
+model_of = {k: bank[i] for i, k in enumerate(keys)}
+subjects = sorted({k[0] for k in keys})
+styles = ["slow", "normal", "fast"]'''
+
+# Notebooks 03-05 reuse the models notebook 02 saved in the same WORK folder (the test suite
+# runs them in one folder), and train them the same way when run on their own.
+TRAIN_OR_LOAD = '''
+from jaxgait.io.model_file import load_model, load_model_metadata, save_model
+
+N_SUBJECTS, TAKES, EM_ITERATIONS = 4, 2, 3  # as in notebook 02
+db_path = WORK / "nb_train.h5"
+if not db_path.exists():
+    jg.synthetic_database(db_path, n_subjects=N_SUBJECTS, takes_per_style=TAKES,
+                          key=jax.random.key(0), progress=False)
+if (WORK / "nb_bank.h5").exists():  # trained by notebook 02 in this WORK folder
+    average, bank = load_model(WORK / "nb_average.h5"), load_model(WORK / "nb_bank.h5")
+    keys = [tuple(k) for k in load_model_metadata(WORK / "nb_bank.h5")["keys"]]
+    print(f"loaded the average model and {len(keys)} adapted models from notebook 02")
+else:
+    t0 = time.perf_counter()
+    average, bank, keys = train_gait_models(db_path, em_iterations=EM_ITERATIONS,
+                                            sat_iterations=0, group_chunk=1, progress=False)
+    print(f"average model + {len(keys)} adapted models in {time.perf_counter() - t0:.0f} s")
+    save_model(WORK / "nb_average.h5", average)
+    save_model(WORK / "nb_bank.h5", bank, metadata={"keys": [list(k) for k in keys]})
 model_of = {k: bank[i] for i, k in enumerate(keys)}
 subjects = sorted({k[0] for k in keys})
 styles = ["slow", "normal", "fast"]'''
@@ -266,7 +294,7 @@ Small settings here (4 subjects x 3 speeds x 2 takes, 3 EM iterations); the pape
 41 subjects x 3 takes.
 """),
     code(setup("train_gait_models", time=True)),
-    code(TRAIN),
+    code("from jaxgait.io.model_file import load_model, save_model\n" + TRAIN),
     md("""
 ## What the average model holds
 
@@ -393,13 +421,12 @@ actor), so there is no across-subject spread within a style. So on jaxgait's dat
     md("""
 ## Saving models
 
-Banks are saved to HDF5 with their keys; `jaxgait.io.model_file.load_model` reads them back.
+The training cell saved the average model and the bank (with its keys) to HDF5
+(`jaxgait.io.model_file.save_model`); notebooks 03-05 load them from there when they run in the
+same folder. `load_model` reads them back exactly.
 """),
     code('''
-from jaxgait.io.model_file import load_model, save_model
-
-save_model(WORK / "nb02_bank.h5", bank, metadata={"keys": [list(k) for k in keys]})
-back = load_model(WORK / "nb02_bank.h5")
+back = load_model(WORK / "nb_bank.h5")  # saved by the training cell above
 print("round trip exact:", bool(np.array_equal(np.asarray(back.mean), np.asarray(bank.mean))))'''),
 ]
 
@@ -419,13 +446,18 @@ fast one; `0.5` lies between, `-1` and `2` are extrapolations ("slower than slow
 fast"). The paper's Fig. 3 shows a left step at interp 0, 0.5, 1 and 2.
 """),
     code(setup("train_gait_models", "interpolate", "synthesize_walk", "walking_speed",
+               "batch_frames", "walk_labels",
                "learn_joint_limits", "count_limit_violations", time=True, plt=False)),
-    code(TRAIN),
+    code(TRAIN_OR_LOAD),
     code('''
 SUBJECT = subjects[0]
 slow, fast = model_of[(SUBJECT, "slow")], model_of[(SUBJECT, "fast")]
 INTERPS = [-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0]
-walks = {t: synthesize_walk(interpolate(slow, fast, t), n_steps=6) for t in INTERPS}
+# one static frame count for all walks of the grid, so that they share one compilation
+PAD = batch_frames(bank[np.array([keys.index((SUBJECT, "slow"))])],
+                   bank[np.array([keys.index((SUBJECT, "fast"))])],
+                   np.asarray(INTERPS, np.float32), walk_labels(6, "left", slow.step_names))
+walks = {t: synthesize_walk(interpolate(slow, fast, t), n_steps=6, pad_to=PAD) for t in INTERPS}
 step_s = {t: np.diff(w.boundaries)[1:-1].mean() / slow.fps for t, w in walks.items()}
 for t, w in walks.items():
     print(f"interp {t:+.1f}: {w.speed:.2f} m/s, mean step {step_s[t]:.2f} s, "
@@ -487,7 +519,8 @@ print(f"{'interp':>6} {'frames':>6} {'outside (free)':>15} {'outside (limited)':
 limited = {}
 for t in INTERPS:
     w = walks[t]
-    limited[t] = synthesize_walk(interpolate(slow, fast, t), n_steps=6, limits=limits)
+    limited[t] = synthesize_walk(interpolate(slow, fast, t), n_steps=6, limits=limits,
+                                 pad_to=PAD)
     n_free = int(count_limit_violations(w.motion.rotations, limits))
     n_lim = int(count_limit_violations(limited[t].motion.rotations, limits))
     print(f"{t:+6.1f} {w.motion.rotations.shape[0]:6d} {n_free:15d} {n_lim:18d} "
@@ -529,7 +562,7 @@ between two others; `estimate_interp` asks the models.
 """),
     code(setup("train_gait_models", "interpolate", "mix", "synthesize_walk",
                "fit_interp_to_speed", "estimate_interp", "estimate_mix", jnp=True, time=True)),
-    code(TRAIN),
+    code(TRAIN_OR_LOAD),
     code('''
 SUBJECT = subjects[0]
 slow, fast = model_of[(SUBJECT, "slow")], model_of[(SUBJECT, "fast")]
@@ -544,7 +577,7 @@ Targets inside and outside the [slow, fast] range; each fit is checked by synthe
 (integer-duration, renderable) walk at the fitted interp and measuring its speed.
 """),
     code('''
-targets = np.linspace(v0 - 0.15 * (v1 - v0), v1 + 0.15 * (v1 - v0), 4)
+targets = np.linspace(v0 - 0.15 * (v1 - v0), v1 + 0.15 * (v1 - v0), 3)
 fitted, achieved = [], []
 for v in targets:
     fit = fit_interp_to_speed(slow, fast, float(v), n_steps=N_STEPS)
@@ -567,7 +600,7 @@ labels come with the walk). Then the same for recorded takes of this subject: wh
 recorded normal walks lie between its slow (0) and fast (1) models?
 """),
     code('''
-true_t = [-0.5, 0.25, 0.75, 1.5]
+true_t = [-0.5, 0.5, 1.5]
 recovered = []
 for t in true_t:
     w = synthesize_walk(interpolate(slow, fast, t), n_steps=N_STEPS)
@@ -605,8 +638,13 @@ for s, a, b in zip(three, w_true, w_hat):
 **What to take away.** The relaxed synthesis makes speed a smooth function of interp, so a
 target speed is reached in a few Newton steps, and the integer-duration walk at the fitted
 interp lands close to the target (the difference is the rounding of state durations to whole
-frames). The likelihood recovers the interp of synthesized walks and places recorded walks
-consistently with their speed class.
+frames). The likelihood orders synthesized walks correctly and places the recorded slow, normal
+and fast takes in that order (normal near the middle, as its speed suggests), but it is biased
+towards the interior: at the time of writing a walk made at interp 1.5 is estimated near 1.1, and
+intermediate values are pulled towards the slow model. The paper's evaluators likewise
+underestimated extrapolations (its Fig. 4); here it is a property of the likelihood, whose
+cause this notebook does not establish (the small training set and few EM iterations are
+candidates). `paper_experiments.py` tabulates the recovered interp for 4 subjects.
 """),
 ]
 
@@ -625,7 +663,7 @@ measure how throughput scales with the batch size.
 """),
     code(setup("train_gait_models", "interpolate", "synthesize_walk", "synthesize_batch",
                jnp=True, time=True)),
-    code(TRAIN),
+    code(TRAIN_OR_LOAD),
     code('''
 slow_bank = bank[np.array([keys.index((s, "slow")) for s in subjects])]
 fast_bank = bank[np.array([keys.index((s, "fast")) for s in subjects])]

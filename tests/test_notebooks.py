@@ -54,9 +54,9 @@ def test_notebooks_present_without_outputs_and_match_builder():
         )
 
 
-def _run(path: Path, tmp_path: Path, monkeypatch) -> None:
+def _run(path: Path, work: Path, monkeypatch) -> None:
     monkeypatch.setenv("MPLBACKEND", "Agg")
-    monkeypatch.setenv("JAXGAIT_NOTEBOOK_WORK", str(tmp_path))
+    monkeypatch.setenv("JAXGAIT_NOTEBOOK_WORK", str(work))
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join(
         [str(REPO)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
     monkeypatch.delenv("JAX_ENABLE_X64", raising=False)  # notebooks run as a user would
@@ -71,11 +71,17 @@ def _run(path: Path, tmp_path: Path, monkeypatch) -> None:
     assert any(o.output_type == "stream" for o in outputs), f"{path.name} printed nothing"
 
 
-def test_notebook_01_data(tmp_path, monkeypatch):
-    _run(NOTEBOOK_DIR / "01_data.ipynb", tmp_path, monkeypatch)
+@pytest.fixture(scope="module")
+def work(tmp_path_factory) -> Path:
+    """One scratch folder for all notebooks: 03-05 reuse the models notebook 02 trains there."""
+    return tmp_path_factory.mktemp("notebooks")
+
+
+def test_notebook_01_data(work, monkeypatch):
+    _run(NOTEBOOK_DIR / "01_data.ipynb", work, monkeypatch)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", EXPECTED[1:])
-def test_notebook_runs(name, tmp_path, monkeypatch):
-    _run(NOTEBOOK_DIR / name, tmp_path, monkeypatch)
+def test_notebook_runs(name, work, monkeypatch):
+    _run(NOTEBOOK_DIR / name, work, monkeypatch)

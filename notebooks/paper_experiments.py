@@ -1,0 +1,430 @@
+"""The paper's experiments (Tilmanne & Dutoit, Sections 6-7), measured instead of asked.
+
+The paper's evaluation is a user study: naturalness of synthesized walks against the originals
+(7.1), where people place an interpolated walk between its two anchors (7.2), and naturalness
+across interp values (7.3). This script regenerates the same design (4 subjects, interp in
+{-1, -0.5, 0, 0.5, 1, 1.5, 2} between each subject's two speed models) and reports objective
+stand-ins for what the evaluators judged:
+
+- **speed** (m/s, steady part) and **mean step duration** (s) of the synthesized walk;
+- **recovered interp**: ``estimate_interp`` (maximum HSMM likelihood) of the synthesized walk,
+  the model's answer to the 7.2 question;
+- **stance-foot slip** (cm, largest per-step horizontal travel of the stance foot; an
+  independent numpy forward kinematics) and **joint-limit violations** (% of frames with a joint
+  outside the subject's recorded range widened by 10 %): the "physically impossible motions"
+  that 7.3 blames for the loss of naturalness;
+- **distance to the recorded takes** (deg): RMS difference between the mean cyclic left step of
+  the synthesized walk and that of the subject's recorded takes of each anchor style (all steps
+  resampled to 32 frames): 7.1's "original vs synthesized".
+
+It also measures the paper's Section 6 observation that individuality shows more in slow walks:
+the across-subject spread of the adapted models' static means per style.
+
+Runs on the embedded synthetic database and, when ``../shared/data`` holds the Bandai-Namco walks,
+on dataset-2 too (there each style was recorded by one session group, see SOURCE.md: the three
+session groups are the "subjects" and their styles are ordered by speed).
+
+Usage::
+
+    python notebooks/paper_experiments.py --small          # a few minutes on 2 CPU cores
+    python notebooks/paper_experiments.py                  # 4 of 10 subjects, 3 takes, more EM
+
+Writes ``notebooks/results/paper_experiments.md`` (tables) and PNG plots next to it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+if str(REPO) not in sys.path:  # run from a checkout without installing
+    sys.path.insert(0, str(REPO))
+
+INTERPS = (-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0)
+COLUMNS = ("subject", "pair", "interp", "speed", "step_duration", "recovered_interp", "slip_cm",
+           "limit_violations_pct", "dist_a_deg", "dist_b_deg")
+RESAMPLE = 32
+
+# Bandai-Namco dataset-2: the three session groups (Hips OFFSET in the BVH header, SOURCE.md)
+# and their styles ordered by recorded speed, mapped to slow / normal / fast.
+BANDAI_GROUPS = {
+    "groupA": {"elderly": "slow", "exhausted": "normal", "active": "fast"},
+    "groupB": {"feminine": "normal", "youthful": "fast"},
+    "groupC": {"normal": "normal", "masculine": "fast"},
+}
+
+
+@dataclass
+class Experiment:
+    """What one dataset's run produced."""
+
+    name: str
+    rows: list[dict]
+    anchors: list[dict]
+    individuality: list[dict]
+    settings: dict
+    seconds: float
+    curves: dict = field(default_factory=dict)
+
+
+# ------------------------------------------------------------------------------------ metrics
+def mean_left_step(rotations: np.ndarray, boundaries, labels) -> np.ndarray | None:
+    """Mean of the cyclic ``left`` steps of a walk, each resampled to RESAMPLE frames."""
+    rot = np.asarray(rotations, np.float64)
+    u = np.linspace(0.0, 1.0, RESAMPLE)
+    curves = []
+    for i, name in enumerate(labels):
+        if name != "left":
+            continue
+        a, b = int(boundaries[i]), int(boundaries[i + 1])
+        if b - a < 4:
+            continue
+        seg = rot[a:b].reshape(b - a, -1)
+        src = np.linspace(0.0, 1.0, b - a)
+        curves.append(np.stack([np.interp(u, src, seg[:, k]) for k in range(seg.shape[1])], 1))
+    return np.mean(curves, axis=0) if curves else None
+
+
+def rms_deg(x: np.ndarray | None, y: np.ndarray | None) -> float:
+    if x is None or y is None:
+        return float("nan")
+    return float(np.degrees(np.sqrt(np.mean((x - y) ** 2))))
+
+
+# ------------------------------------------------------------------------------------ core
+def run_experiments(
+    db_path,
+    pairs: list[tuple[str, str, str]],
+    *,
+    name: str = "synthetic",
+    interps=INTERPS,
+    n_steps: int = 6,
+    em_iterations: int = 4,
+    individuality_styles=("slow", "normal", "fast"),
+    progress: bool = True,
+) -> Experiment:
+    """Train, adapt, synthesize every (subject, interp) and measure it.
+
+    **Arguments:** `db_path`: a gait database; `pairs`: ``(subject, style_a, style_b)`` with
+    interp 0 = style_a, 1 = style_b; the rest are sizes.
+
+    **Returns:** an :class:`Experiment` whose ``rows`` have the keys :data:`COLUMNS`.
+    """
+    import jax.numpy as jnp
+
+    from jaxgait._adaptation import train_gait_models
+    from jaxgait._batch import batch_frames
+    from jaxgait._control import estimate_interp, walking_speed
+    from jaxgait._interpolation import interpolate
+    from jaxgait._limits import count_limit_violations, learn_joint_limits
+    from jaxgait._synthesis import synthesize_walk, walk_labels
+    from jaxgait.io.database import GaitDatabase
+
+    t_start = time.perf_counter()
+
+    def say(msg):
+        if progress:
+            print(f"[{name} {time.perf_counter() - t_start:6.0f} s] {msg}", flush=True)
+
+    say("training the average model and adapting every subject x style")
+    # group_chunk=1: vmapped chunks of groups crash XLA on CPU at the time of writing
+    average, bank, keys = train_gait_models(db_path, em_iterations=em_iterations,
+                                            sat_iterations=0, group_chunk=1, progress=False)
+    model_of = {k: bank[i] for i, k in enumerate(keys)}
+    fps = float(average.fps)
+
+    # one static frame count for every walk of the grid: one compilation of the synthesis
+    idx_a = np.array([keys.index((s, a)) for s, a, _ in pairs])
+    idx_b = np.array([keys.index((s, b)) for s, _, b in pairs])
+    labels = jnp.asarray(walk_labels(n_steps, "left", average.step_names))
+    pad_to = batch_frames(bank[idx_a], bank[idx_b], jnp.asarray(interps, bank.mean.dtype), labels)
+
+    rows, anchors, curves = [], [], {}
+    with GaitDatabase.open(db_path) as db:
+        for subject, style_a, style_b in pairs:
+            a, b = model_of[(subject, style_a)], model_of[(subject, style_b)]
+            takes = [db.load(k) for k in db.takes(subject=subject)]
+            limits = learn_joint_limits([t.motion.rotations for t in takes], margin=0.1)
+            recorded = {}
+            for st in (style_a, style_b):
+                ts = [t for t in takes if t.key.style == st]
+                steps = [mean_left_step(t.motion.rotations, t.steps.boundaries, t.steps.labels)
+                         for t in ts]
+                steps = [s for s in steps if s is not None]
+                recorded[st] = np.mean(steps, axis=0) if steps else None
+                sp = [walking_speed(t.motion, t.steps) for t in ts]
+                durs = [np.diff(t.steps.boundaries)[1:-1].mean() / fps for t in ts]
+                anchors.append({"subject": subject, "style": st, "takes": len(ts),
+                                "speed": float(np.mean(sp)), "step_duration": float(np.mean(durs))})
+            speeds = []
+            for t in interps:
+                walk = synthesize_walk(interpolate(a, b, t), n_steps=n_steps, pad_to=pad_to)
+                step = mean_left_step(walk.motion.rotations, walk.boundaries, walk.labels)
+                t_hat = estimate_interp(a, b, walk.motion, labels=walk.labels)
+                n_out = int(count_limit_violations(walk.motion.rotations, limits))
+                rows.append({
+                    "subject": subject, "pair": f"{style_a}->{style_b}", "interp": float(t),
+                    "speed": float(walk.speed),
+                    "step_duration": float(np.diff(walk.boundaries)[1:-1].mean() / fps),
+                    "recovered_interp": float(t_hat),
+                    "slip_cm": float(100 * np.max(walk.slip)),
+                    "limit_violations_pct": 100.0 * n_out / walk.motion.rotations.shape[0],
+                    "dist_a_deg": rms_deg(step, recorded[style_a]),
+                    "dist_b_deg": rms_deg(step, recorded[style_b]),
+                })
+                speeds.append(walk.speed)
+                say(f"{subject} interp {t:+.1f}: {walk.speed:.2f} m/s, est. {t_hat:+.2f}")
+            curves[subject] = speeds
+        individuality = measure_individuality(db, model_of, average, individuality_styles)
+    return Experiment(name, rows, anchors, individuality,
+                      {"pairs": pairs, "n_steps": n_steps, "em_iterations": em_iterations,
+                       "n_models": len(keys)},
+                      time.perf_counter() - t_start, curves)
+
+
+def measure_individuality(db, model_of, average, styles) -> list[dict]:
+    """Across-subject spread per style: adapted static means, durations, recorded mean pose."""
+    names = average.step_names
+    cyc = [names.index("left"), names.index("right")]
+    n_static = average.mean.shape[-1] // 3
+    out = []
+    for st in styles:
+        subjects = sorted(k[0] for k in model_of if k[1] == st)
+        if len(subjects) < 2:
+            continue
+        means = np.stack([np.asarray(model_of[(s, st)].mean)[cyc, :, :n_static]
+                          for s in subjects])
+        durs = np.stack([np.asarray(model_of[(s, st)].duration_mean)[cyc] for s in subjects])
+        poses = []
+        for s in subjects:
+            per_take = []
+            for k in db.takes(subject=s, style=st):
+                take = db.load(k)
+                bnd = take.steps.boundaries
+                per_take.append(np.asarray(take.motion.rotations)[bnd[1]:bnd[-2]].mean(axis=0))
+            poses.append(np.mean(per_take, axis=0))
+        out.append({
+            "style": st, "subjects": len(subjects),
+            "model_mean_spread_deg": float(np.degrees(means.std(axis=0).mean())),
+            "duration_spread_rel": float((durs.std(axis=0) / durs.mean(axis=0)).mean()),
+            "recorded_pose_spread_deg": float(np.degrees(np.std(poses, axis=0).mean())),
+        })
+    return out
+
+
+# ------------------------------------------------------------------------------------ tables
+def _fmt(v, spec):
+    return "n/a" if not np.isfinite(v) else format(v, spec)
+
+
+def summary_table(rows: list[dict]) -> str:
+    """Mean over subjects per interp (the table for the README)."""
+    lines = ["| interp | speed (m/s) | step (s) | recovered interp | slip (cm) | "
+             "limit viol. (% frames) | dist. to rec. a (deg) | dist. to rec. b (deg) |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for t in sorted({r["interp"] for r in rows}):
+        rs = [r for r in rows if r["interp"] == t]
+
+        def m(k):
+            return float(np.nanmean([r[k] for r in rs]))
+
+        def sd(k):
+            return float(np.nanstd([r[k] for r in rs]))
+
+        lines.append(
+            f"| {t:+.1f} | {m('speed'):.2f} ± {sd('speed'):.2f} | {m('step_duration'):.2f} | "
+            f"{m('recovered_interp'):+.2f} ± {sd('recovered_interp'):.2f} | "
+            f"{m('slip_cm'):.2f} | {m('limit_violations_pct'):.0f} | "
+            f"{_fmt(m('dist_a_deg'), '.1f')} | {_fmt(m('dist_b_deg'), '.1f')} |"
+        )
+    return "\n".join(lines)
+
+
+def full_table(rows: list[dict]) -> str:
+    lines = ["| subject | pair (0->1) | interp | speed (m/s) | step (s) | recovered | slip (cm) |"
+             " limit viol. (%) | dist. a (deg) | dist. b (deg) |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(
+            f"| {r['subject']} | {r['pair']} | {r['interp']:+.1f} | {r['speed']:.3f} | "
+            f"{r['step_duration']:.3f} | {r['recovered_interp']:+.2f} | {r['slip_cm']:.2f} | "
+            f"{r['limit_violations_pct']:.0f} | {_fmt(r['dist_a_deg'], '.1f')} | "
+            f"{_fmt(r['dist_b_deg'], '.1f')} |"
+        )
+    return "\n".join(lines)
+
+
+def anchors_table(anchors: list[dict]) -> str:
+    lines = ["| subject | style | takes | recorded speed (m/s) | recorded step (s) |",
+             "|---|---|---:|---:|---:|"]
+    for a in anchors:
+        lines.append(f"| {a['subject']} | {a['style']} | {a['takes']} | {a['speed']:.3f} | "
+                     f"{a['step_duration']:.3f} |")
+    return "\n".join(lines)
+
+
+def individuality_table(ind: list[dict]) -> str:
+    lines = ["| style | subjects | spread of adapted means (deg) | spread of state durations "
+             "(rel.) | spread of recorded mean pose (deg) |", "|---|---:|---:|---:|---:|"]
+    for r in ind:
+        lines.append(f"| {r['style']} | {r['subjects']} | {r['model_mean_spread_deg']:.3f} | "
+                     f"{r['duration_spread_rel']:.3f} | {r['recorded_pose_spread_deg']:.3f} |")
+    return "\n".join(lines)
+
+
+def write_results(experiments: list[Experiment], out_dir: Path, *, command: str) -> Path:
+    """Write the markdown report and the plots; returns the markdown path."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    parts = [
+        "# The paper's experiments, objectively",
+        "",
+        f"Generated by `{command}` ({time.strftime('%Y-%m-%d')}, {platform.machine()}, "
+        f"{os.cpu_count()} CPU cores visible). Columns: see the docstring of "
+        "`notebooks/paper_experiments.py`. `± x`: standard deviation over subjects. Interp 0 and "
+        "1 are each subject's two recorded speed models (a -> b); the others are interpolated "
+        "or extrapolated with the paper's eq. 1.",
+    ]
+    for ex in experiments:
+        s = ex.settings
+        parts += [
+            "", f"## {ex.name}", "",
+            f"{len(s['pairs'])} subjects, {s['n_models']} adapted models, {s['em_iterations']} "
+            f"EM iterations, {s['n_steps']}-step walks; {ex.seconds:.0f} s.", "",
+            "### Mean over subjects", "", summary_table(ex.rows), "",
+            "### Recorded anchors", "", anchors_table(ex.anchors), "",
+        ]
+        if ex.individuality:
+            parts += ["### Individuality per style (across-subject spread)", "",
+                      individuality_table(ex.individuality), ""]
+        parts += ["### Per subject", "", full_table(ex.rows), ""]
+        pics = plot_experiment(ex, out_dir)
+        parts += [f"![{p.stem}]({p.name})" for p in pics] + [""]
+    path = out_dir / "paper_experiments.md"
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text("\n".join(parts))
+    os.replace(tmp, path)
+    return path
+
+
+def plot_experiment(ex: Experiment, out_dir: Path) -> list[Path]:
+    try:
+        from matplotlib.figure import Figure
+
+        from jaxgait import render
+    except ImportError:
+        return []
+    pics = []
+    subjects = list(ex.curves)
+    interps = sorted({r["interp"] for r in ex.rows})
+    speeds = [[r["speed"] for r in ex.rows if r["subject"] == s] for s in subjects]
+    p = out_dir / f"{ex.name}_speed_vs_interp.png"
+    render.save_speed_vs_interp(p, interps, speeds, labels=subjects,
+                                title=f"{ex.name}: speed against interp")
+    pics.append(p)
+    fig = Figure(figsize=(9, 3.2), layout="constrained")
+    ax1, ax2 = fig.subplots(1, 2)
+    for s in subjects:
+        rs = [r for r in ex.rows if r["subject"] == s]
+        ax1.plot([r["interp"] for r in rs], [r["recovered_interp"] for r in rs], "o-", ms=3,
+                 label=s)
+        ax2.plot([r["interp"] for r in rs], [r["dist_a_deg"] for r in rs], "o-", ms=3,
+                 color="C2", alpha=0.7)
+        ax2.plot([r["interp"] for r in rs], [r["dist_b_deg"] for r in rs], "s--", ms=3,
+                 color="C3", alpha=0.7)
+    ax1.plot([min(interps), max(interps)], [min(interps), max(interps)], color="0.6", lw=1)
+    ax1.set_xlabel("interp used")
+    ax1.set_ylabel("interp recovered (estimate_interp)")
+    ax1.legend(frameon=False, fontsize="small")
+    ax2.set_xlabel("interp")
+    ax2.set_ylabel("RMS to recorded left step (deg)")
+    ax2.plot([], [], "o-", color="C2", label="to recorded a (interp 0)")
+    ax2.plot([], [], "s--", color="C3", label="to recorded b (interp 1)")
+    ax2.legend(frameon=False, fontsize="small")
+    fig.suptitle(ex.name)
+    p = out_dir / f"{ex.name}_recovered_and_distance.png"
+    render.save_figure(p, fig, dpi=110)
+    pics.append(p)
+    return pics
+
+
+# ------------------------------------------------------------------------------------ data
+def synthetic_experiment(work: Path, *, n_subjects: int, takes: int, **kwargs) -> Experiment:
+    import jax
+
+    from jaxgait._synthetic import synthetic_database
+
+    db = synthetic_database(work / "synthetic.h5", n_subjects=n_subjects, takes_per_style=takes,
+                            key=jax.random.key(0), overwrite=True, progress=False)
+    subjects = [f"s{i + 1:02d}" for i in range(min(4, n_subjects))]
+    return run_experiments(db, [(s, "slow", "fast") for s in subjects], name="synthetic",
+                           **kwargs)
+
+
+def bandai_experiment(work: Path, bandai: Path, *, takes: int, **kwargs) -> Experiment:
+    from jaxgait.io.database import build_database
+
+    entries = []
+    for group, styles in BANDAI_GROUPS.items():
+        for style, as_style in styles.items():
+            files = sorted((bandai / "dataset-2").glob(f"dataset-2_walk_{style}_*.bvh"))
+            entries += [(f, group, as_style) for f in files[:takes]]
+    report = build_database(work / "bandai.h5", entries, overwrite=True, progress=False)
+    pairs = []
+    for group, styles in BANDAI_GROUPS.items():
+        have = set(styles.values())
+        lo = "slow" if "slow" in have else "normal"
+        pairs.append((group, lo, "fast"))
+    ex = run_experiments(report.path if hasattr(report, "path") else work / "bandai.h5", pairs,
+                         name="bandai-namco dataset-2", individuality_styles=(), **kwargs)
+    ex.settings["failures"] = len(report.failures)
+    return ex
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--small", action="store_true",
+                        help="quick run: 4 subjects x 2 takes, 3 EM iterations, 5-step walks")
+    parser.add_argument("--subjects", type=int, help="synthetic subjects (default 10; small 4)")
+    parser.add_argument("--takes", type=int, help="takes per subject x style (default 3; small 2)")
+    parser.add_argument("--em-iterations", type=int, help="EM iterations (default 8; small 3)")
+    parser.add_argument("--steps", type=int, help="steps per synthesized walk (default 8; small 5)")
+    parser.add_argument("--no-bandai", action="store_true", help="synthetic database only")
+    parser.add_argument("--out", type=Path, default=HERE / "results", help="output folder")
+    args = parser.parse_args(argv)
+    n_subjects = args.subjects or (4 if args.small else 10)
+    takes = args.takes or (2 if args.small else 3)
+    em = args.em_iterations or (3 if args.small else 8)
+    n_steps = args.steps or (5 if args.small else 8)
+    shared = Path(os.environ.get("JAXGAIT_SHARED_DATA", REPO.parent / "shared" / "data"))
+    bandai = shared / "bandai-namco-motiondataset"
+    experiments = []
+    with tempfile.TemporaryDirectory(prefix="jaxgait-paper-") as tmp:
+        work = Path(tmp)
+        experiments.append(synthetic_experiment(work, n_subjects=n_subjects, takes=takes,
+                                                n_steps=n_steps, em_iterations=em))
+        if bandai.is_dir() and not args.no_bandai:
+            experiments.append(bandai_experiment(work, bandai, takes=takes, n_steps=n_steps,
+                                                 em_iterations=em))
+        else:
+            print("Bandai-Namco walks not found (or --no-bandai): synthetic database only")
+    command = "python notebooks/paper_experiments.py " + " ".join(argv or sys.argv[1:])
+    path = write_results(experiments, args.out, command=command.strip())
+    for ex in experiments:
+        print(f"\n## {ex.name}\n")
+        print(summary_table(ex.rows))
+    print(f"\nwritten: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
