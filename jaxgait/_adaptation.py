@@ -484,14 +484,40 @@ def _adapt_groups(average, batches: TakeBatch, config: AdaptationConfig, group_c
             transform, lls
         )
 
-    params, (transforms, lls) = jax.lax.map(one, batches, batch_size=group_chunk)
+    params, (transforms, lls) = _map_groups(one, batches, group_chunk)
     return _bank_of(average, params), transforms, lls
 
 
-def _stack_batches(groups: Sequence[Sequence[TrainingTake]], windows, dtype) -> TakeBatch:
+def _map_groups(fn, batches: TakeBatch, group_chunk: int):
+    """``fn`` over the leading groups axis: vmapped ``group_chunk`` at a time, scanned over
+    chunks. Never vmaps over a size-1 axis (XLA:CPU in jax 0.10 segfaults on the vmapped
+    while loops of the fit there): one group runs unbatched, and the groups are padded with
+    copies of the first one to a multiple of the chunk rather than leaving a remainder."""
+    n = batches.observations.shape[0]
+    tree = jax.tree_util.tree_map
+    if n == 1:
+        return tree(lambda x: x[None], fn(tree(lambda x: x[0], batches)))
+    chunk = max(1, min(group_chunk, n))
+    if chunk == 1:
+        return jax.lax.map(fn, batches)
+    if chunk == n:
+        return jax.vmap(fn)(batches)
+    extra = -n % chunk
+    padded = tree(lambda x: jnp.concatenate([x, jnp.repeat(x[:1], extra, axis=0)]), batches)
+    out = jax.lax.map(fn, padded, batch_size=chunk)
+    return tree(lambda x: x[:n], out)
+
+
+def _stack_batches(
+    groups: Sequence[Sequence[TrainingTake]], windows, dtype, pad=None
+) -> TakeBatch:
     t = _round_up_all([tk.n_frames for g in groups for tk in g], 32)
     steps = _round_up_all([len(tk.labels) for g in groups for tk in g], 4)
-    k = max(len(g) for g in groups)
+    # at least 3 takes per group (weight-0 copies): XLA:CPU (jax 0.10.2) segfaults running the
+    # groups-vmapped adaptation when the inner takes axis has size 2
+    k = max(3, max(len(g) for g in groups))
+    if pad is not None:  # (frames, steps, takes) fixed by the caller: one compilation
+        t, steps, k = max(t, pad[0]), max(steps, pad[1]), max(k, pad[2])
     batches = [
         make_batch(g, windows=windows, dtype=dtype, n_frames=t, n_steps=steps, n_takes=k)
         for g in groups
@@ -509,6 +535,7 @@ def adapt(
     *,
     max_duration: int | None = None,
     config: AdaptationConfig | None = None,
+    pad: tuple[int, int, int] | None = None,
     **options,
 ) -> GaitModel:
     """Adapt the average model to one subject x style's takes (CSMAPLR + durations + MAP).
@@ -524,6 +551,8 @@ def adapt(
     - `max_duration`: longest state duration (default: from the takes, see
       ``max_duration_for``, and at least 2.5 x the model's longest mean duration).
     - `config` or keyword `options`: :class:`AdaptationConfig` fields.
+    - `pad`: ``(frames, steps, takes)`` to pad to at least: calls with the same padding and
+      config (e.g. a loop over subjects) share one compilation.
 
     **Returns:** the adapted GaitModel.
 
@@ -533,7 +562,7 @@ def adapt(
     """
     takes = [_to_training_take(t, average_model) for t in takes]
     config = _config(average_model, [takes], max_duration, config, options)
-    batches = _stack_batches([takes], average_model.windows, average_model.mean.dtype)
+    batches = _stack_batches([takes], average_model.windows, average_model.mean.dtype, pad)
     model, _, _ = _adapt_groups(average_model, batches, config, 1)
     return model[0]
 
@@ -570,6 +599,7 @@ def adapt_all(
     group_chunk: int = 8,
     config: AdaptationConfig | None = None,
     return_details: bool = False,
+    pad: tuple[int, int, int] | None = None,
     **options,
 ):
     """Adapt the average model to every group (default: subject x style) in one compiled call.
@@ -585,7 +615,7 @@ def adapt_all(
     - `by`: the take-key fields that define a group, e.g. ``("subject", "style")`` or
       ``("style",)``.
     - `groups`: instead of a database, ``{key: [TrainingTake, ...]}``.
-    - other options: see :func:`adapt` / :class:`AdaptationConfig`.
+    - other options (``pad``, ``config``, ...): see :func:`adapt` / :class:`AdaptationConfig`.
 
     **Returns:** ``(bank, keys)``: a GaitModel with a leading `models` axis and the list of
     group keys (tuples of the ``by`` fields) in bank order: ``bank[keys.index(("s03",
@@ -600,7 +630,7 @@ def adapt_all(
     keys = list(groups)
     glist = [[_to_training_take(t, average_model) for t in groups[k]] for k in keys]
     config = _config(average_model, glist, max_duration, config, options)
-    batches = _stack_batches(glist, average_model.windows, average_model.mean.dtype)
+    batches = _stack_batches(glist, average_model.windows, average_model.mean.dtype, pad)
     bank, transforms, lls = _adapt_groups(
         average_model, batches, config, max(1, min(group_chunk, len(keys)))
     )
@@ -668,7 +698,7 @@ def _sat_step(canonical, batches, config: AdaptationConfig, floor, group_chunk):
         n0, n1, n2 = _sat_moment_durations(stats, transform)
         return ts, n0, n1, n2
 
-    ts, n0, n1, n2 = jax.lax.map(group, batches, batch_size=group_chunk)
+    ts, n0, n1, n2 = _map_groups(group, batches, group_chunk)
     ts = jax.tree_util.tree_map(lambda x: x.sum(0), ts)
     n0, n1, n2 = n0.sum(0), n1.sum(0), n2.sum(0)
     occ = ts.occupancy[..., None]
@@ -744,6 +774,7 @@ def train_gait_models(
     max_duration: int | None = None,
     progress: bool = True,
     group_chunk: int = 8,
+    em_callback: Callable | None = None,
     **adapt_options,
 ):
     """The paper's training pipeline in one call: average model, SAT, one adapted model per group.
@@ -757,6 +788,7 @@ def train_gait_models(
 
     - `database`: a GaitDatabase or its path.
     - `max_duration`: default 2.5 x the longest uniform-split state segment over ALL takes.
+    - `em_callback`: called with each EM iteration's :class:`EMProgress`.
     - `adapt_options`: :class:`AdaptationConfig` fields.
 
     **Returns:** ``(average_model, bank, keys)``; ``bank[i]`` is the model of ``keys[i]``.
@@ -782,7 +814,7 @@ def train_gait_models(
     bar.set_postfix_str("average model (EM)")
     average, _ = fit_average_model(
         avg_takes, skeleton, fps=fps, max_duration=max_duration, max_iterations=em_iterations,
-        progress=progress,
+        progress=progress, callback=em_callback,
     )
     bar.update(1)
     if sat_iterations:

@@ -399,6 +399,8 @@ def model_log_likelihood(
     takes: Sequence[TrainingTake] | TakeBatch,
     *,
     max_duration: int,
+    pad_frames: int | None = None,
+    pad_steps: int | None = None,
 ) -> tuple[float, float]:
     """Total and per-frame log-likelihood of takes under a model (forward-backward).
 
@@ -406,12 +408,15 @@ def model_log_likelihood(
 
     - `model`: one GaitModel; `takes`: prepared takes or a batch.
     - `max_duration`: longest state duration (frames).
+    - `pad_frames`, `pad_steps`: pad to these sizes (one compilation for many calls).
 
     **Returns:** ``(total, per_frame)`` as floats; takes impossible under the model count as
     ``-inf``.
     """
-    batch = takes if isinstance(takes, TakeBatch) else make_batch(takes, dtype=model.mean.dtype)
-    ll, nf, failed = _log_likelihood(model, batch, int(max_duration))
+    if not isinstance(takes, TakeBatch):
+        takes = make_batch(takes, dtype=model.mean.dtype, windows=model.windows,
+                           n_frames=pad_frames, n_steps=pad_steps)
+    ll, nf, failed = _log_likelihood(model, takes, int(max_duration))
     if float(failed) > 0:
         return -math.inf, -math.inf
     return float(ll), float(ll) / max(float(nf), 1.0)

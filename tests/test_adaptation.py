@@ -3,12 +3,15 @@ duration transforms, MAP, adapted-vs-average on held-out takes, no recompilation
 
 from __future__ import annotations
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from _gait_fakes import M, N, hard_statistics, model_from_statistics, sample_take, skeleton
 
 from jaxgait import _adaptation as ad
+from jaxgait._em import model_log_likelihood
 
 J = 3
 
@@ -190,3 +193,101 @@ def test_map_update_oracle(truth):
     np.testing.assert_allclose(np.asarray(pr.mean), mu, rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(np.asarray(pr.duration_mean), np.asarray(model.duration_mean),
                                rtol=1e-6)
+
+
+# ---------------------------------------------------------------- the pipeline, synthetic
+from collections import namedtuple  # noqa: E402
+
+from jaxgait._synthetic import synthetic_take  # noqa: E402
+
+Key = namedtuple("Key", "subject style take")
+Take = namedtuple("Take", "key motion steps")
+SUBJECTS = ("s00", "s01", "s02")
+
+
+@pytest.fixture(scope="module")
+def pipeline():
+    key = jax.random.key(3)
+    takes = {}
+    for i, s in enumerate(SUBJECTS):
+        for st in ("slow", "normal", "fast"):
+            for k in range(4):
+                motion, steps = synthetic_take(i, st, take=k, key=key)
+                takes[(s, st, k)] = Take(Key(s, st, k), motion, steps)
+    # train on takes 0-2 of slow and normal; fast is added later; take 3 is held out
+    train = [t for (s, st, k), t in takes.items() if k < 3 and st != "fast"]
+    seen = []
+    average, bank, keys = ad.train_gait_models(
+        train, sat_iterations=1, em_iterations=4, progress=False, rounds=2,
+        em_callback=seen.append,
+    )
+    return dict(takes=takes, average=average, bank=bank, keys=keys, progress=seen)
+
+
+def _per_frame(model, takes, maxd=48):
+    """Per-frame log-likelihood, padded to one shape (one compilation for every call)."""
+    return model_log_likelihood(model, [ad._to_training_take(t, model) for t in takes],
+                                max_duration=maxd, pad_frames=512, pad_steps=16)[1]
+
+
+@pytest.mark.slow
+def test_pipeline_shapes_and_progress(pipeline):
+    bank, keys = pipeline["bank"], pipeline["keys"]
+    assert sorted(keys) == sorted((s, st) for s in SUBJECTS for st in ("slow", "normal"))
+    assert bank.batch_shape == (len(keys),)
+    assert bank.mean.dtype == jnp.float32
+    assert ad.select_model(bank, keys, "s01", "slow").batch_shape == ()
+    assert len(pipeline["progress"]) >= 2  # the EM reported each iteration
+
+
+@pytest.mark.slow
+def test_adapted_beat_average_on_held_out(pipeline):
+    t, avg = pipeline["takes"], pipeline["average"]
+    for s in SUBJECTS:
+        for st in ("slow", "normal"):
+            held = [t[(s, st, 3)]]
+            a = _per_frame(avg, held)
+            b = _per_frame(ad.select_model(pipeline["bank"], pipeline["keys"], s, st), held)
+            assert b > a, (s, st, a, b)
+
+
+def _step_duration(model):
+    """Mean duration (frames) of a cyclic (left/right) step under the model."""
+    return float(jnp.sum(model.duration_mean[2:4]) / 2)
+
+
+@pytest.mark.slow
+def test_slow_models_have_longer_steps_and_new_style(pipeline):
+    t, avg, bank, keys = (pipeline[k] for k in ("takes", "average", "bank", "keys"))
+    # a new style (fast), adapted from the existing average model alone
+    fast_bank, fast_keys = ad.adapt_all(
+        avg, None, groups={(s, "fast"): [t[(s, "fast", k)] for k in range(3)] for s in SUBJECTS},
+        rounds=2,
+    )
+    for s in SUBJECTS:
+        slow = ad.select_model(bank, keys, s, "slow")
+        fast = ad.select_model(fast_bank, fast_keys, s, "fast")
+        assert _step_duration(slow) > _step_duration(fast), s
+        held = [t[(s, "fast", 3)]]
+        assert _per_frame(fast, held) > _per_frame(avg, held), s
+        # the true mean step durations agree in direction
+        true = {st: np.mean([np.diff(t[(s, st, k)].steps.boundaries)[1:-1].mean()
+                             for k in range(3)]) for st in ("slow", "fast")}
+        assert true["slow"] > true["fast"]
+
+
+@pytest.mark.slow
+def test_adapt_does_not_recompile_per_subject(pipeline, monkeypatch):
+    """A loop over subjects with adapt(..., pad=...) and a whole adapt_all: traced once each."""
+    t, avg = pipeline["takes"], pipeline["average"]
+    cfg = ad.AdaptationConfig(max_duration=48, rounds=1)
+    wrapped = eqx.debug.assert_max_traces(ad._adapt_group, max_traces=1)
+    monkeypatch.setattr(ad, "_adapt_group", wrapped)
+    models = [ad.adapt(avg, [t[(s, "fast", k)] for k in range(2)], config=cfg,
+                       pad=(512, 16, 2)) for s in SUBJECTS]
+    assert not np.allclose(np.asarray(models[0].mean), np.asarray(models[1].mean))
+    wrapped = eqx.debug.assert_max_traces(ad._adapt_group.__wrapped__, max_traces=1)
+    monkeypatch.setattr(ad, "_adapt_group", wrapped)
+    groups = {(s,): [t[(s, "fast", k)] for k in range(2)] for s in SUBJECTS}
+    bank, keys = ad.adapt_all(avg, None, groups=groups, config=cfg, group_chunk=2)  # 2 chunks
+    assert bank.batch_shape == (3,) and keys == [(s,) for s in SUBJECTS]
