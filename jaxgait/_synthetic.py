@@ -520,13 +520,13 @@ def _style_sigma(style: str, subject: SyntheticSubject) -> float:
 def _make_take(subject: SyntheticSubject, style: str, fps: float, n_steps: int | None,
                rng: np.random.Generator) -> _Take:
     skel = subject.skeleton()
-    sigma = float(np.clip(_style_sigma(style, subject) + rng.normal(0.0, 0.03), -1.5, 1.5))
+    sigma = float(np.clip(_style_sigma(style, subject) + rng.normal(0.0, 0.02), -1.5, 1.5))
     h = subject.height
     leg_len = (_THIGH + _SHANK) * subject.leg * h + _ANKLE_H * h * subject.foot
     # Cadence: steps/s ~ (v / v0)^0.45 at fixed leg length; between subjects ~ sqrt(g / leg).
     v_rel = 1.0 + 0.33 * sigma  # 0.67 slow, 1 normal, 1.33 fast (relative speed)
     step_freq = 1.86 * v_rel**0.5 * math.sqrt(0.92 / leg_len) * subject.cadence_factor
-    step_freq *= 1.0 + rng.normal(0.0, 0.01)
+    step_freq *= 1.0 + rng.normal(0.0, 0.006)
     stride_t = 2.0 / step_freq
     stance = float(_quad(sigma, 0.635, 0.61, 0.585)) + subject.stance_bias
     if n_steps is None:
@@ -667,7 +667,7 @@ def _make_take(subject: SyntheticSubject, style: str, fps: float, n_steps: int |
     # step length from the target speed: v = step length x step frequency, so that stride
     # length grows ~ v ** 0.55 and cadence ~ v ** 0.45 (Grieve & Gear 1966)
     speed_target = 1.30 * v_rel * math.sqrt(leg_len / 0.92) * subject.cadence_factor
-    step_len = speed_target / step_freq * (1.0 + rng.normal(0.0, 0.007))
+    step_len = speed_target / step_freq * (1.0 + rng.normal(0.0, 0.005))
     sway = float(_quad(sigma, 0.028, 0.022, 0.017)) * subject.pelvis_gain**0.5
     motion_root, ang = _solve_legs(skel, ang, swing_curves * _DEG, a_leg, s, u, contact, hs,
                                    strike_foot, swing_ankle, feet, step_len, sway, rng)

@@ -284,7 +284,7 @@ def test_all_default_subjects_order_their_speeds():
     med = np.median(mean, axis=0)
     assert 0.75 < med[0] < 1.0 and 1.15 < med[1] < 1.45 and 1.55 < med[2] < 1.9, med
     spread = np.abs(np.diff(speeds, axis=-1))[..., 0] / mean
-    assert spread.max() < 0.06, spread.max()  # take-to-take within a few percent
+    assert spread.max() < 0.05, spread.max()  # take-to-take within a few percent
 
 
 def test_small_database_writes_and_reopens(tmp_path):
