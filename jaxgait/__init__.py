@@ -87,6 +87,26 @@ from ._forward_backward import (
 # --- gait model, training, adaptation (issue 5) --------------------------------------------
 from ._model import HTS_WINDOWS as HTS_WINDOWS, GaitModel as GaitModel
 # (training exports go here)
+from ._em import (
+    EMProgress as EMProgress,
+    take_features as take_features,
+    train_average_model as train_average_model,
+)
+from ._adaptation import (
+    AdaptationConfig as AdaptationConfig,
+    GaitTransform as GaitTransform,
+    adapt as adapt,
+    adapt_all as adapt_all,
+    adaptive_training as adaptive_training,
+    apply_transform as apply_transform,
+    select_model as select_model,
+    train_gait_models as train_gait_models,
+)
+from .io.model_file import (
+    load_model as load_model,
+    load_model_metadata as load_model_metadata,
+    save_model as save_model,
+)
 
 # --- synthesis, interpolation, control (issue 6) --------------------------------------------
 # (synthesis exports go here)

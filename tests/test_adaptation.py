@@ -291,3 +291,37 @@ def test_adapt_does_not_recompile_per_subject(pipeline, monkeypatch):
     groups = {(s,): [t[(s, "fast", k)] for k in range(2)] for s in SUBJECTS}
     bank, keys = ad.adapt_all(avg, None, groups=groups, config=cfg, group_chunk=2)  # 2 chunks
     assert bank.batch_shape == (3,) and keys == [(s,) for s in SUBJECTS]
+
+
+# ------------------------------------------------------------------------ real motion capture
+@pytest.mark.slow
+@pytest.mark.realdata
+def test_real_data_pipeline(bandai_dir, tmp_path):
+    """Bandai-Namco dataset-2 walks, each style treated as a speed: the average model from the
+    normal takes, one adapted model per style; adapted beat average on held-out takes."""
+    from jaxgait.io.database import GaitDatabase, build_database
+
+    styles = ("elderly", "normal", "active")
+    files = [(p, "actor", st) for st in styles
+             for p in sorted((bandai_dir / "dataset-2").glob(f"*_walk_{st}_*.bvh"))]
+    report = build_database(tmp_path / "bandai.h5", files, progress=False)
+    with GaitDatabase.open(tmp_path / "bandai.h5") as db:
+        takes = [db.load(k) for k in report.stored]
+    # the last two takes of every style are held out
+    held = {st: sorted((t for t in takes if t.key.style == st), key=lambda t: t.key.take)[-2:]
+            for st in styles}
+    held_keys = {t.key for v in held.values() for t in v}
+    train = [t for t in takes if t.key not in held_keys]
+    average, bank, keys = ad.train_gait_models(train, by=("style",), sat_iterations=1,
+                                               em_iterations=5, progress=False)
+    from jaxgait._em import max_duration_for
+    maxd = max_duration_for([ad._to_training_take(t, average) for t in takes], 5)
+    lines = []
+    for st in styles:
+        model = ad.select_model(bank, keys, st)
+        tt = [ad._to_training_take(t, average) for t in held[st]]
+        a = model_log_likelihood(average, tt, max_duration=maxd)[1]
+        b = model_log_likelihood(model, tt, max_duration=maxd)[1]
+        lines.append(f"{st}: held-out loglik/frame average {a:.1f} adapted {b:.1f}")
+        assert b > a, lines[-1]
+    print("\n".join(lines))
