@@ -7,8 +7,9 @@ across interp values (7.3). This script regenerates the same design (4 subjects,
 stand-ins for what the evaluators judged:
 
 - **speed** (m/s, steady part) and **mean step duration** (s) of the synthesized walk;
-- **recovered interp**: ``estimate_interp`` (maximum HSMM likelihood) of the synthesized walk,
-  the model's answer to the 7.2 question;
+- **recovered interp**: ``estimate_interp`` (maximum HSMM likelihood over interp in
+  [-1.5, 2.5], the range of the paper's slider) of the synthesized walk, the models' answer to
+  the 7.2 question;
 - **stance-foot slip** (cm, largest per-step horizontal travel of the stance foot; an
   independent numpy forward kinematics) and **joint-limit violations** (% of frames with a joint
   outside the subject's recorded range widened by 10 %): the "physically impossible motions"
@@ -54,6 +55,7 @@ INTERPS = (-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0)
 COLUMNS = ("subject", "pair", "interp", "speed", "step_duration", "recovered_interp", "slip_cm",
            "limit_violations_pct", "dist_a_deg", "dist_b_deg")
 RESAMPLE = 32
+BOUNDS = (-1.5, 2.5)  # the range of the paper's slider in Sec. 7.2
 
 # Bandai-Namco dataset-2: the three session groups (Hips OFFSET in the BVH header, SOURCE.md)
 # and their styles ordered by recorded speed, mapped to slow / normal / fast.
@@ -101,6 +103,16 @@ def rms_deg(x: np.ndarray | None, y: np.ndarray | None) -> float:
     return float(np.degrees(np.sqrt(np.mean((x - y) ** 2))))
 
 
+def max_duration_over(models, labels) -> int:
+    """Longest state duration (mean + 4 sd, rounded up to 8 frames) over models' chains."""
+    longest = 0.0
+    for m in models:
+        chain = m.chain(labels)
+        d = np.asarray(chain.duration_mean) + 4 * np.sqrt(np.asarray(chain.duration_variance))
+        longest = max(longest, float(d.max()))
+    return int(max(8, np.ceil(longest / 8) * 8))
+
+
 # ------------------------------------------------------------------------------------ core
 def run_experiments(
     db_path,
@@ -110,6 +122,7 @@ def run_experiments(
     interps=INTERPS,
     n_steps: int = 6,
     em_iterations: int = 4,
+    grid_points: int = 9,
     individuality_styles=("slow", "normal", "fast"),
     progress: bool = True,
 ) -> Experiment:
@@ -148,6 +161,11 @@ def run_experiments(
     idx_b = np.array([keys.index((s, b)) for s, _, b in pairs])
     labels = jnp.asarray(walk_labels(n_steps, "left", average.step_names))
     pad_to = batch_frames(bank[idx_a], bank[idx_b], jnp.asarray(interps, bank.mean.dtype), labels)
+    # the HSMM must allow the state durations of every interp it searches (the slowest walk's
+    # exceed the anchors'); one value for all subjects: one compilation of the likelihood
+    max_dur = max_duration_over(
+        [interpolate(model_of[(s, a)], model_of[(s, b)], t) for s, a, b in pairs for t in BOUNDS],
+        np.asarray(labels))
 
     rows, anchors, curves = [], [], {}
     with GaitDatabase.open(db_path) as db:
@@ -170,7 +188,8 @@ def run_experiments(
             for t in interps:
                 walk = synthesize_walk(interpolate(a, b, t), n_steps=n_steps, pad_to=pad_to)
                 step = mean_left_step(walk.motion.rotations, walk.boundaries, walk.labels)
-                t_hat = estimate_interp(a, b, walk.motion, labels=walk.labels)
+                t_hat = estimate_interp(a, b, walk.motion, labels=walk.labels, bounds=BOUNDS,
+                                        grid_points=grid_points, max_duration=max_dur)
                 n_out = int(count_limit_violations(walk.motion.rotations, limits))
                 rows.append({
                     "subject": subject, "pair": f"{style_a}->{style_b}", "interp": float(t),
@@ -188,6 +207,7 @@ def run_experiments(
         individuality = measure_individuality(db, model_of, average, individuality_styles)
     return Experiment(name, rows, anchors, individuality,
                       {"pairs": pairs, "n_steps": n_steps, "em_iterations": em_iterations,
+                       "grid_points": grid_points, "max_duration": max_dur,
                        "n_models": len(keys)},
                       time.perf_counter() - t_start, curves)
 
