@@ -436,7 +436,8 @@ def read_bvh(path: str | os.PathLike, *, length_unit: str | None = None) -> Moti
     except UnicodeDecodeError:
         text = raw.decode("latin-1")
     if "\x00" in text:
-        raise BVHError("the file contains NUL bytes: not a text BVH file", path=path)
+        raise BVHError("the file contains NUL bytes: not a text BVH file", path=path,
+                       line=len(text[: text.index("\x00") + 1].splitlines()))
     lines = text.splitlines()
     motion_at = next((i for i, ln in enumerate(lines) if ln.strip().upper() == "MOTION"), None)
     if motion_at is None:
