@@ -22,6 +22,7 @@ pickled.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from collections.abc import Iterable, Iterator, Sequence
@@ -98,6 +99,24 @@ def _json_attrs(attrs: dict | None, where: str) -> dict[str, str]:
     return out
 
 
+def _damaged_file_errors(fn):
+    """Raw h5py/json errors from a damaged file become a DatabaseError naming the file."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except JaxgaitError:
+            raise
+        except (OSError, RuntimeError, KeyError, TypeError, ValueError) as e:
+            where = args[0].path if isinstance(args[0], GaitDatabase) else args[1]
+            raise DatabaseError(
+                f"{where}: damaged database file ({type(e).__name__}: {e}); rebuild it"
+            ) from None
+
+    return wrapper
+
+
 class GaitDatabase:
     """A gait database file: takes by subject, style and take number (HDF5, h5py).
 
@@ -156,6 +175,7 @@ class GaitDatabase:
         return db
 
     @classmethod
+    @_damaged_file_errors
     def open(cls, path: str | os.PathLike) -> GaitDatabase:
         """Open a database read-only (checks format and schema version)."""
         path = Path(path)
@@ -279,6 +299,7 @@ class GaitDatabase:
         return key
 
     # ------------------------------------------------------------------ reading
+    @_damaged_file_errors
     def takes(self, subject: str | None = None, style: str | None = None) -> list[TakeKey]:
         """Keys of the stored takes, optionally filtered by subject and/or style (sorted)."""
         f = self._f()
@@ -301,20 +322,24 @@ class GaitDatabase:
             yield self.load(k)
 
     @property
+    @_damaged_file_errors
     def subjects(self) -> list[str]:
         return sorted(self._f()["takes"])
 
     @property
+    @_damaged_file_errors
     def styles(self) -> list[str]:
         f = self._f()
         return sorted({st for s in f["takes"] for st in f["takes"][s]})
 
     @property
+    @_damaged_file_errors
     def attrs(self) -> dict:
         """User metadata given to :meth:`create`."""
         f = self._f()
         return {k[5:]: json.loads(v) for k, v in f.attrs.items() if k.startswith("meta_")}
 
+    @_damaged_file_errors
     def load(self, key: TakeKey | Sequence) -> Take:
         """Read one take back (motion, skeleton, step segmentation, attributes)."""
         from .._steps import StepSegmentation

@@ -15,6 +15,7 @@ in the ``/meta`` group as json attributes, given to :func:`save_model` as ``meta
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 from collections.abc import Mapping
@@ -25,6 +26,7 @@ import h5py
 import numpy as np
 
 from .._model import GaitModel
+from .._motion import Skeleton
 from ..errors import JaxgaitError, ModelFileError, SchemaVersionError
 from ._atomic import atomic_path
 
@@ -97,6 +99,23 @@ def save_model(
     return path
 
 
+def _damaged_file_errors(fn):
+    """Raw h5py/json/numpy errors from a damaged file become a ModelFileError naming it."""
+
+    @functools.wraps(fn)
+    def wrapper(path, *args, **kwargs):
+        try:
+            return fn(path, *args, **kwargs)
+        except JaxgaitError:
+            raise
+        except (OSError, RuntimeError, KeyError, TypeError, ValueError, IndexError) as e:
+            raise ModelFileError(
+                f"{path}: damaged model file ({type(e).__name__}: {e}); re-save the model"
+            ) from None
+
+    return wrapper
+
+
 def _open(path: Path) -> h5py.File:
     if not path.exists():
         raise ModelFileError(f"{path}: no such model file")
@@ -115,7 +134,13 @@ def _open(path: Path) -> h5py.File:
             )
         if "schema_version" not in f.attrs:
             raise ModelFileError(f"{path}: has no schema_version attribute; re-save the model")
-        version = int(f.attrs["schema_version"])
+        try:
+            version = int(f.attrs["schema_version"])
+        except (TypeError, ValueError):
+            raise ModelFileError(
+                f"{path}: schema_version {f.attrs['schema_version']!r} is not an integer "
+                "(damaged file); re-save the model"
+            ) from None
         if version > MODEL_SCHEMA_VERSION:
             raise SchemaVersionError(
                 f"{path}: model schema_version {version} is newer than this jaxgait reads "
@@ -132,6 +157,7 @@ def _open(path: Path) -> h5py.File:
     return f
 
 
+@_damaged_file_errors
 def load_model(path: str | os.PathLike) -> GaitModel:
     """Read a :class:`GaitModel` (or a bank) written by :func:`save_model`.
 
@@ -185,7 +211,7 @@ def load_model(path: str | os.PathLike) -> GaitModel:
                 f"{path}: {name} has shape {arrays[name].shape}; expected leading {batch_shape}"
             )
     try:
-        return GaitModel(
+        model = GaitModel(
             arrays["duration_mean"],
             arrays["duration_variance"],
             arrays["mean"],
@@ -199,12 +225,18 @@ def load_model(path: str | os.PathLike) -> GaitModel:
             parents=tuple(statics["parents"]),
             end_site_parents=tuple(statics["end_site_parents"]),
         )
+        first = (0,) * len(batch_shape)  # the skeleton fields must form a Skeleton
+        if 0 not in batch_shape:
+            Skeleton(model.joint_names, model.parents, np.asarray(model.offsets)[first],
+                     model.end_site_parents, np.asarray(model.end_site_offsets)[first])
+        return model
     except JaxgaitError as e:
         raise ModelFileError(f"{path}: the stored arrays do not form a GaitModel: {e}") from None
     except (TypeError, ValueError) as e:
         raise ModelFileError(f"{path}: bad static field in model file: {e}") from None
 
 
+@_damaged_file_errors
 def load_model_metadata(path: str | os.PathLike) -> dict[str, Any]:
     """The ``metadata`` dict given to :func:`save_model` (empty if none).
 
