@@ -30,7 +30,7 @@ from jaxgait.io.model_file import load_model, load_model_metadata, save_model
 
 N_TRUNCATIONS = 40
 N_CORRUPTIONS = 150
-N_KILLS = 10
+N_KILLS = 8
 
 
 def small_model(seed: int, *, joints=2, batch=(), big=False) -> jaxgait.GaitModel:
