@@ -139,9 +139,9 @@ def cmd_demo(args) -> int:
     with GaitDatabase.open(db_path) as db:
         recorded = {}
         for style in ("slow", "normal", "fast"):
-            sp = [float(db.load(k).attrs.get("speed", np.nan)) if hasattr(db.load(k), "attrs")
-                  else np.nan for k in db.takes(subject=subject, style=style)]
-            recorded[style] = float(np.nanmean(sp)) if sp else float("nan")
+            speeds = [db.load(k).attrs.get("speed") for k in db.takes(subject=subject, style=style)]
+            speeds = [float(v) for v in speeds if v is not None]
+            recorded[style] = float(np.mean(speeds)) if speeds else float("nan")
 
     pictures = []
     if _have_render() and not args.no_render:
@@ -198,12 +198,23 @@ def _demo_pictures(out: Path, db_path: Path, subject, walks, rows) -> list[Path]
     p = fig_dir / f"walk_interp_{1.0:+.1f}.gif"
     render.save_animation(p, walks[1.0].motion)
     pics.append(p)
-    if hasattr(render, "plot_joint_curves"):
-        with GaitDatabase.open(db_path) as db:
-            p = fig_dir / "fig1_knee_slow_normal_fast.png"
-            fig = render.plot_joint_curves(db, subject, "LeftLeg")
-            render.save_figure(p, fig)
-            pics.append(p)
+    with GaitDatabase.open(db_path) as db:
+        takes = {style: [(t.motion, t.steps) for t in (db.load(k) for k in
+                                                       db.takes(subject=subject, style=style))]
+                 for style in ("slow", "normal", "fast")}
+    p = fig_dir / "fig1_left_knee_slow_normal_fast.png"
+    render.save_figure(p, render.plot_joint_curves(takes, "LeftLeg", time="fraction"))
+    pics.append(p)
+    # Fig. 2: recorded steps (grey) against synthesized ones (black), left hip, per speed.
+    original, synthesized = {}, {}
+    for style, t in (("slow", 0.0), ("fast", 1.0)):
+        original[style] = [s for m, st in takes[style]
+                           for s in render.joint_steps(m, st, "LeftUpLeg")]
+        synthesized[style] = render.joint_steps(walks[t].motion, walks[t], "LeftUpLeg")
+    p = fig_dir / "fig2_left_hip_recorded_vs_synthesized.png"
+    render.save_steps_comparison(p, original, synthesized,
+                                 title=f"{subject}: left hip, recorded (grey) vs synthesized")
+    pics.append(p)
     del np
     return pics
 
