@@ -76,12 +76,15 @@ class GaitModel(eqx.Module):
             parents = skeleton.parents
             end_site_parents = skeleton.end_site_parents
             offsets = skeleton.offsets if offsets is None else offsets
-            end_site_offsets = skeleton.end_site_offsets if end_site_offsets is None else end_site_offsets
+            end_site_offsets = (
+                skeleton.end_site_offsets if end_site_offsets is None else end_site_offsets
+            )
         if joint_names is None or parents is None or offsets is None:
             raise ShapeError("GaitModel needs a skeleton (or joint_names, parents and offsets)")
         self.offsets = jnp.asarray(offsets, dtype=self.mean.dtype)
         self.end_site_offsets = jnp.asarray(
-            np.zeros((0, 3)) if end_site_offsets is None else end_site_offsets, dtype=self.mean.dtype
+            np.zeros((0, 3)) if end_site_offsets is None else end_site_offsets,
+            dtype=self.mean.dtype,
         )
         self.joint_names = tuple(str(n) for n in joint_names)
         self.parents = tuple(int(p) for p in parents)
@@ -94,15 +97,16 @@ class GaitModel(eqx.Module):
         m, n = len(self.step_names), self.duration_mean.shape[-1]
         if self.duration_mean.shape[-2:] != (m, n):
             raise ShapeError(
-                f"duration_mean must end in (step_models={m}, states); got {self.duration_mean.shape}"
+                f"duration_mean must end in (step_models={m}, states); "
+                f"got {self.duration_mean.shape}"
             )
         if self.duration_variance.shape != self.duration_mean.shape:
             raise ShapeError("duration_variance and duration_mean shapes differ")
         feat = len(self.windows) * 3 * len(self.joint_names)
         if self.mean.shape != self.duration_mean.shape + (feat,):
             raise ShapeError(
-                f"mean must be {self.duration_mean.shape + (feat,)} ({len(self.windows)} windows x 3 "
-                f"x {len(self.joint_names)} joints); got {self.mean.shape}"
+                f"mean must be {self.duration_mean.shape + (feat,)} ({len(self.windows)} "
+                f"windows x 3 x {len(self.joint_names)} joints); got {self.mean.shape}"
             )
         if self.variance.shape != self.mean.shape:
             raise ShapeError("variance and mean shapes differ")

@@ -50,7 +50,7 @@ def _check_order(order: str) -> tuple[int, int, int]:
 
 
 def expmap_to_quaternion(r: Float[ArrayLike, "... 3"]) -> Float[Array, "... 4"]:
-    """Exponential map ``r = theta * u`` to the unit quaternion ``(cos(theta/2), sin(theta/2) u)``."""
+    """Exponential map ``r = theta u`` to the unit quaternion ``(cos(theta/2), sin(theta/2) u)``."""
     r = jnp.asarray(r)
     theta2 = jnp.sum(r * r, axis=-1, keepdims=True)
     small = theta2 < _SMALL**2
@@ -80,7 +80,9 @@ def quaternion_to_expmap(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3"]:
     return ratio * v
 
 
-def quaternion_multiply(a: Float[ArrayLike, "... 4"], b: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
+def quaternion_multiply(
+    a: Float[ArrayLike, "... 4"], b: Float[ArrayLike, "... 4"]
+) -> Float[Array, "... 4"]:
     """Hamilton product ``a * b`` (rotation ``b`` first, then ``a``)."""
     a = jnp.asarray(a)
     b = jnp.asarray(b)
@@ -123,22 +125,46 @@ def matrix_to_quaternion(m: Float[ArrayLike, "... 3 3"]) -> Float[Array, "... 4"
         if k == 0:
             s = 2.0 * jnp.sqrt(jnp.maximum(1.0 + trace, 1e-12))
             return jnp.stack(
-                [0.25 * s, (m[..., 2, 1] - m[..., 1, 2]) / s, (m[..., 0, 2] - m[..., 2, 0]) / s,
-                 (m[..., 1, 0] - m[..., 0, 1]) / s], axis=-1)
+                [
+                    0.25 * s,
+                    (m[..., 2, 1] - m[..., 1, 2]) / s,
+                    (m[..., 0, 2] - m[..., 2, 0]) / s,
+                    (m[..., 1, 0] - m[..., 0, 1]) / s,
+                ],
+                axis=-1,
+            )
         if k == 1:
             s = 2.0 * jnp.sqrt(jnp.maximum(1.0 + m00 - m11 - m22, 1e-12))
             return jnp.stack(
-                [(m[..., 2, 1] - m[..., 1, 2]) / s, 0.25 * s, (m[..., 0, 1] + m[..., 1, 0]) / s,
-                 (m[..., 0, 2] + m[..., 2, 0]) / s], axis=-1)
+                [
+                    (m[..., 2, 1] - m[..., 1, 2]) / s,
+                    0.25 * s,
+                    (m[..., 0, 1] + m[..., 1, 0]) / s,
+                    (m[..., 0, 2] + m[..., 2, 0]) / s,
+                ],
+                axis=-1,
+            )
         if k == 2:
             s = 2.0 * jnp.sqrt(jnp.maximum(1.0 - m00 + m11 - m22, 1e-12))
             return jnp.stack(
-                [(m[..., 0, 2] - m[..., 2, 0]) / s, (m[..., 0, 1] + m[..., 1, 0]) / s, 0.25 * s,
-                 (m[..., 1, 2] + m[..., 2, 1]) / s], axis=-1)
+                [
+                    (m[..., 0, 2] - m[..., 2, 0]) / s,
+                    (m[..., 0, 1] + m[..., 1, 0]) / s,
+                    0.25 * s,
+                    (m[..., 1, 2] + m[..., 2, 1]) / s,
+                ],
+                axis=-1,
+            )
         s = 2.0 * jnp.sqrt(jnp.maximum(1.0 - m00 - m11 + m22, 1e-12))
         return jnp.stack(
-            [(m[..., 1, 0] - m[..., 0, 1]) / s, (m[..., 0, 2] + m[..., 2, 0]) / s,
-             (m[..., 1, 2] + m[..., 2, 1]) / s, 0.25 * s], axis=-1)
+            [
+                (m[..., 1, 0] - m[..., 0, 1]) / s,
+                (m[..., 0, 2] + m[..., 2, 0]) / s,
+                (m[..., 1, 2] + m[..., 2, 1]) / s,
+                0.25 * s,
+            ],
+            axis=-1,
+        )
 
     cands = jnp.stack([cand(k) for k in range(4)], axis=-2)
     q = jnp.take_along_axis(cands, best[..., None, None], axis=-2)[..., 0, :]
@@ -170,7 +196,7 @@ def matrix_to_expmap(m: Float[ArrayLike, "... 3 3"]) -> Float[Array, "... 3"]:
     return quaternion_to_expmap(matrix_to_quaternion(m))
 
 
-def axis_angle_matrix(axis: int, angle: Float[ArrayLike, "..."]) -> Float[Array, "... 3 3"]:
+def axis_angle_matrix(axis: int, angle: Float[ArrayLike, ...]) -> Float[Array, "... 3 3"]:
     """Rotation by ``angle`` (radians) about coordinate axis ``axis`` (0 = X, 1 = Y, 2 = Z)."""
     angle = jnp.asarray(angle)
     c, s = jnp.cos(angle), jnp.sin(angle)
@@ -187,7 +213,10 @@ def axis_angle_matrix(axis: int, angle: Float[ArrayLike, "..."]) -> Float[Array,
 
 
 def euler_to_matrix(angles: Float[ArrayLike, "... 3"], order: str) -> Float[Array, "... 3 3"]:
-    """Euler angles (radians) to matrix: ``R = R_{order[0]}(a0) @ R_{order[1]}(a1) @ R_{order[2]}(a2)``."""
+    """Euler angles (radians) to matrix.
+
+    ``R = R_{order[0]}(a0) @ R_{order[1]}(a1) @ R_{order[2]}(a2)``.
+    """
     i, j, k = _check_order(order)
     angles = jnp.asarray(angles)
     return (
@@ -239,7 +268,9 @@ def make_expmap_continuous(r: Float[ArrayLike, "frames *rest 3"]) -> Float[Array
         # A (near) identity rotation has no axis of its own: its equivalents are 2 pi k u for
         # any u, so borrow the previous frame's axis.
         u = jnp.where(
-            tiny, prev / jnp.where(prev_norm < 1e-8, 1.0, prev_norm), cur / jnp.where(tiny, 1.0, theta)
+            tiny,
+            prev / jnp.where(prev_norm < 1e-8, 1.0, prev_norm),
+            cur / jnp.where(tiny, 1.0, theta),
         )
         along = jnp.sum(u * prev, axis=-1, keepdims=True)
         k0 = jnp.round((along - theta) / (2 * jnp.pi))

@@ -5,7 +5,8 @@ Dimension names (use these, and only these, in ``jaxtyping`` annotations):
 - ``frames``: time, in frames of the motion (``fps`` frames per second).
 - ``joints``: joints of a skeleton, in topological order (a parent before its children).
 - ``static_feat``: static features of one frame (3 exponential-map values per modelled joint).
-- ``feat``: observation features of one frame, ``[static | delta | delta-delta]`` = 3 x ``static_feat``.
+- ``feat``: observation features of one frame, ``[static | delta | delta-delta]``
+  = 3 x ``static_feat``.
 - ``windows``: the windows of the feature layout (static, delta, delta-delta: 3 by default).
 - ``states``: emitting states of a left-to-right chain (5 per step model; concatenated for a walk).
 - ``max_dur``: state durations 1 .. ``max_duration`` frames.

@@ -344,7 +344,8 @@ def cmd_info(args) -> int:
         _say(f"{path}: jaxgait gait model file, {kind}")
         _say(f"  step models : {', '.join(model.step_names)} ({model.n_states} states each)")
         _say(f"  joints      : {model.n_joints} ({', '.join(model.joint_names)})")
-        _say(f"  features    : {model.n_features} ({len(model.windows)} windows), fps {model.fps:g}")
+        n_win = len(model.windows)
+        _say(f"  features    : {model.n_features} ({n_win} windows), fps {model.fps:g}")
         if "keys" in meta:
             keys = meta["keys"]
             _say(f"  keys        : {len(keys)}, e.g. {', '.join('/'.join(k) for k in keys[:4])}")
