@@ -161,11 +161,11 @@ def run_experiments(
     idx_b = np.array([keys.index((s, b)) for s, _, b in pairs])
     labels = jnp.asarray(walk_labels(n_steps, "left", average.step_names))
     pad_to = batch_frames(bank[idx_a], bank[idx_b], jnp.asarray(interps, bank.mean.dtype), labels)
-    # the HSMM must allow the state durations of every interp it searches (the slowest walk's
+    # the HSMM must allow the state durations of the walks it explains (the slowest walk's
     # exceed the anchors'); one value for all subjects: one compilation of the likelihood
     max_dur = max_duration_over(
-        [interpolate(model_of[(s, a)], model_of[(s, b)], t) for s, a, b in pairs for t in BOUNDS],
-        np.asarray(labels))
+        [interpolate(model_of[(s, a)], model_of[(s, b)], t) for s, a, b in pairs
+         for t in (min(interps), max(interps))], np.asarray(labels))
 
     rows, anchors, curves = [], [], {}
     with GaitDatabase.open(db_path) as db:
@@ -405,7 +405,7 @@ def bandai_experiment(work: Path, bandai: Path, *, takes: int, **kwargs) -> Expe
         lo = "slow" if "slow" in have else "normal"
         pairs.append((group, lo, "fast"))
     ex = run_experiments(report.path if hasattr(report, "path") else work / "bandai.h5", pairs,
-                         name="bandai-namco dataset-2", individuality_styles=(), **kwargs)
+                         name="bandai-dataset-2", individuality_styles=(), **kwargs)
     ex.settings["failures"] = len(report.failures)
     return ex
 
@@ -413,28 +413,30 @@ def bandai_experiment(work: Path, bandai: Path, *, takes: int, **kwargs) -> Expe
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--small", action="store_true",
-                        help="quick run: 4 subjects x 2 takes, 3 EM iterations, 5-step walks")
+                        help="quick run: 4 subjects x 2 takes, 3 EM iterations, 4-step walks")
     parser.add_argument("--subjects", type=int, help="synthetic subjects (default 10; small 4)")
     parser.add_argument("--takes", type=int, help="takes per subject x style (default 3; small 2)")
     parser.add_argument("--em-iterations", type=int, help="EM iterations (default 8; small 3)")
-    parser.add_argument("--steps", type=int, help="steps per synthesized walk (default 8; small 5)")
+    parser.add_argument("--steps", type=int, help="steps per synthesized walk (default 8; small 4)")
     parser.add_argument("--no-bandai", action="store_true", help="synthetic database only")
     parser.add_argument("--out", type=Path, default=HERE / "results", help="output folder")
     args = parser.parse_args(argv)
     n_subjects = args.subjects or (4 if args.small else 10)
     takes = args.takes or (2 if args.small else 3)
     em = args.em_iterations or (3 if args.small else 8)
-    n_steps = args.steps or (5 if args.small else 8)
+    grid = 7 if args.small else 21
+    n_steps = args.steps or (4 if args.small else 8)
     shared = Path(os.environ.get("JAXGAIT_SHARED_DATA", REPO.parent / "shared" / "data"))
     bandai = shared / "bandai-namco-motiondataset"
     experiments = []
     with tempfile.TemporaryDirectory(prefix="jaxgait-paper-") as tmp:
         work = Path(tmp)
         experiments.append(synthetic_experiment(work, n_subjects=n_subjects, takes=takes,
-                                                n_steps=n_steps, em_iterations=em))
+                                                n_steps=n_steps, em_iterations=em,
+                                                grid_points=grid))
         if bandai.is_dir() and not args.no_bandai:
             experiments.append(bandai_experiment(work, bandai, takes=takes, n_steps=n_steps,
-                                                 em_iterations=em))
+                                                 em_iterations=em, grid_points=grid))
         else:
             print("Bandai-Namco walks not found (or --no-bandai): synthetic database only")
     command = "python notebooks/paper_experiments.py " + " ".join(argv or sys.argv[1:])

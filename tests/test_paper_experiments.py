@@ -48,7 +48,8 @@ def test_experiment_core_tiny(tmp_path):
                             key=jax.random.key(1), progress=False)
     interps = (0.0, 1.0, 2.0)
     ex = pe.run_experiments(db, [("s01", "slow", "fast"), ("s02", "slow", "fast")],
-                            interps=interps, n_steps=4, em_iterations=1, progress=False)
+                            interps=interps, n_steps=4, em_iterations=1, grid_points=5,
+                            progress=False)
     assert len(ex.rows) == 2 * len(interps)
     for r in ex.rows:
         assert tuple(r) == pe.COLUMNS
