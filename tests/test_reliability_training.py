@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import equinox as eqx
 import h5py
 import jax
 import numpy as np
@@ -17,7 +18,14 @@ from _gait_fakes import M, N, sample_take, skeleton
 
 import jaxgait
 from jaxgait._checkpoint import load_checkpoint, save_checkpoint
-from jaxgait._em import TrainingTake, fit_average_model
+from jaxgait._em import (
+    TrainingTake,
+    fit_average_model,
+    gait_statistics,
+    global_variance_floor,
+    make_batch,
+    maximise,
+)
 from jaxgait._validation import validate_training_takes
 
 J = 2
@@ -119,12 +127,16 @@ def test_impossible_take_in_training_is_reported_not_nan(fake):
     # What the EM does without the validation: the uniform split refuses the short steps.
     with pytest.raises(jaxgait.TrainingDataError, match="take bad: step"):
         fit_average_model(good + [short], fake["skel"], fps=30.0, max_iterations=2)
-    # With a model given (init), the EM runs: the impossible take is counted as failed.
+    # An EM step that meets the impossible take anyway counts it as failed, and its update
+    # stays finite (the statistics ignore it).
     init, _ = fit_average_model(good, fake["skel"], fps=30.0, max_iterations=1, max_duration=16)
-    model, hist = fit_average_model(good + [short], fake["skel"], fps=30.0, max_iterations=2,
-                                    init=init, max_duration=16)
-    _finite_model(model)
-    assert hist[0].failed_takes == 1
+    batch = make_batch(good + [short], dtype=init.mean.dtype)
+    step = eqx.filter_jit(lambda m, b: gait_statistics(m, b, max_duration=16))
+    stats, clean = step(init, batch), step(init, make_batch(good, dtype=init.mean.dtype))
+    assert float(stats.n_failed) == 1 and np.isfinite(float(stats.log_likelihood))
+    np.testing.assert_allclose(np.asarray(stats.occupancy), np.asarray(clean.occupancy),
+                               rtol=1e-5, atol=1e-5)
+    _finite_model(maximise(init, stats, global_variance_floor(batch, 0.01)))
 
 
 # ------------------------------------------------------------------------------ checkpoints
