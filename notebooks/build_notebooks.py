@@ -580,7 +580,8 @@ Targets inside and outside the [slow, fast] range; each fit is checked by synthe
 targets = np.linspace(v0 - 0.15 * (v1 - v0), v1 + 0.15 * (v1 - v0), 3)
 fitted, achieved = [], []
 for v in targets:
-    fit = fit_interp_to_speed(slow, fast, float(v), n_steps=N_STEPS)
+    # float32-sized tolerances: with the defaults (1e-6) Newton ran out of steps on one target
+    fit = fit_interp_to_speed(slow, fast, float(v), n_steps=N_STEPS, rtol=1e-4, atol=1e-4)
     walk = synthesize_walk(interpolate(slow, fast, fit.interp), n_steps=N_STEPS)
     fitted.append(fit.interp)
     achieved.append(walk.speed)
@@ -596,8 +597,8 @@ ax.legend(frameon=False);'''),
 ## Recover the interp of a walk
 
 Walks synthesized at known interps, then `estimate_interp` from the motion alone (its step
-labels come with the walk). Then the same for recorded takes of this subject: where do the
-recorded normal walks lie between its slow (0) and fast (1) models?
+labels come with the walk). Then the same for the first steps of recorded takes of this
+subject: where do the recorded normal walks lie between its slow (0) and fast (1) models?
 """),
     code('''
 true_t = [-0.5, 0.5, 1.5]
@@ -610,7 +611,9 @@ with jg.GaitDatabase.open(db_path) as db:
     for st in styles:
         for k in db.takes(subject=SUBJECT, style=st)[:1]:
             take = db.load(k)
-            t_hat = estimate_interp(slow, fast, take.motion, steps=take.steps)
+            b, n = take.steps.boundaries, min(N_STEPS, take.steps.n_steps)
+            head = take.motion.slice(int(b[0]), int(b[n]))  # its first steps, like the walks
+            t_hat = estimate_interp(slow, fast, head, labels=take.steps.labels[:n])
             print(f"recorded {st:6} take {k.take}: estimated interp {t_hat:+.3f}")'''),
     code('''
 fig, ax = plt.subplots(figsize=(4, 3.5))
