@@ -5,140 +5,124 @@ exponential-map features with deltas -> step segmentation -> an average HSMM gai
 per subject x speed adapted models -> interpolation / extrapolation of speed -> MLPG synthesis
 of walks with the root trajectory rebuilt from foot contacts.
 
-The public API is what this module re-exports. Sections below follow the data flow; each is
-owned by one module.
+The public API is what this module re-exports, by stage of the data flow:
+
+- motion and rotations: ``Motion``, ``Skeleton``, rotation conversions, ``forward_kinematics``;
+- data: ``read_bvh``/``write_bvh``, ``normalize_heading``, ``detect_steps``, ``GaitDatabase``,
+  ``build_database``; the embedded synthetic walker: ``synthetic_database``, ``synthetic_take``;
+- numerical core: ``delta_features``, ``LeftRightHSMM``, ``hsmm_posterior``,
+  ``hsmm_log_likelihood``, ``hsmm_viterbi``, ``duration_log_pmf``, ``mlpg``;
+- training and adaptation: ``GaitModel``, ``train_average_model``, ``adapt``, ``adapt_all``,
+  ``train_gait_models``, ``save_model``/``load_model``, checkpoints;
+- synthesis and control: ``interpolate``, ``mix``, ``synthesize``, ``walking_speed``,
+  ``fit_interp_to_speed``, ``estimate_interp``, ``estimate_mix``, ``synthesize_batch``,
+  joint limits.
+
+Pictures and animations live in the optional :mod:`jaxgait.render` (matplotlib), the command
+line in :mod:`jaxgait.cli`.
 """
 
 from . import errors as errors
-from .errors import (
-    BVHError as BVHError,
-    ConfigurationError as ConfigurationError,
-    DatabaseError as DatabaseError,
-    JaxgaitError as JaxgaitError,
-    ModelFileError as ModelFileError,
-    SchemaVersionError as SchemaVersionError,
-    ShapeError as ShapeError,
-    TrainingDataError as TrainingDataError,
-)
-
-# --- motion, rotations, kinematics ---------------------------------------------------------
-from ._motion import Motion as Motion, Skeleton as Skeleton
-from ._rotations import (
-    euler_to_matrix as euler_to_matrix,
-    expmap_to_matrix as expmap_to_matrix,
-    expmap_to_quaternion as expmap_to_quaternion,
-    make_expmap_continuous as make_expmap_continuous,
-    matrix_to_euler as matrix_to_euler,
-    matrix_to_expmap as matrix_to_expmap,
-    matrix_to_quaternion as matrix_to_quaternion,
-    quaternion_to_expmap as quaternion_to_expmap,
-    quaternion_to_matrix as quaternion_to_matrix,
-)
-from ._kinematics import forward_kinematics as forward_kinematics
-
-# --- data: BVH, steps, database (issue 3) --------------------------------------------------
-from ._motion import normalize_heading as normalize_heading
-from ._steps import (
-    STEP_MODELS as STEP_MODELS,
-    StepSegmentation as StepSegmentation,
-    detect_steps as detect_steps,
-    find_feet as find_feet,
-    foot_contacts as foot_contacts,
-    heel_strikes as heel_strikes,
-)
-from .io.bvh import read_bvh as read_bvh, write_bvh as write_bvh
-from .io.database import (
-    BuildReport as BuildReport,
-    GaitDatabase as GaitDatabase,
-    Take as Take,
-    TakeKey as TakeKey,
-    build_database as build_database,
-)
-# (data exports go here)
-
-# --- synthetic walker (issue 4) --------------------------------------------------------------
-from ._synthetic import (
-    JOINT_RANGES as JOINT_RANGES,
-    SYNTHETIC_JOINTS as SYNTHETIC_JOINTS,
-    SYNTHETIC_STYLES as SYNTHETIC_STYLES,
-    SyntheticSubject as SyntheticSubject,
-    synthetic_database as synthetic_database,
-    synthetic_skeleton as synthetic_skeleton,
-    synthetic_subject as synthetic_subject,
-    synthetic_take as synthetic_take,
-)
-# (synthetic exports go here)
-
-# --- core numerics: features, HSMM, MLPG (issue 2) ------------------------------------------
-from ._hsmm import LeftRightHSMM as LeftRightHSMM, concatenate as concatenate
-# (core exports go here)
-from ._features import delta_features as delta_features, window_valid_mask as window_valid_mask
-from ._duration import duration_log_pmf as duration_log_pmf
-from ._mlpg import mlpg as mlpg
-from ._forward_backward import (
-    HSMMPosterior as HSMMPosterior,
-    ViterbiPath as ViterbiPath,
-    hsmm_log_likelihood as hsmm_log_likelihood,
-    hsmm_posterior as hsmm_posterior,
-    hsmm_viterbi as hsmm_viterbi,
-    observation_log_likelihood as observation_log_likelihood,
-)
-
-# --- gait model, training, adaptation (issue 5) --------------------------------------------
-from ._model import HTS_WINDOWS as HTS_WINDOWS, GaitModel as GaitModel
-# (training exports go here)
-from ._em import (
-    EMProgress as EMProgress,
-    take_features as take_features,
-    train_average_model as train_average_model,
-)
-from ._adaptation import (
-    AdaptationConfig as AdaptationConfig,
-    GaitTransform as GaitTransform,
-    adapt as adapt,
-    adapt_all as adapt_all,
-    adaptive_training as adaptive_training,
-    apply_transform as apply_transform,
-    select_model as select_model,
-    train_gait_models as train_gait_models,
-)
-from .io.model_file import (
-    load_model as load_model,
-    load_model_metadata as load_model_metadata,
-    save_model as save_model,
-)
-
-# --- synthesis, interpolation, control (issue 6) --------------------------------------------
-# (synthesis exports go here)
-from ._interpolation import interpolate as interpolate, mix as mix
-from ._synthesis import (
-    SynthesisArrays as SynthesisArrays,
-    SynthesizedWalk as SynthesizedWalk,
-    integer_durations as integer_durations,
-    measure_slip as measure_slip,
-    state_durations as state_durations,
-    synthesize as synthesize,
-    synthesize_arrays as synthesize_arrays,
-    synthesize_walk as synthesize_walk,
-    walk_labels as walk_labels,
-)
-from ._root import root_trajectory as root_trajectory, stance_foot_slip as stance_foot_slip
-from ._limits import (
-    JointLimits as JointLimits,
-    apply_joint_limits as apply_joint_limits,
-    count_limit_violations as count_limit_violations,
-    learn_joint_limits as learn_joint_limits,
-)
-from ._control import (
-    SpeedFit as SpeedFit,
-    estimate_interp as estimate_interp,
-    estimate_mix as estimate_mix,
-    fit_interp_to_speed as fit_interp_to_speed,
-    relaxed_speed as relaxed_speed,
-    step_duration_statistics as step_duration_statistics,
-    step_durations as step_durations,
-    walking_speed as walking_speed,
-)
+from ._adaptation import AdaptationConfig as AdaptationConfig
+from ._adaptation import GaitTransform as GaitTransform
+from ._adaptation import adapt as adapt
+from ._adaptation import adapt_all as adapt_all
+from ._adaptation import adaptive_training as adaptive_training
+from ._adaptation import apply_transform as apply_transform
+from ._adaptation import select_model as select_model
+from ._adaptation import train_gait_models as train_gait_models
 from ._batch import synthesize_batch as synthesize_batch
+from ._checkpoint import Checkpoint as Checkpoint
+from ._checkpoint import load_checkpoint as load_checkpoint
+from ._checkpoint import save_checkpoint as save_checkpoint
+from ._control import SpeedFit as SpeedFit
+from ._control import estimate_interp as estimate_interp
+from ._control import estimate_mix as estimate_mix
+from ._control import fit_interp_to_speed as fit_interp_to_speed
+from ._control import relaxed_speed as relaxed_speed
+from ._control import step_duration_statistics as step_duration_statistics
+from ._control import step_durations as step_durations
+from ._control import walking_speed as walking_speed
+from ._duration import duration_log_pmf as duration_log_pmf
+from ._em import EMProgress as EMProgress
+from ._em import fit_average_model as fit_average_model
+from ._em import take_features as take_features
+from ._em import train_average_model as train_average_model
+from ._features import delta_features as delta_features
+from ._features import window_valid_mask as window_valid_mask
+from ._forward_backward import HSMMPosterior as HSMMPosterior
+from ._forward_backward import ViterbiPath as ViterbiPath
+from ._forward_backward import hsmm_log_likelihood as hsmm_log_likelihood
+from ._forward_backward import hsmm_posterior as hsmm_posterior
+from ._forward_backward import hsmm_viterbi as hsmm_viterbi
+from ._forward_backward import observation_log_likelihood as observation_log_likelihood
+from ._hsmm import LeftRightHSMM as LeftRightHSMM
+from ._hsmm import concatenate as concatenate
+from ._interpolation import interpolate as interpolate
+from ._interpolation import mix as mix
+from ._kinematics import forward_kinematics as forward_kinematics
+from ._limits import JointLimits as JointLimits
+from ._limits import apply_joint_limits as apply_joint_limits
+from ._limits import count_limit_violations as count_limit_violations
+from ._limits import learn_joint_limits as learn_joint_limits
+from ._mlpg import mlpg as mlpg
+from ._model import HTS_WINDOWS as HTS_WINDOWS
+from ._model import GaitModel as GaitModel
+from ._motion import Motion as Motion
+from ._motion import Skeleton as Skeleton
+from ._motion import normalize_heading as normalize_heading
+from ._root import root_trajectory as root_trajectory
+from ._root import stance_foot_slip as stance_foot_slip
+from ._rotations import euler_to_matrix as euler_to_matrix
+from ._rotations import expmap_to_matrix as expmap_to_matrix
+from ._rotations import expmap_to_quaternion as expmap_to_quaternion
+from ._rotations import make_expmap_continuous as make_expmap_continuous
+from ._rotations import matrix_to_euler as matrix_to_euler
+from ._rotations import matrix_to_expmap as matrix_to_expmap
+from ._rotations import matrix_to_quaternion as matrix_to_quaternion
+from ._rotations import quaternion_to_expmap as quaternion_to_expmap
+from ._rotations import quaternion_to_matrix as quaternion_to_matrix
+from ._steps import STEP_MODELS as STEP_MODELS
+from ._steps import StepSegmentation as StepSegmentation
+from ._steps import detect_steps as detect_steps
+from ._steps import find_feet as find_feet
+from ._steps import foot_contacts as foot_contacts
+from ._steps import heel_strikes as heel_strikes
+from ._synthesis import SynthesisArrays as SynthesisArrays
+from ._synthesis import SynthesizedWalk as SynthesizedWalk
+from ._synthesis import integer_durations as integer_durations
+from ._synthesis import measure_slip as measure_slip
+from ._synthesis import state_durations as state_durations
+from ._synthesis import synthesize as synthesize
+from ._synthesis import synthesize_arrays as synthesize_arrays
+from ._synthesis import synthesize_walk as synthesize_walk
+from ._synthesis import walk_labels as walk_labels
+from ._synthetic import JOINT_RANGES as JOINT_RANGES
+from ._synthetic import SYNTHETIC_JOINTS as SYNTHETIC_JOINTS
+from ._synthetic import SYNTHETIC_STYLES as SYNTHETIC_STYLES
+from ._synthetic import SyntheticSubject as SyntheticSubject
+from ._synthetic import synthetic_database as synthetic_database
+from ._synthetic import synthetic_skeleton as synthetic_skeleton
+from ._synthetic import synthetic_subject as synthetic_subject
+from ._synthetic import synthetic_take as synthetic_take
+from ._validation import validate_training_takes as validate_training_takes
+from .errors import BVHError as BVHError
+from .errors import ConfigurationError as ConfigurationError
+from .errors import DatabaseError as DatabaseError
+from .errors import JaxgaitError as JaxgaitError
+from .errors import ModelFileError as ModelFileError
+from .errors import SchemaVersionError as SchemaVersionError
+from .errors import ShapeError as ShapeError
+from .errors import TrainingDataError as TrainingDataError
+from .io.bvh import read_bvh as read_bvh
+from .io.bvh import write_bvh as write_bvh
+from .io.database import BuildReport as BuildReport
+from .io.database import GaitDatabase as GaitDatabase
+from .io.database import Take as Take
+from .io.database import TakeKey as TakeKey
+from .io.database import build_database as build_database
+from .io.model_file import load_model as load_model
+from .io.model_file import load_model_metadata as load_model_metadata
+from .io.model_file import save_model as save_model
 
 __version__ = "0.1.0"

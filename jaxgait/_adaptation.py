@@ -47,6 +47,7 @@ from ._em import (
 )
 from ._model import GaitModel
 from ._types import Array, Float
+from ._validation import validate_training_takes
 from .errors import ConfigurationError, TrainingDataError
 
 __all__ = [
@@ -561,6 +562,7 @@ def adapt(
     ```
     """
     takes = [_to_training_take(t, average_model) for t in takes]
+    validate_training_takes(takes, n_states=average_model.n_states, model=average_model)
     config = _config(average_model, [takes], max_duration, config, options)
     batches = _stack_batches([takes], average_model.windows, average_model.mean.dtype, pad)
     model, _, _ = _adapt_groups(average_model, batches, config, 1)
@@ -629,6 +631,8 @@ def adapt_all(
         groups = _group_database(database, by, average_model)
     keys = list(groups)
     glist = [[_to_training_take(t, average_model) for t in groups[k]] for k in keys]
+    validate_training_takes([t for g in glist for t in g], n_states=average_model.n_states,
+                            model=average_model)
     config = _config(average_model, glist, max_duration, config, options)
     batches = _stack_batches(glist, average_model.windows, average_model.mean.dtype, pad)
     bank, transforms, lls = _adapt_groups(
@@ -750,6 +754,8 @@ def adaptive_training(
     """
     keys = list(groups)
     glist = [[_to_training_take(t, average_model) for t in groups[k]] for k in keys]
+    validate_training_takes([t for g in glist for t in g], n_states=average_model.n_states,
+                            model=average_model)
     config = _config(average_model, glist, max_duration, config, options)
     batches = _stack_batches(glist, average_model.windows, average_model.mean.dtype)
     if variance_floor is None:

@@ -11,6 +11,7 @@ left-to-right chain (:meth:`GaitModel.chain`), its posteriors come from
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -581,6 +582,12 @@ def fit_average_model(
     ``tolerance`` or after ``max_iterations``. ``history[k].log_likelihood`` is the likelihood
     of the model *entering* iteration k (the last entry is the returned model's).
     """
+    from ._validation import validate_training_takes
+
+    for msg in validate_training_takes(
+        takes, n_states=init.n_states if init is not None else n_states, model=init
+    ):
+        warnings.warn(msg, stacklevel=2)
     if max_duration is None:
         max_duration = max_duration_for(takes, n_states)
     model = init if init is not None else initial_model(

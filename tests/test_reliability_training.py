@@ -124,8 +124,8 @@ def test_impossible_take_in_training_is_reported_not_nan(fake):
                          np.round(np.linspace(0, n_short, len(t.labels) + 1)).astype(int), "bad")
     with pytest.raises(jaxgait.TrainingDataError, match="take bad has"):
         validate_training_takes(good + [short], n_states=N)
-    # What the EM does without the validation: the uniform split refuses the short steps.
-    with pytest.raises(jaxgait.TrainingDataError, match="take bad: step"):
+    # Training validates its takes first and names the bad one.
+    with pytest.raises(jaxgait.TrainingDataError, match="take bad"):
         fit_average_model(good + [short], fake["skel"], fps=30.0, max_iterations=2)
     # An EM step that meets the impossible take anyway counts it as failed, and its update
     # stays finite (the statistics ignore it).
