@@ -121,6 +121,12 @@ def _grid_motions(data, subject):
     return motions
 
 
+# These hand-fitted test models (state statistics of a uniform split) are recovered by the full
+# likelihood; models from the training pipeline need the default fixed-variance objective
+# (tests/test_estimate_trained.py), which misses interp 2 here by 0.19.
+VARIANCES = "interpolated"
+
+
 @pytest.mark.slow
 def test_estimate_interp_recovers_the_true_value(data):
     s = 0
@@ -128,7 +134,7 @@ def test_estimate_interp_recovers_the_true_value(data):
     labels = [STEP_MODELS[j] for j in walk_labels(N_STEPS)]
     errors = []
     for t, motion in zip(RECOVERY_GRID, _grid_motions(data, s)):
-        est = estimate_interp(a, b, motion, labels=labels)
+        est = estimate_interp(a, b, motion, labels=labels, variances=VARIANCES)
         errors.append(est - t)
     assert np.max(np.abs(errors)) < 0.1, errors
 
