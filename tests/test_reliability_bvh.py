@@ -3,8 +3,8 @@
 The contract checked for every case: :func:`jaxgait.read_bvh` either returns a Motion that is
 right (finite arrays, as many frames as the file's ``Frames:`` line declares) or raises
 :class:`jaxgait.BVHError` whose message names the file and a line of it. No other exception
-type, every case within a wall-clock bound (``SIGALRM``), and a header claiming billions of frames allocates
-nothing in proportion to the claim (``tracemalloc`` peak).
+type, every case within a wall-clock bound (``SIGALRM``), and a header claiming billions of
+frames allocates nothing in proportion to the claim (``tracemalloc`` peak).
 
 Bases: a synthetic walk written with :func:`jaxgait.write_bvh` (always available) and the first
 frames of real Bandai-Namco takes (``bandai_dir``; skipped when the shared data is absent,
