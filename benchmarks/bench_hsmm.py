@@ -13,49 +13,17 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _timing import first_call, report, timeit, timeit_pair  # noqa: E402 (sibling module)
 from scipy.special import logsumexp
 
 import jaxgait
 
 
-def timeit(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times)), float(np.min(times))
-
-
-def timeit_pair(fn_a, fn_b, repeats):
-    """Time two functions alternately (so that load from other processes hits both alike)."""
-    ta, tb = [], []
-    for _ in range(repeats):
-        for fn, acc in ((fn_a, ta), (fn_b, tb)):
-            t0 = time.perf_counter()
-            jax.block_until_ready(fn())
-            acc.append(time.perf_counter() - t0)
-    return (float(np.median(ta)), float(np.min(ta))), (float(np.median(tb)), float(np.min(tb)))
-
-
-def first_call(fn):
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    return time.perf_counter() - t0
-
-
-def report(name, ours, ref, ref_label="reference"):
-    print(f"{name}: jaxgait {ours[0] * 1e3:.2f} ms (min {ours[1] * 1e3:.2f}), {ref_label} "
-          f"{ref[0] * 1e3:.2f} ms (min {ref[1] * 1e3:.2f}), ratio {ref[0] / ours[0]:.1f}")
-
-
-# ------------------------------------------------------------------ the numpy reference
 def numpy_posterior(dm, dv, mean, var, obs, max_duration):
     """Textbook explicit-duration forward-backward, log space, loops over frames."""
     t_len = obs.shape[0]

@@ -12,46 +12,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
+from _timing import first_call, report, timeit, timeit_pair  # noqa: E402 (sibling module)
 
 import jaxgait
-
-
-def timeit(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times)), float(np.min(times))
-
-
-def timeit_pair(fn_a, fn_b, repeats):
-    """Time two functions alternately (so that load from other processes hits both alike)."""
-    ta, tb = [], []
-    for _ in range(repeats):
-        for fn, acc in ((fn_a, ta), (fn_b, tb)):
-            t0 = time.perf_counter()
-            jax.block_until_ready(fn())
-            acc.append(time.perf_counter() - t0)
-    return (float(np.median(ta)), float(np.min(ta))), (float(np.median(tb)), float(np.min(tb)))
-
-
-def first_call(fn):
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    return time.perf_counter() - t0
-
-
-def report(name, ours, ref, ref_label="reference"):
-    print(f"{name}: jaxgait {ours[0] * 1e3:.3f} ms (min {ours[1] * 1e3:.3f}), {ref_label} "
-          f"{ref[0] * 1e3:.3f} ms (min {ref[1] * 1e3:.3f}), ratio {ref[0] / ours[0]:.1f}")
 
 
 def numpy_band(mean, variance, windows):
@@ -122,11 +91,11 @@ def main():
     err = np.abs(np.asarray(fwd(), np.float64) - ref_scipy).max() / np.abs(ref_scipy).max()
     print(f"  agreement with scipy: max relative error {err:.1e}")
     ours, sc = timeit_pair(fwd, lambda: scipy_mlpg(mean, variance, windows), max(5, reps // 4))
-    report("mlpg vs scipy solveh_banded per dim (band built in numpy)", ours, sc, "scipy")
+    report("mlpg vs scipy solveh_banded per dim (band built in numpy)", ours, sc, "scipy", 3)
     ab, rhs = numpy_band(mean, variance, windows)
     so = timeit(lambda: [scipy.linalg.solveh_banded(ab[:, :, k], rhs[:, k]) for k in range(D)],
                 max(5, reps // 4))
-    report("mlpg vs scipy solveh_banded alone (band given)", ours, so, "scipy")
+    report("mlpg vs scipy solveh_banded alone (band given)", ours, so, "scipy", 3)
     n_dense = 2
     dn = timeit(lambda: dense_mlpg(mean, variance, windows, range(n_dense)), 1)
     dn = (dn[0] * D / n_dense, dn[1] * D / n_dense)
@@ -153,7 +122,7 @@ def main():
     ob = timeit(lambda: batched(mb, vb), max(3, reps // 10))
     mb_np, vb_np = np.asarray(mb, np.float64), np.asarray(vb, np.float64)
     sb = timeit(lambda: [scipy_mlpg(mb_np[i], vb_np[i], windows) for i in range(B)], 2)
-    report(f"batch of {B}", ob, sb, "scipy")
+    report(f"batch of {B}", ob, sb, "scipy", 3)
 
 
 if __name__ == "__main__":
