@@ -30,8 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._kinematics import depth_levels
-from ._rotations import expmap_to_matrix
+from ._kinematics import world_transforms
 from ._types import Array, ArrayLike, Bool, Float, Int
 from .errors import ShapeError
 
@@ -82,29 +81,9 @@ def foot_joints(
 
 
 def _world_transforms(parents, offsets, rotations):
-    """World rotations and positions (root at the origin), written without ``dot_general``.
-
-    Same maths as :func:`jaxgait._kinematics.world_transforms`, but the 3x3 products are
-    broadcast multiply-adds: under ``vmap`` (batch synthesis) XLA 0.10's CPU dot decomposition
-    rejects the batched matmul of gathered parent rotations (an HLO verifier error), and 3x3
-    products gain nothing from a dot kernel anyway.
-    """
-    local = expmap_to_matrix(rotations)  # (T, J, 3, 3)
-    n_frames, n_joints = local.shape[0], local.shape[1]
-    rot_w = jnp.zeros((n_frames, n_joints, 3, 3), local.dtype)
-    pos_w = jnp.zeros((n_frames, n_joints, 3), local.dtype)
-    parents_np = np.asarray(parents)
-    for level in depth_levels(tuple(parents)):
-        par = parents_np[level]
-        if np.all(par < 0):
-            rot_w = rot_w.at[:, level].set(local[:, level])
-            continue
-        prot = rot_w[:, par]
-        rot_w = rot_w.at[:, level].set(
-            jnp.sum(prot[..., :, :, None] * local[:, level][..., None, :, :], axis=-2))
-        pos_w = pos_w.at[:, level].set(
-            pos_w[:, par] + jnp.sum(prot * offsets[level][None, :, None, :], axis=-1))
-    return rot_w, pos_w
+    """World rotations and positions with the root at the origin (scatter-free FK)."""
+    zeros = jnp.zeros((rotations.shape[0], 3), rotations.dtype)
+    return world_transforms(tuple(parents), offsets, zeros, rotations)
 
 
 def _apply(rot, v):
