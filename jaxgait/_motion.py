@@ -66,6 +66,14 @@ class Skeleton:
     ``offsets[j]`` is joint j's position in its parent's frame at rest. End Sites (leaf markers
     without rotations, e.g. toe tips) are kept as ``end_site_parents`` / ``end_site_offsets`` so
     that a file can be written back and foot heights measured at the toe tip.
+
+    ``source_frames[j]`` (`(joints, 3, 3)`, identity for a skeleton read from a file) is the
+    rotation ``C_j`` from this skeleton's frame of joint ``j`` to the frame the source rig gave
+    that joint. A skeleton re-expressed in other joint frames (see
+    :func:`jaxgait.internal.align_motion`) keeps every world position; its local rotations are
+    ``R'_j = C_p^T R_j C_j`` and its offsets ``C_p^T o_j`` (``p`` the parent, ``C_p = I`` above the
+    root), so the source rig's are ``R_j = C_p R'_j C_j^T`` and ``o_j = C_p o'_j``
+    (:meth:`Motion.to_source`).
     """
 
     names: tuple[str, ...]
@@ -73,6 +81,7 @@ class Skeleton:
     offsets: np.ndarray
     end_site_parents: tuple[int, ...] = ()
     end_site_offsets: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    source_frames: np.ndarray | None = None
 
     def __post_init__(self):
         names = tuple(str(n) for n in self.names)
@@ -86,6 +95,12 @@ class Skeleton:
         object.__setattr__(self, "end_site_parents", es_par)
         object.__setattr__(self, "end_site_offsets", es_off)
         n = len(names)
+        frames = (np.broadcast_to(np.eye(3), (n, 3, 3)) if self.source_frames is None
+                  else self.source_frames)
+        frames = np.array(frames, dtype=np.float64)
+        if frames.shape != (n, 3, 3):
+            raise ShapeError(f"source_frames must be ({n}, 3, 3), got {frames.shape}")
+        object.__setattr__(self, "source_frames", frames)
         if len(parents) != n or offsets.shape != (n, 3):
             raise ShapeError(
                 f"Skeleton with {n} names needs {n} parents and offsets of shape ({n}, 3); "
@@ -109,6 +124,11 @@ class Skeleton:
     def n_joints(self) -> int:
         return len(self.names)
 
+    @property
+    def is_source(self) -> bool:
+        """True when the joint frames are the source rig's (``source_frames`` all identity)."""
+        return bool(np.allclose(self.source_frames, np.eye(3), atol=1e-12))
+
     def index(self, name: str) -> int:
         """Index of the joint called ``name`` (KeyError-free: a clear ShapeError otherwise)."""
         try:
@@ -127,6 +147,7 @@ class Skeleton:
             and np.array_equal(self.offsets, other.offsets)
             and self.end_site_parents == other.end_site_parents
             and np.array_equal(self.end_site_offsets, other.end_site_offsets)
+            and np.array_equal(self.source_frames, other.source_frames)
         )
 
     def __hash__(self):
@@ -152,6 +173,8 @@ class Motion:
     rotations: np.ndarray
     length_unit: str = "m"
     """How the source file's lengths were interpreted (e.g. ``"cm (inferred)"``); data is in m."""
+    length_scale: float | None = None
+    """Metres per length unit of the source file (``None``: the unit named by ``length_unit``)."""
 
     def __post_init__(self):
         root = np.asarray(self.root_positions, dtype=np.float64)
@@ -193,7 +216,7 @@ class Motion:
         """Frames ``start:stop`` as a new Motion."""
         return Motion(
             self.skeleton, self.fps, self.root_positions[start:stop], self.rotations[start:stop],
-            self.length_unit,
+            self.length_unit, self.length_scale,
         )
 
     def select_joints(self, names, *, max_position_error: float = 1e-6) -> Motion:
@@ -276,11 +299,13 @@ class Motion:
             offsets=np.array(offsets, dtype=np.float64).reshape(-1, 3),
             end_site_parents=tuple(p for p, _ in es),
             end_site_offsets=np.array([o for _, o in es], dtype=np.float64).reshape(-1, 3),
+            source_frames=skel.source_frames[keep],
         )
         local = np.stack(local, axis=1)
         root_positions = pos_w[:, roots[0]]
         rotations = matrices_to_continuous_expmaps(local)
-        return Motion(skeleton, self.fps, root_positions, rotations, self.length_unit)
+        return Motion(skeleton, self.fps, root_positions, rotations, self.length_unit,
+                      self.length_scale)
 
     def __repr__(self) -> str:
         return (
@@ -327,4 +352,5 @@ def normalize_heading(motion: Motion) -> Motion:
     rotations = motion.rotations.copy()
     m = on_frames(_expmap_to_matrix, rotations[:, root_joints])
     rotations[:, root_joints] = matrices_to_continuous_expmaps(rot @ m)
-    return Motion(motion.skeleton, motion.fps, new_root, rotations, motion.length_unit)
+    return Motion(motion.skeleton, motion.fps, new_root, rotations, motion.length_unit,
+                  motion.length_scale)
