@@ -212,6 +212,12 @@ class Motion:
 
         return world_transforms_numpy(self.skeleton, self.root_positions, self.rotations)[1]
 
+    def to_source(self) -> Motion:
+        """This motion in the source rig's own joint frames (see ``Skeleton.source_frames``)."""
+        from ._rig import to_source
+
+        return to_source(self)
+
     def slice(self, start: int, stop: int) -> Motion:
         """Frames ``start:stop`` as a new Motion."""
         return Motion(
