@@ -245,7 +245,7 @@ def test_moving_dummy_root_is_folded_and_moving_inner_joint_rejected(tmp_path, r
     values[:, hips_cols] += rng.normal(size=(11, 3))  # Hips translation varies
     path = tmp_path / "dummy.bvh"
     path.write_text(_bvh_text(spec, values))
-    motion = read_bvh(path)
+    motion = read_bvh(path, length_unit="cm")  # a 1 m toy: its unit is not inferable
     assert motion.skeleton.names == ("Hips", "Leg")
     ref = _scipy_fk(spec, values)
     ours = _positions_by_name(motion)
@@ -261,8 +261,12 @@ def test_moving_dummy_root_is_folded_and_moving_inner_joint_rejected(tmp_path, r
 
 
 def test_length_unit_inferred_or_given(tmp_path, rng):
-    spec = _chain_spec(5)  # 4 bones of ~10 units + 5 end site: about 45 units tall
+    # The unit is inferred from the body's size (tests/test_units.py): a chain of 4 bones of
+    # ~40 units + a 20 unit End Site, bent by at most 10 degrees per joint: ~180 units tall.
+    spec = [(n, p, [4 * x for x in off], ch, end and [4 * x for x in end])
+            for n, p, off, ch, end in _chain_spec(5)]
     values = _random_values(spec, 3, rng)
+    values[:, 3:] *= 10 / 170
     path = tmp_path / "u.bvh"
     path.write_text(_bvh_text(spec, values))
     cm = read_bvh(path)

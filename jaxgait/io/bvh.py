@@ -22,13 +22,31 @@ A :class:`jaxgait.Motion` carries a translation over time only for its root. So:
 
 Length unit
 -----------
-Lengths are stored in metres. ``length_unit`` (``"m"``, ``"cm"``, ``"mm"``, ``"in"``, ``"ft"``)
-says what the file uses; if omitted it is inferred from the size of the skeleton (its largest
-joint-to-joint distance along the bones, about a person's height or arm span): below 10 units
-metres, below 1000 centimetres, below 10000 millimetres. ``Motion.length_unit`` records the
-choice, e.g. ``"cm (inferred)"`` or ``"cm"``. (Inches cannot be told from centimetres by size;
-pass ``length_unit="in"``.)
+Lengths are stored in metres; ``Motion.length_scale`` is the file's metres per unit and
+``Motion.length_unit`` says how it was chosen (its first word is the unit name, which
+:func:`write_bvh` and the database read): ``"cm"`` when given, ``"in (inferred)"`` when inferred,
+``"0.0254 m/unit"`` for an explicit numeric scale. The units :func:`read_bvh` knows are
+``LENGTH_UNITS``: m, cm, mm, in (alias inch), ft and cmu (the "CMU units" of the widely used CMU
+BVH conversions, 1 unit = 0.056444 m).
 
+Without ``length_unit`` the unit is inferred from the size of the *body*, not of the rig (names,
+bone axes, joint counts, dummy roots and finger chains differ from rig to rig; the person does
+not). The size is measured in file units, with the file's own rotations: for up to 64 evenly
+spaced frames, forward kinematics gives the world positions of all joints and End Sites, the
+frame's size is the largest of its three axis-aligned extents (``max_a (max_j x_ja - min_j x_ja)``),
+and the body's size is the median over those frames. A file with no frame is measured in its rest
+pose (every rotation zero, the OFFSETs). For an adult that size is close to the stature (toe to
+head joint: 1.3 to 1.8 m on the real and synthetic walks we have), whether walking (along the
+vertical), standing, or in a T-pose (arm span ~ height), whatever axis is up and whatever axis
+the bones lie along. The unit chosen is the one of m, cm, mm, in, ft, cmu that puts that size
+closest to ``1.5 m`` in log ratio; a size more than 3 times off in every unit raises
+:class:`jaxgait.BVHError` naming the file.
+
+Limits: the rule assumes one adult-sized figure, and neighbouring units are only 2.2 to 5.4
+times apart (cm, in, cmu, ft, m) or 10 (mm, cm). A body in cm that measures under ~0.94 m (a
+child, a crouch, a crawl, a sitting pose, a skeleton without legs or head) reads as inches; one
+in inches under ~1.0 m reads as cmu; a very tall body (or one with long props) can read as the
+next smaller unit. For such files pass ``length_unit=`` (a unit name, or metres per unit).
 Parsing is linear in the file size and the MOTION block is converted by numpy in one call; the
 frame count in the header is checked against the data, never used to allocate memory.
 """
@@ -40,6 +58,7 @@ import math
 import os
 import re
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -60,8 +79,19 @@ LENGTH_UNITS: dict[str, float] = {
     "in": 0.0254,
     "inch": 0.0254,
     "ft": 0.3048,
+    "cmu": 0.056444,
 }
 """Metres per unit for the length units :func:`read_bvh` and :func:`write_bvh` accept."""
+
+_INFERRED_UNITS = ("m", "cm", "mm", "in", "ft", "cmu")
+# The body size the inference aims at. Not the stature: the measure stops at the skeleton's top
+# joint or End Site (often the head joint, below the crown) and at the toe joints. Measured
+# (2026-06) on real adult walks: 1.28-1.33 m (Bandai-Namco dataset-2, top at Head), 1.58-1.76 m
+# (CMU via iClone); the synthetic walker 1.78 m, its T-pose 1.80 m. 1.5 m is the geometric
+# middle, which keeps every one of them >= 1.2x from the boundary to the next unit.
+_ADULT_SIZE_M = 1.5
+_IMPLAUSIBLE_FACTOR = 3.0  # a body size this far (ratio) from _ADULT_SIZE_M in every unit
+_SIZE_FRAMES = 64  # frames the body size is measured on (evenly spaced)
 
 _CHANNELS = {
     "xposition": ("p", 0),
@@ -361,50 +391,80 @@ def _axis_matrices(axis: int, angle: np.ndarray) -> np.ndarray:
     return m
 
 
-def _tree_size(parents, offsets, es_parents, es_offsets) -> float:
-    """Longest path between two nodes along the bones (weighted tree diameter)."""
-    n = len(parents)
-    down = np.zeros(n)  # longest downward path from each joint
-    best = 0.0
-    # leaf lengths hanging below each joint: children joints and end sites
-    branches: list[list[float]] = [[] for _ in range(n)]
-    for p, off in zip(es_parents, es_offsets):
-        branches[p].append(float(np.linalg.norm(off)))
-    for j in range(n - 1, -1, -1):
-        br = sorted(branches[j], reverse=True)
-        down[j] = br[0] if br else 0.0
-        best = max(best, sum(br[:2]))
-        p = parents[j]
-        if p >= 0:
-            branches[p].append(down[j] + float(np.linalg.norm(offsets[j])))
-    return best
-
-
-def _length_scale(length_unit, size: float, path) -> tuple[float, str]:
-    if length_unit is None:
-        if size < 10:
-            unit = "m"
-        elif size < 1000:
-            unit = "cm"
-        elif size < 10000:
-            unit = "mm"
+def _body_size(parents, offsets, local, es_parents, es_offsets) -> float:
+    """Median over <= 64 evenly spaced frames of the largest axis extent of all joints and End
+    Sites (file units), by forward kinematics of the local rotations `local` (frames, J, 3, 3)
+    with constant `offsets` (J, 3); the rest pose (identity rotations) when there is no frame."""
+    n_joints = len(parents)
+    if local.shape[0] == 0:
+        local = np.broadcast_to(np.eye(3), (1, n_joints, 3, 3))
+    idx = np.unique(np.linspace(0, local.shape[0] - 1, _SIZE_FRAMES).round().astype(int))
+    local = local[idx]
+    rot = np.empty_like(local)
+    pos = np.zeros(local.shape[:2] + (3,))
+    for j, p in enumerate(parents):  # static tree walk, vectorised over frames
+        if p < 0:
+            rot[:, j] = local[:, j]
         else:
-            raise BVHError(
-                f"cannot infer the length unit of a skeleton {size:g} units across; pass "
-                f"length_unit= (one of {sorted(LENGTH_UNITS)})",
-                path=path,
+            rot[:, j] = rot[:, p] @ local[:, j]
+            pos[:, j] = pos[:, p] + rot[:, p] @ offsets[j]
+    points = [pos]
+    if len(es_parents):
+        es_p = list(es_parents)
+        points.append(pos[:, es_p] + np.einsum("tjab,jb->tja", rot[:, es_p], es_offsets))
+    points = np.concatenate(points, axis=1)
+    extent = np.max(points.max(axis=1) - points.min(axis=1), axis=-1)  # (frames,)
+    return float(np.median(extent))
+
+
+def _parse_unit(length_unit) -> tuple[float, str]:
+    """``(metres per unit, label)`` of an explicit unit name or metres-per-unit number."""
+    if isinstance(length_unit, (int, float, np.integer, np.floating)) and not isinstance(
+        length_unit, (bool, np.bool_)
+    ):
+        x = float(length_unit)
+        if not (math.isfinite(x) and x > 0):
+            raise ConfigurationError(
+                f"length_unit={length_unit!r}: a numeric length_unit is the metres per file "
+                "unit and must be a positive finite number (e.g. 0.0254 for inches)"
             )
-        return LENGTH_UNITS[unit], f"{unit} (inferred)"
-    unit = str(length_unit).strip().lower()
-    if unit not in LENGTH_UNITS:
-        raise ConfigurationError(
-            f"length_unit {length_unit!r} is not one of {sorted(LENGTH_UNITS)} (or None to "
-            "infer it from the skeleton's size)"
+        return x, f"{x:.12g} m/unit"
+    if isinstance(length_unit, str):
+        unit = length_unit.strip().lower()
+        if unit in LENGTH_UNITS:
+            unit = "in" if unit == "inch" else unit
+            return LENGTH_UNITS[unit], unit
+    raise ConfigurationError(
+        f"length_unit {length_unit!r} is not one of {sorted(LENGTH_UNITS)} (case-insensitive); "
+        "pass one of those names, a positive number of metres per file unit (e.g. 0.0254), or "
+        "None to infer it from the body's size"
+    )
+
+
+def _infer_unit(size: float, path) -> tuple[float, str]:
+    """The unit of ``_INFERRED_UNITS`` that puts a body of `size` file units closest to an
+    adult's size in log ratio (see the module documentation)."""
+    if not (math.isfinite(size) and size > 0):
+        raise BVHError(
+            f"cannot infer the length unit: the body has no extent ({size:g} file units); pass "
+            f"length_unit= (one of {sorted(LENGTH_UNITS)}, or metres per file unit)",
+            path=path,
         )
-    return LENGTH_UNITS[unit], unit
+    off = {u: abs(math.log(size * LENGTH_UNITS[u] / _ADULT_SIZE_M)) for u in _INFERRED_UNITS}
+    unit = min(off, key=off.get)
+    if off[unit] > math.log(_IMPLAUSIBLE_FACTOR):
+        raise BVHError(
+            f"cannot infer the length unit: the body measures {size:.4g} file units (median "
+            "largest extent of its joints), more than "
+            f"{_IMPLAUSIBLE_FACTOR:g} times off an adult's ~{_ADULT_SIZE_M:g} m in every unit "
+            f"({', '.join(f'{u}: {size * LENGTH_UNITS[u]:.3g} m' for u in _INFERRED_UNITS)}); "
+            f"pass length_unit= (one of {sorted(LENGTH_UNITS)}, or metres per file unit)",
+            path=path,
+        )
+    return LENGTH_UNITS[unit], f"{unit} (inferred)"
 
 
-def read_bvh(path: str | os.PathLike, *, length_unit: str | None = None) -> Motion:
+def read_bvh(path: str | os.PathLike, *, length_unit: str | float | None = None) -> Motion:
     """Read a BVH file into a :class:`jaxgait.Motion` (metres, exponential maps, continuous).
 
     A joint with rotation channels ``(a_1, a_2, a_3)`` about axes ``(A_1, A_2, A_3)`` (in the
@@ -416,17 +476,22 @@ def read_bvh(path: str | os.PathLike, *, length_unit: str | None = None) -> Moti
     **Arguments:**
 
     - `path`: the ``.bvh`` file.
-    - `length_unit`: the file's length unit (``"m"``, ``"cm"``, ``"mm"``, ``"in"``, ``"ft"``), or
-      ``None`` to infer it from the skeleton's size (recorded in ``Motion.length_unit``).
+    - `length_unit`: the file's length unit: a name of ``LENGTH_UNITS`` (``"m"``, ``"cm"``,
+      ``"mm"``, ``"in"``/``"inch"``, ``"ft"``, ``"cmu"``; case-insensitive), a positive number
+      of metres per file unit (e.g. ``0.0254``), or ``None`` to infer it from the body's size
+      (module documentation). Recorded in ``Motion.length_unit`` and ``Motion.length_scale``.
 
     **Returns:** a :class:`jaxgait.Motion` with `root_positions` `(frames, 3)` and `rotations`
     `(frames, joints, 3)`; joints in the file's order (less folded static ancestors).
 
-    **Raises:** :class:`jaxgait.BVHError` (naming the file and line) for malformed files.
+    **Raises:** :class:`jaxgait.BVHError` (naming the file and line) for malformed files and
+    for bodies whose unit cannot be inferred; :class:`jaxgait.ConfigurationError` for a bad
+    `length_unit`.
 
     ```python
     motion = jaxgait.read_bvh("walk.bvh")            # e.g. Motion(273 frames at 30 fps, ...)
-    motion.length_unit                                # "cm (inferred)"
+    motion.length_unit, motion.length_scale           # ("cm (inferred)", 0.01)
+    inches = jaxgait.read_bvh("walk.bvh", length_unit="in")   # or length_unit=0.0254
     ```
     """
     path = Path(path)
@@ -529,8 +594,12 @@ def read_bvh(path: str | os.PathLike, *, length_unit: str | None = None) -> Moti
         root_translation = np.broadcast_to(np.asarray(joints[0].offset), (n_frames, 3))
     if root != 0:
         offsets[0] = joints[root].offset
-    size = _tree_size(new_parents, offsets, es_parents, es_offsets)
-    metres, unit = _length_scale(length_unit, size, path)
+    local_kept = local[:, keep]
+    if length_unit is None:
+        size = _body_size(new_parents, offsets, local_kept, es_parents, es_offsets)
+        metres, unit = _infer_unit(size, path)
+    else:
+        metres, unit = _parse_unit(length_unit)
 
     skeleton = Skeleton(
         names=tuple(joints[c].name for c in keep),
@@ -542,8 +611,8 @@ def read_bvh(path: str | os.PathLike, *, length_unit: str | None = None) -> Moti
     fps = 1.0 / frame_time
     if abs(fps - round(fps)) < 1e-4 * fps:  # "Frame Time: 0.0333333" means 30 fps
         fps = float(round(fps))
-    rotations = matrices_to_continuous_expmaps(local[:, keep])
-    return Motion(skeleton, fps, np.array(root_translation) * metres, rotations, unit)
+    rotations = matrices_to_continuous_expmaps(local_kept)
+    return Motion(skeleton, fps, np.array(root_translation) * metres, rotations, unit, metres)
 
 
 def _below(parents, c: int, a: int) -> bool:
@@ -559,18 +628,21 @@ def _below(parents, c: int, a: int) -> bool:
 # writing
 
 
-def _unit_of(motion: Motion, length_unit) -> tuple[float, str]:
+def _unit_of(motion: Motion, length_unit) -> float:
+    """Metres per file unit for writing: `length_unit` if given, else the motion's own."""
     if length_unit is not None:
-        unit = str(length_unit).strip().lower()
-    else:
-        unit = (motion.length_unit or "m").split()[0].strip().lower()
-        if unit not in LENGTH_UNITS:
-            unit = "m"
-    if unit not in LENGTH_UNITS:
-        raise ConfigurationError(
-            f"length_unit {length_unit!r} is not one of {sorted(LENGTH_UNITS)}"
-        )
-    return LENGTH_UNITS[unit], unit
+        return _parse_unit(length_unit)[0]
+    if motion.length_scale is not None:
+        return float(motion.length_scale)
+    words = (motion.length_unit or "").split()
+    word = words[0].lower() if words else "m"
+    if word in LENGTH_UNITS:
+        return LENGTH_UNITS[word]
+    try:  # "0.0254 m/unit" (an explicit scale, e.g. after a database round trip)
+        x = float(word)
+    except ValueError:
+        return 1.0
+    return x if math.isfinite(x) and x > 0 else 1.0
 
 
 def _expmap_to_zxy(r):
@@ -581,7 +653,8 @@ def write_bvh(
     path: str | os.PathLike,
     motion: Motion,
     *,
-    length_unit: str | None = None,
+    length_unit: str | float | None = None,
+    frames: Literal["source", "model"] = "source",
     precision: int = 9,
 ) -> None:
     """Write a :class:`jaxgait.Motion` as a standard BVH file (atomically).
@@ -591,21 +664,34 @@ def write_bvh(
     most tools expect), with ``R = R_Z R_X R_Y`` recovered from each exponential map. Joints are
     written depth first (the order :func:`read_bvh` returns them in); End Sites are kept.
 
+    By default the file is written on the source rig's joint frames: a motion re-expressed in
+    other frames (``Skeleton.source_frames`` not identity, e.g. aligned for modelling) is first
+    brought back with :meth:`jaxgait.Motion.to_source`, so the file has the rig's own offsets and
+    rotations and any tool reading it sees the original rig. ``frames="model"`` writes the
+    skeleton as it is (same world positions, the re-expressed joint frames).
+
     **Arguments:**
 
     - `path`: the file to write (replaced atomically: temporary file, fsync, rename).
     - `motion`: the motion (`root_positions` `(frames, 3)`, `rotations` `(frames, joints, 3)`).
-    - `length_unit`: unit of the file's lengths; default: the unit the motion was read in
-      (first word of ``motion.length_unit``), metres otherwise.
+    - `length_unit`: unit of the file's lengths, as for :func:`read_bvh` (a name of
+      ``LENGTH_UNITS`` or metres per unit); default: the unit the motion was read in
+      (``motion.length_scale``, else the first word of ``motion.length_unit``), metres otherwise.
+    - `frames`: ``"source"`` (the source rig's joint frames) or ``"model"`` (the skeleton's).
     - `precision`: significant digits of every number.
 
     **Returns:** nothing.
 
     ```python
     jaxgait.write_bvh("walk_copy.bvh", jaxgait.read_bvh("walk.bvh"))
+    jaxgait.write_bvh("walk_m.bvh", motion, length_unit="m")
     ```
     """
-    metres, _ = _unit_of(motion, length_unit)
+    if frames not in ("source", "model"):
+        raise ConfigurationError(f"frames={frames!r}: pass 'source' or 'model'")
+    metres = _unit_of(motion, length_unit)
+    if frames == "source" and not motion.skeleton.is_source:
+        motion = motion.to_source()
     scale = 1.0 / metres
     skel = motion.skeleton
     children = [[] for _ in range(skel.n_joints)]
