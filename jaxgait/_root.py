@@ -24,60 +24,18 @@ weights.
 
 from __future__ import annotations
 
-import re
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._feet import FootJoints, foot_joints
 from ._kinematics import world_transforms
 from ._types import Array, ArrayLike, Bool, Float, Int
 from .errors import ShapeError
 
 __all__ = ["foot_joints", "foot_points", "root_trajectory", "stance_foot_slip", "FootJoints"]
 
-FootJoints = tuple[tuple[int, int | None, int | None], tuple[int, int | None, int | None]]
-"""((left ankle, left toe or None, left toe-tip end site or None), (right ...))."""
-
 _CONTACT_SOFTNESS = 0.001  # metres: temperature of the soft minimum over foot points
-
-
-def _side(name: str) -> str | None:
-    low = name.lower()
-    if "left" in low or re.search(r"(^l_|_l$|\.l$)", low) or re.match(r"l[A-Z]", name):
-        return "left"
-    if "right" in low or re.search(r"(^r_|_r$|\.r$)", low) or re.match(r"r[A-Z]", name):
-        return "right"
-    return None
-
-
-def foot_joints(
-    joint_names: tuple[str, ...], parents: tuple[int, ...], end_site_parents: tuple[int, ...]
-) -> FootJoints:
-    """Find the ankle, toe joint and toe-tip End Site of each foot from joint names.
-
-    Ankles are joints named like ``LeftFoot`` / ``Foot_L`` / ``LeftAnkle``; toes like
-    ``LeftToe`` / ``Toes_L`` / ``LeftToeBase`` (a child of the ankle). The toe tip is the first
-    End Site below the toe (or below the ankle when there is no toe joint).
-    """
-    out = []
-    for side in ("left", "right"):
-        ankle = [j for j, n in enumerate(joint_names)
-                 if _side(n) == side and ("foot" in n.lower() or "ankle" in n.lower())
-                 and "toe" not in n.lower()]
-        if not ankle:
-            raise ShapeError(
-                f"no {side} ankle joint found among {list(joint_names)}; name it like "
-                f"'{side.capitalize()}Foot', 'Foot_{side[0].upper()}' or '{side.capitalize()}Ankle'"
-            )
-        a = ankle[0]
-        toes = [j for j, n in enumerate(joint_names)
-                if parents[j] == a and "toe" in n.lower()]
-        t = toes[0] if toes else None
-        leaf = t if t is not None else a
-        tips = [k for k, p in enumerate(end_site_parents) if p == leaf]
-        out.append((a, t, tips[0] if tips else None))
-    return (out[0], out[1])
 
 
 def _world_transforms(parents, offsets, rotations):

@@ -27,12 +27,11 @@ Step ``i`` covers frames ``[boundaries[i], boundaries[i + 1])``.
 
 from __future__ import annotations
 
-import re
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from ._feet import FeetOverride, find_feet
 from ._kinematics import world_transforms_numpy
 from ._types import UP_AXIS
 from .errors import ConfigurationError, ShapeError, TrainingDataError
@@ -127,59 +126,13 @@ class StepSegmentation:
 # feet
 
 
-def _words(name: str) -> list[str]:
-    return [w.lower() for w in re.findall(r"[A-Z]?[a-z]+|[A-Z]+(?![a-z])|\d+", name)]
-
-
-def _side(name: str) -> str | None:
-    low = name.lower()
-    words = _words(name)
-    left = "left" in low or "l" in words
-    right = "right" in low or "r" in words
-    if left == right:
-        return None
-    return "left" if left else "right"
-
-
-def _is_foot_part(name: str) -> bool:
-    words = _words(name)
-    return any(w in ("foot", "ankle", "heel") or w.startswith("toe") for w in words)
-
-
-def find_feet(skeleton) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """Joint names of the left and right foot (foot/ankle/heel/toe joints), found by name.
-
-    Recognises ``LeftFoot``, ``LeftToeBase``, ``Foot_L``, ``Toes_L``, ``l_ankle``, ``RightToe``
-    and the like. Raises :class:`jaxgait.ConfigurationError` when a side has no foot joint
-    (pass ``feet=`` to :func:`foot_contacts` / :func:`detect_steps` then).
-    """
-    found = {"left": [], "right": []}
-    for n in skeleton.names:
-        s = _side(n)
-        if s is not None and _is_foot_part(n):
-            found[s].append(n)
-    for s in _SIDES:
-        if not found[s]:
-            raise ConfigurationError(
-                f"no {s} foot joint found by name in {list(skeleton.names)}; pass "
-                "feet=(left_joint_names, right_joint_names)"
-            )
-    return tuple(found["left"]), tuple(found["right"])
-
-
 def _foot_points(motion, feet) -> list[np.ndarray]:
     """World positions `(frames, points, 3)` of each foot's points (joints + their End Sites)."""
     skel = motion.skeleton
-    if feet is None:
-        feet = find_feet(skel)
-    if len(feet) != 2:
-        raise ConfigurationError("feet must be (left_joint_names, right_joint_names)")
+    feet = find_feet(skel, feet=feet)
     rot_w, pos_w = world_transforms_numpy(skel, motion.root_positions, motion.rotations)
     out = []
     for names in feet:
-        names = (names,) if isinstance(names, str) else tuple(names)
-        if not names:
-            raise ConfigurationError("each foot needs at least one joint name")
         idx = [skel.index(n) for n in names]
         pts = [pos_w[:, idx]]
         for p, off in zip(skel.end_site_parents, skel.end_site_offsets):
@@ -212,7 +165,7 @@ def _remove_short(x: np.ndarray, value: bool, min_len: int) -> np.ndarray:
 def foot_contacts(
     motion,
     *,
-    feet: tuple[Sequence[str], Sequence[str]] | None = None,
+    feet: FeetOverride | None = None,
     height_tolerance: float = 0.05,
     speed_tolerance: float = 0.3,
     min_duration: float = 0.1,
@@ -229,8 +182,9 @@ def foot_contacts(
     **Arguments:**
 
     - `motion`: a :class:`jaxgait.Motion` (metres, Y up).
-    - `feet`: ``(left_joint_names, right_joint_names)``; default: found by name
-      (:func:`find_feet`).
+    - `feet`: which joints are the feet: ``("LeftAnkle", "RightAnkle")``,
+      ``(("LeftAnkle", "LeftToe"), ("RightAnkle", "RightToe"))`` or ``{"left": ..., "right":
+      ...}``; default: found by name (:func:`find_feet`).
     - `height_tolerance`: metres above a point's standing height that still count as ground.
     - `speed_tolerance`: metres per second below which a point is stationary.
     - `min_duration`: seconds; shorter contact runs and gaps are noise.
@@ -275,7 +229,7 @@ def heel_strikes(contacts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def detect_steps(
     motion,
     *,
-    feet: tuple[Sequence[str], Sequence[str]] | None = None,
+    feet: FeetOverride | None = None,
     contacts: np.ndarray | None = None,
     standing_speed: float = 0.25,
     **contact_options,
@@ -294,7 +248,7 @@ def detect_steps(
     **Arguments:**
 
     - `motion`: a :class:`jaxgait.Motion` (metres, Y up).
-    - `feet`: ``(left_joint_names, right_joint_names)``; default: found by name.
+    - `feet`: foot override as in :func:`foot_contacts`; default: found by name.
     - `contacts`: `(frames, 2)` bool to use instead of :func:`foot_contacts`.
     - `standing_speed`: m/s; see above.
     - `**contact_options`: passed to :func:`foot_contacts`.

@@ -18,7 +18,7 @@ from jaxgait._root import (
 )
 from jaxgait._synthesis import measure_slip
 from jaxgait._synthetic import synthetic_take
-from jaxgait.errors import ShapeError
+from jaxgait.errors import ConfigurationError, ShapeError
 
 
 @pytest.fixture(scope="module")
@@ -67,8 +67,15 @@ def test_foot_joint_names():
     assert foot_joints(names, parents, (5, 9)) == ((4, 5, 0), (8, 9, 1))
     synth = ("Hips", "LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot")
     assert foot_joints(synth, (-1, 0, 1, 2, 0, 4, 5), ()) == ((3, None, None), (6, None, None))
-    with pytest.raises(ShapeError, match="ankle"):
+    with pytest.raises(ConfigurationError, match="no left foot.*'Hips', 'Spine'.*feet="):
         foot_joints(("Hips", "Spine"), (-1, 0), ())
+    # the Character Creator rig of issue 11 (a leaf share bone beside the real toe)
+    cc = ("CC_Base_Hip", "CC_Base_L_Thigh", "CC_Base_L_Foot", "CC_Base_L_ToeBaseShareBone",
+          "CC_Base_L_ToeBase", "CC_Base_L_BigToe1", "CC_Base_R_Thigh", "CC_Base_R_Foot",
+          "CC_Base_R_ToeBase")
+    assert foot_joints(cc, (-1, 0, 1, 2, 2, 4, 0, 6, 7), (3, 5)) == ((2, 4, None), (7, 8, None))
+    assert foot_joints(names, parents, (5, 9), feet=("Foot_L", "Foot_R")) == ((4, 5, 0),
+                                                                              (8, 9, 1))
 
 
 def test_boundary_responsibilities_hard_and_soft():

@@ -113,18 +113,22 @@ def test_step_segmentation_validates():
 
 
 @pytest.mark.parametrize(
-    "names, left, right",
+    "names, parents, left, right",
     [
-        (["Hips", "UpperLeg_L", "Foot_L", "Toes_L", "Foot_R", "Toes_R"],
+        (["Hips", "UpperLeg_L", "Foot_L", "Toes_L", "Foot_R", "Toes_R"], [-1, 0, 1, 2, 0, 4],
          ("Foot_L", "Toes_L"), ("Foot_R", "Toes_R")),
         (["Hips", "LeftUpLeg", "LeftFoot", "LeftToeBase", "RightFoot", "RightToeBase"],
-         ("LeftFoot", "LeftToeBase"), ("RightFoot", "RightToeBase")),
-        (["pelvis", "l_ankle", "r_ankle", "lToe", "rToe", "leftHand"],
+         [-1, 0, 1, 2, 0, 4], ("LeftFoot", "LeftToeBase"), ("RightFoot", "RightToeBase")),
+        (["pelvis", "l_ankle", "r_ankle", "lToe", "rToe", "leftHand"], [-1, 0, 0, 1, 2, 0],
          ("l_ankle", "lToe"), ("r_ankle", "rToe")),
+        # a toe that does not hang from the foot is not its toe (the naming table of
+        # tests/test_feet.py covers the conventions)
+        (["pelvis", "l_ankle", "r_ankle", "lToe", "rToe"], [-1, 0, 0, 0, 0],
+         ("l_ankle",), ("r_ankle",)),
     ],
 )
-def test_find_feet_by_name(names, left, right):
-    skel = Skeleton(names, [-1] + [0] * (len(names) - 1), np.zeros((len(names), 3)))
+def test_find_feet_by_name(names, parents, left, right):
+    skel = Skeleton(names, parents, np.zeros((len(names), 3)))
     assert find_feet(skel) == (left, right)
 
 

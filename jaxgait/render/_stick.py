@@ -31,6 +31,7 @@ except ImportError as err:  # pragma: no cover - exercised only without the extr
         "`pip install 'jaxgait[render]'`."
     ) from err
 
+from .._feet import side_of
 from .._types import FORWARD_AXIS, UP_AXIS
 from ..errors import ConfigurationError, JaxgaitError, ShapeError
 from ..io._atomic import atomic_path
@@ -75,24 +76,11 @@ _HEAD = re.compile(r"head", re.IGNORECASE)
 def limb_side(name: str) -> int:
     """0 for a left-side joint, 1 for right, 2 for the trunk, judged from the joint's name.
 
-    Recognises ``LeftArm`` / ``left_arm``, ``Foot_L`` / ``hand.l``, ``LHip`` / ``L_Hip`` and
-    the same for the right side.
+    The library's one side rule (:func:`jaxgait._feet.side_of`): ``LeftArm`` / ``left_arm``,
+    ``Foot_L`` / ``hand.l``, ``LHip`` / ``L_Hip``, ``CC_Base_L_Foot``, ``Bip01 L Thigh``,
+    ``lfemur`` and the same for the right side; ``Clavicle`` or ``Pelvis`` are trunk.
     """
-    low = name.lower()
-    if "left" in low:
-        return LEFT
-    if "right" in low:
-        return RIGHT
-    tokens = [t for t in re.split(r"[_.\s\-:|]+", name) if t]
-    if any(t in ("L", "l") for t in tokens):
-        return LEFT
-    if any(t in ("R", "r") for t in tokens):
-        return RIGHT
-    if re.match(r"^L(?=[A-Z])", name):
-        return LEFT
-    if re.match(r"^R(?=[A-Z])", name):
-        return RIGHT
-    return CENTRE
+    return {"left": LEFT, "right": RIGHT}.get(side_of(name), CENTRE)
 
 
 @dataclasses.dataclass(frozen=True)
