@@ -1,16 +1,30 @@
 """The ``jaxgait`` command line: a thin layer over the library.
 
 ``jaxgait demo`` runs the paper's whole pipeline on the embedded synthetic walker; the other
-subcommands are its pieces (``import``, ``train``, ``adapt``, ``synth``, ``info``). Every user
-mistake ends with a one-line message on stderr and exit status 2 (bad arguments) or 1 (bad
-files or data), never a traceback.
+subcommands are its pieces (``import``, ``train``, ``adapt``, ``synth``, ``info``).
+
+Conventions, the same for every subcommand:
+
+- results go to stdout, progress to stderr (tqdm bars on a terminal; plain lines, one per stage,
+  when stderr is a file or a pipe: no carriage returns or escape codes in logs); ``-q`` keeps
+  only results and errors;
+- nothing is written over an existing file unless ``--overwrite`` is given (checked before any
+  work is done);
+- every user mistake ends with ONE line ``jaxgait CMD: error: ...`` on stderr and exit status 2
+  (bad arguments, from argparse) or 1 (bad files or data, :class:`jaxgait.JaxgaitError`); an
+  unexpected exception keeps its traceback;
+- this module imports neither jax nor the library at module level, so that ``jaxgait --help``
+  answers at once: each command imports what it needs.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
+import io
 import json
+import math
 import os
 import sys
 import time
@@ -19,17 +33,135 @@ from pathlib import Path
 __all__ = ["main"]
 
 DEMO_INTERPS = (-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0)
+SPEED_BOUNDS = (-2.0, 3.0)  # the interp range --speed searches (fit_interp_to_speed's default)
 
 
 class CLIError(Exception):
-    """A user-facing failure: printed without a traceback, exit status 1."""
+    """A user-facing failure: printed as one line without a traceback, exit status 1."""
+
+
+# ------------------------------------------------------------------------------ output
+class _Out:
+    """Where results and progress go; set once per :func:`main` call."""
+
+    quiet = False
+
+    @classmethod
+    def bars(cls) -> bool:
+        """Library tqdm bars: only on a terminal (they redraw lines with carriage returns)."""
+        return not cls.quiet and _isatty(sys.stderr)
+
+    @classmethod
+    def lines(cls) -> bool:
+        """Plain progress lines: when not quiet and there is no terminal to draw bars on."""
+        return not cls.quiet and not _isatty(sys.stderr)
+
+
+def _isatty(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):
+        return False
 
 
 def _say(msg: str) -> None:
+    """A result: stdout, always."""
     print(msg, flush=True)
 
 
+def _stage(msg: str) -> None:
+    """A progress line: stderr, unless quiet."""
+    if not _Out.quiet:
+        print(msg, file=sys.stderr, flush=True)
+
+
+def _one_line(text: str) -> str:
+    return "; ".join(line.strip() for line in str(text).splitlines() if line.strip())
+
+
+# ------------------------------------------------------------------------------ argument types
+def _length_unit(value: str):
+    """A unit name of ``jaxgait.io.bvh.LENGTH_UNITS`` or a positive number of metres per unit."""
+    try:
+        x = float(value)
+    except ValueError:
+        from .io.bvh import LENGTH_UNITS
+
+        if value.strip().lower() not in LENGTH_UNITS:
+            raise argparse.ArgumentTypeError(
+                f"unknown unit {value!r}: use one of {', '.join(LENGTH_UNITS)} or a number of "
+                "metres per file unit (e.g. 0.0254)"
+            ) from None
+        return value.strip().lower()
+    if not (math.isfinite(x) and x > 0):
+        raise argparse.ArgumentTypeError(
+            f"{value!r}: a numeric unit is metres per file unit and must be positive")
+    return x
+
+
+def _feet(value: str):
+    """``LEFT,RIGHT``, each an ankle name or ``ankle+toe``: the ``feet=`` of the library."""
+    sides = [s.strip() for s in value.split(",")]
+    if len(sides) != 2 or not all(sides):
+        raise argparse.ArgumentTypeError(
+            f"{value!r}: give the left and the right foot joint, e.g. LeftFoot,RightFoot "
+            "(or ankle+toe per side: LeftFoot+LeftToe,RightFoot+RightToe)")
+    out = []
+    for s in sides:
+        names = tuple(n.strip() for n in s.split("+"))
+        if not 1 <= len(names) <= 2 or not all(names):
+            raise argparse.ArgumentTypeError(f"{s!r}: one foot is an ankle name or ankle+toe")
+        out.append(names[0] if len(names) == 1 else names)
+    return tuple(out)
+
+
+def _names(value: str) -> tuple[str, ...]:
+    names = tuple(n.strip() for n in value.split(",") if n.strip())
+    if not names:
+        raise argparse.ArgumentTypeError("give at least one joint name, e.g. Hips,Spine")
+    return names
+
+
+def _at_least(lo: int):
+    def parse(value: str) -> int:
+        try:
+            n = int(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
+        if n < lo:
+            raise argparse.ArgumentTypeError(f"must be at least {lo}, got {n}")
+        return n
+
+    parse.__name__ = "int"
+    return parse
+
+
 # ------------------------------------------------------------------------------ helpers
+def _free(path, overwrite: bool) -> Path:
+    """``path``, refused when it exists and ``--overwrite`` was not given."""
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise CLIError(f"{path} exists already; pass --overwrite to replace it")
+    if path.is_dir():
+        raise CLIError(f"{path} is a folder; give a file name")
+    return path
+
+
+def _existing(path, what: str) -> Path:
+    path = Path(path)
+    if not path.exists():
+        raise CLIError(f"{path}: no such {what}")
+    if path.is_dir():
+        raise CLIError(f"{path} is a folder, not a {what}")
+    return path
+
+
+def _listing(items, limit: int = 8) -> str:
+    items = list(items)
+    more = f" ... ({len(items)} in all)" if len(items) > limit else ""
+    return ", ".join(map(str, items[:limit])) + more
+
+
 def _load_bank(path: Path):
     from .io.model_file import load_model, load_model_metadata
 
@@ -44,11 +176,10 @@ def _pick(bank, keys, subject, style, path):
     key = (subject, style)
     if key not in keys:
         subjects = sorted({k[0] for k in keys})
-        styles = sorted({k[1] for k in keys})
+        styles = sorted({k[-1] for k in keys})
         raise CLIError(
             f"{path} has no model for subject {subject!r}, style {style!r}; "
-            f"subjects: {', '.join(subjects[:8])}{' ...' if len(subjects) > 8 else ''}; "
-            f"styles: {', '.join(styles)}"
+            f"subjects: {_listing(subjects)}; styles: {', '.join(styles)}"
         )
     return bank[keys.index(key)]
 
@@ -82,6 +213,7 @@ def _synth_row(model, interp, n_steps):
 
 def _have_render() -> bool:
     try:
+        import imageio  # noqa: F401
         import matplotlib  # noqa: F401
 
         return True
@@ -89,12 +221,54 @@ def _have_render() -> bool:
         return False
 
 
+def _check_animation(path) -> Path:
+    """Refuse an animation file the render extra cannot write, before any work is done."""
+    path = Path(path)
+    if not _have_render():
+        raise CLIError("--gif needs the 'render' extra: pip install 'jaxgait[render]'")
+    ext = path.suffix.lower()
+    if ext == ".mp4":
+        from .render import mp4_writer
+
+        if mp4_writer() is None:
+            raise CLIError(f"{path}: MP4 needs imageio-ffmpeg (pip install imageio-ffmpeg), which "
+                           "is not installed; give a .gif name")
+    elif ext != ".gif":
+        raise CLIError(f"{path}: the animation is written as a .gif; got {ext or 'no extension'}")
+    return path
+
+
+def _styles_and_subjects(db) -> str:
+    return f"styles: {', '.join(db.styles) or 'none'}; subjects: {_listing(db.subjects)}"
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("jaxgait")
+    except PackageNotFoundError:  # a source tree that was never installed
+        return "unknown"
+
+
 # ------------------------------------------------------------------------------ commands
+_DEMO_OUTPUTS = ("synthetic_gait.h5", "average_model.h5", "adapted_models.h5", "walks",
+                 "pictures", "speed_table.md", "summary.json")
+
+
 def cmd_demo(args) -> int:
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise CLIError(f"{out} is a file; --out names the folder the demo writes into")
+    taken = [name for name in _DEMO_OUTPUTS if (out / name).exists()]
+    if taken and not args.overwrite:
+        raise CLIError(f"{out}/ holds the outputs of an earlier run ({', '.join(taken)}); "
+                       "pass --overwrite to replace them, or choose another --out")
+    render = _have_render() and not args.no_render
+
     import jax
     import numpy as np
 
-    from . import render as _render_check  # noqa: F401  (fails fast if the extra is broken)
     from ._adaptation import train_gait_models
     from ._interpolation import interpolate
     from ._synthetic import synthetic_database
@@ -102,31 +276,35 @@ def cmd_demo(args) -> int:
     from .io.database import GaitDatabase
     from .io.model_file import save_model
 
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     n_subjects = args.subjects or (6 if args.small else 41)
     takes = args.takes or (2 if args.small else 3)
     t_start = time.perf_counter()
 
-    _say(f"[1/5] synthetic database: {n_subjects} subjects x slow/normal/fast x {takes} takes")
+    _stage(f"[1/5] synthetic database: {n_subjects} subjects x slow/normal/fast x {takes} takes")
     db_path = synthetic_database(
         out / "synthetic_gait.h5", n_subjects=n_subjects, takes_per_style=takes,
-        key=jax.random.key(args.seed), overwrite=True,
+        key=jax.random.key(args.seed), overwrite=True, progress=_Out.bars(),
     )
 
-    _say("[2/5] training the average model and adapting every subject x speed")
-    average, bank, keys = train_gait_models(db_path, progress=True)
-    save_model(out / "average_model.h5", average)
-    save_model(out / "adapted_models.h5", bank, metadata={"keys": [list(k) for k in keys]})
+    _stage("[2/5] training the average model and adapting every subject x speed")
+    average, bank, keys = train_gait_models(db_path, progress=_Out.bars(),
+                                            em_callback=_em_lines() if _Out.lines() else None)
+    save_model(out / "average_model.h5", average,
+               metadata={"training": {"command": "demo", "style": "normal",
+                                      "database": db_path.name}})
+    save_model(out / "adapted_models.h5", bank,
+               metadata={"keys": [list(k) for k in keys], "by": ["subject", "style"]})
 
     subjects = sorted({k[0] for k in keys})
     subject = args.subject or subjects[0]
     if (subject, "slow") not in keys or (subject, "fast") not in keys:
-        raise CLIError(f"subject {subject!r} has no slow and fast models; subjects: {subjects}")
+        raise CLIError(f"subject {subject!r} has no slow and fast models; subjects: "
+                       f"{_listing(subjects)}")
     slow = bank[keys.index((subject, "slow"))]
     fast = bank[keys.index((subject, "fast"))]
 
-    _say(f"[3/5] synthesizing subject {subject} from slow (interp 0) to fast (interp 1)")
+    _stage(f"[3/5] synthesizing subject {subject} from slow (interp 0) to fast (interp 1)")
     rows, walks = [], {}
     bvh_dir = out / "walks"
     bvh_dir.mkdir(exist_ok=True)
@@ -144,11 +322,13 @@ def cmd_demo(args) -> int:
             recorded[style] = float(np.mean(speeds)) if speeds else float("nan")
 
     pictures = []
-    if _have_render() and not args.no_render:
-        _say("[4/5] rendering pictures and an animation")
+    if render:
+        _stage("[4/5] rendering pictures and an animation")
         pictures = _demo_pictures(out, db_path, subject, walks, rows)
     else:
-        _say("[4/5] rendering skipped (install the 'render' extra: matplotlib, imageio)")
+        why = "--no-render" if args.no_render else \
+            "install the 'render' extra: pip install 'jaxgait[render]'"
+        _stage(f"[4/5] rendering skipped ({why})")
 
     table = _walk_table(rows)
     (out / "speed_table.md").write_text(
@@ -161,7 +341,7 @@ def cmd_demo(args) -> int:
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
 
-    _say("[5/5] done\n")
+    _stage("[5/5] done")
     _say(table)
     _say(
         "\nrecorded speeds of " + subject + ": "
@@ -179,8 +359,6 @@ def cmd_demo(args) -> int:
 
 
 def _demo_pictures(out: Path, db_path: Path, subject, walks, rows) -> list[Path]:
-    import numpy as np
-
     from . import render
     from .io.database import GaitDatabase
 
@@ -215,19 +393,25 @@ def _demo_pictures(out: Path, db_path: Path, subject, walks, rows) -> list[Path]
     render.save_steps_comparison(p, original, synthesized,
                                  title=f"{subject}: left hip, recorded (grey) vs synthesized")
     pics.append(p)
-    del np
     return pics
 
 
-def cmd_import(args) -> int:
-    from .io.database import build_database
+def _em_lines():
+    """An EM callback printing one plain line per iteration (for logs, not terminals)."""
+    def callback(p) -> None:
+        _stage(f"  EM iteration {p.iteration}: log-likelihood/frame {p.per_frame:.3f}"
+               + (f", relative improvement {p.relative_improvement:.2e}"
+                  if math.isfinite(p.relative_improvement) else ""))
 
+    return callback
+
+
+def cmd_import(args) -> int:
     folder = Path(args.folder)
     if not folder.is_dir():
-        raise CLIError(f"{folder}: not a folder")
-    mapping = Path(args.mapping)
-    if not mapping.is_file():
-        raise CLIError(f"{mapping}: no such mapping file")
+        raise CLIError(f"{folder}: no such folder")
+    mapping = _existing(args.mapping, "mapping file")
+    out = _free(args.out, args.overwrite)
     entries = []
     with open(mapping, newline="", encoding="utf-8") as f:
         reader = csv.DictReader(f)
@@ -235,7 +419,7 @@ def cmd_import(args) -> int:
         if reader.fieldnames is None or not need <= set(reader.fieldnames):
             raise CLIError(
                 f"{mapping}: the first line must name the columns file,subject,style "
-                f"(got {reader.fieldnames})"
+                f"(got {','.join(reader.fieldnames or []) or 'nothing'})"
             )
         for lineno, row in enumerate(reader, start=2):
             if not row["file"] or not row["subject"] or not row["style"]:
@@ -243,173 +427,437 @@ def cmd_import(args) -> int:
             entries.append((folder / row["file"], row["subject"], row["style"]))
     if not entries:
         raise CLIError(f"{mapping}: no takes listed")
-    report = build_database(args.out, entries, length_unit=args.length_unit)
-    _say(f"wrote {args.out}")
-    failures = getattr(report, "failures", None) or []
-    if failures:
-        _say(f"{len(failures)} file(s) could not be used:")
-        for item in failures:
-            _say(f"  {item}")
+
+    from .io.database import build_database
+
+    if _Out.lines():
+        _stage(f"importing {len(entries)} BVH files from {folder}")
+    # build_database prints its report when a file fails; the command prints each failure once
+    # itself (on stderr, with the summary), so the library's copy is dropped.
+    with contextlib.redirect_stdout(io.StringIO()):
+        report = build_database(out, entries, length_unit=args.length_unit, feet=args.feet,
+                                overwrite=args.overwrite, progress=_Out.bars())
+    _say(f"wrote {out}: {len(report.stored)} takes")
+    if report.failures:
+        for path, why in report.failures:
+            why = _one_line(why)  # BVH errors name the file (and line) themselves
+            print(why if why.startswith(str(path)) else f"{path}: {why}", file=sys.stderr)
+        raise CLIError(f"{len(report.failures)} of {len(entries)} files could not be used "
+                       f"({len(report.stored)} takes stored in {out})")
     return 0
 
 
+def _training_style(path, style):
+    """The style to train on: the one asked for, else "normal", else the only one."""
+    from .io.database import GaitDatabase
+
+    with GaitDatabase.open(path) as db:
+        styles = db.styles
+        if style is not None:
+            if style not in styles:
+                raise CLIError(f"{path} has no takes of style {style!r}; "
+                               f"{_styles_and_subjects(db)}")
+            return style, len(db.takes(style=style)), len(db.subjects)
+        if "normal" in styles:
+            style = "normal"
+        elif len(styles) == 1:
+            style = styles[0]
+            _stage(f"{path} has one style, {style!r}: training on it")
+        else:
+            raise CLIError(f"{path} has no 'normal' takes; choose --style "
+                           f"({_styles_and_subjects(db)})")
+        return style, len(db.takes(style=style)), len(db.subjects)
+
+
 def cmd_train(args) -> int:
+    database = _existing(args.database, "database file")
+    out = _free(args.out, args.overwrite)
+    style, n_takes, n_subjects = _training_style(database, args.style)
+
     from ._em import train_average_model
     from .io.model_file import save_model
 
+    _stage(f"training the average model on {n_takes} {style!r} takes of {n_subjects} subjects "
+           f"(at most {args.iterations} EM iterations)")
     result = train_average_model(
-        args.database, style=args.style, max_iterations=args.iterations, progress=True
+        database, style=style, max_iterations=args.iterations, joints=args.joints,
+        feet=args.feet, progress=_Out.bars(), callback=_em_lines() if _Out.lines() else None,
     )
     model = result[0] if isinstance(result, tuple) else result
-    save_model(args.out, model)
-    _say(f"wrote the average model ({args.style} takes) to {args.out}")
+    training = {"command": "train", "database": str(database), "style": style,
+                "max_iterations": args.iterations, "joints": list(model.joint_names),
+                "feet": [list(side) for side in model.feet] if model.feet else None}
+    save_model(out, model, metadata={"training": training})
+    _say(f"wrote the average model ({style} takes, {model.n_joints} joints) to {out}")
     return 0
 
 
 def cmd_adapt(args) -> int:
-    from ._adaptation import adapt_all
-    from .io.model_file import load_model, save_model
+    database = _existing(args.database, "database file")
+    average_path = _existing(args.average, "model file")
+    out = _free(args.out, args.overwrite)
+    by = tuple(s.strip() for s in args.by.split(",") if s.strip())
+    bad = [f for f in by if f not in ("subject", "style")]
+    if bad or not by:
+        raise CLIError(f"--by {args.by!r}: group by subject, style or subject,style")
 
-    average = load_model(args.average)
+    from ._adaptation import adapt_all
+    from .io.database import GaitDatabase
+    from .io.model_file import load_model, load_model_metadata, save_model
+
+    _stage(f"loading {average_path}")
+    average = load_model(average_path)
     if average.batch_shape:
-        raise CLIError(f"{args.average}: expected the single average model, found a bank")
-    by = tuple(s.strip() for s in args.by.split(","))
-    bank, keys = adapt_all(average, args.database, by=by)
-    save_model(args.out, bank, metadata={"keys": [list(k) for k in keys], "by": list(by)})
-    _say(f"wrote {len(keys)} adapted models to {args.out}")
+        raise CLIError(f"{average_path}: expected the single average model, found a bank of "
+                       f"{math.prod(average.batch_shape)} models")
+    if args.feet is not None:
+        # Adaptation reads the feet the average model was trained with (model.feet): the
+        # takes must be converted exactly as the training takes were.
+        given = tuple((f,) if isinstance(f, str) else tuple(f) for f in args.feet)
+        own = tuple(tuple(f) for f in (average.feet or ()))
+        if tuple(s[0] for s in given) != tuple(s[0] for s in own) or any(
+                len(g) == 2 and g != o for g, o in zip(given, own)):
+            raise CLIError(
+                f"--feet {'+'.join(given[0])},{'+'.join(given[1])}: {average_path} was trained "
+                f"with feet {','.join('+'.join(s) for s in own) or 'found by name'}, which "
+                "adaptation uses; retrain with jaxgait train --feet to change them")
+    with GaitDatabase.open(database) as db:
+        groups = {tuple(getattr(k, f) for f in by) for k in db.takes()}
+    _stage(f"adapting the average model to {len(groups)} groups ({'x'.join(by)}); "
+           "compiled once for all groups")
+    t0 = time.perf_counter()
+    bank, keys = adapt_all(average, database, by=by)
+    _stage(f"adapted {len(keys)} models in {time.perf_counter() - t0:.0f} s")
+    training = {"command": "adapt", "database": str(database), "average": str(average_path),
+                "by": list(by),
+                "average_training": load_model_metadata(average_path).get("training")}
+    save_model(out, bank, metadata={"keys": [list(k) for k in keys], "by": list(by),
+                                    "training": training})
+    _say(f"wrote {len(keys)} adapted models to {out}")
     return 0
 
 
+def _speed_range(model_a, model_b, n_steps):
+    """Relaxed speeds (m/s) at the ends of the interp range --speed searches."""
+    import jax.numpy as jnp
+
+    from ._control import _relaxed_frames, relaxed_speed
+    from ._synthesis import walk_labels
+
+    labels = jnp.asarray(walk_labels(n_steps, "left", model_a.step_names, model_a.trained_steps))
+    n_frames = _relaxed_frames(model_a, model_b, labels, *SPEED_BOUNDS)
+    return [float(relaxed_speed(model_a, model_b, jnp.asarray(t, model_a.mean.dtype), labels,
+                                n_frames=n_frames)) for t in SPEED_BOUNDS]
+
+
 def cmd_synth(args) -> int:
-    from ._control import fit_interp_to_speed
+    path = _existing(args.model, "model file")
+    out = _free(args.out, args.overwrite)
+    gif = _free(_check_animation(args.gif), args.overwrite) if args.gif else None
+    if args.seed is not None and not args.sample:
+        raise CLIError("--seed chooses the random walk of --sample; add --sample")
+
     from ._interpolation import interpolate
     from ._synthesis import synthesize_walk
     from .io.bvh import write_bvh
     from .io.model_file import load_model
 
-    path = Path(args.model)
+    _stage(f"loading {path}")
     if args.model_b:
         model_a = load_model(path)
-        model_b = load_model(args.model_b)
+        model_b = load_model(_existing(args.model_b, "model file"))
         if model_a.batch_shape or model_b.batch_shape:
             raise CLIError("with --model-b, both files must hold single models")
+        what = f"{path.name} (interp 0) and {Path(args.model_b).name} (interp 1)"
     else:
         bank, keys = _load_bank(path)
         if not bank.batch_shape:
             model_a = model_b = bank
+            what = path.name
         else:
             if not args.subject:
-                raise CLIError(f"{path} holds a bank: choose --subject (and --style-a/--style-b)")
+                raise CLIError(f"{path} holds a bank: choose --subject (and --style-a/--style-b); "
+                               f"subjects: {_listing(sorted({k[0] for k in keys}))}")
             model_a = _pick(bank, keys, args.subject, args.style_a, path)
             model_b = _pick(bank, keys, args.subject, args.style_b, path)
+            what = f"{args.subject}: {args.style_a} (interp 0) and {args.style_b} (interp 1)"
     interp = args.interp
     if args.speed is not None:
-        fit = fit_interp_to_speed(model_a, model_b, args.speed, n_steps=args.steps)
+        from ._control import fit_interp_to_speed
+
+        if model_a is model_b:
+            raise CLIError("--speed interpolates two models: give a bank with --subject, or "
+                           "--model-b")
+        _stage(f"fitting the interp of {what} to {args.speed:g} m/s")
+        lo, hi = sorted(_speed_range(model_a, model_b, args.steps))
+        if not lo <= args.speed <= hi:
+            raise CLIError(
+                f"--speed {args.speed:g} m/s cannot be reached with {what}: the reachable range "
+                f"is {lo:.2f} to {hi:.2f} m/s (interp {SPEED_BOUNDS[0]:g} to "
+                f"{SPEED_BOUNDS[1]:g})")
+        fit = fit_interp_to_speed(model_a, model_b, args.speed, n_steps=args.steps,
+                                  bounds=SPEED_BOUNDS)
         interp = fit.interp
         _say(f"interp {interp:+.3f} reaches {args.speed:.2f} m/s")
-    walk = synthesize_walk(interpolate(model_a, model_b, interp), n_steps=args.steps)
-    out = Path(args.out)
-    write_bvh(out, walk.motion)
+    key = None
+    if args.sample:
+        import jax
+
+        key = jax.random.key(0 if args.seed is None else args.seed)
+    how = f"sampled, seed {0 if args.seed is None else args.seed}" if args.sample else "mean"
+    _stage(f"synthesizing {args.steps} steps at interp {interp:+.3f} ({how})")
+    walk = synthesize_walk(interpolate(model_a, model_b, interp), n_steps=args.steps, key=key)
+    write_bvh(out, walk.motion, length_unit=args.length_unit)
     _say(
         f"wrote {out}: {walk.motion.n_frames} frames, {len(walk.labels)} steps, "
         f"speed {walk.speed:.2f} m/s, interp {interp:+.3f}"
     )
-    if args.gif:
-        if not _have_render():
-            raise CLIError("--gif needs the 'render' extra (matplotlib, imageio)")
+    if gif is not None:
         from . import render
 
-        render.save_animation(args.gif, walk.motion)
-        _say(f"wrote {args.gif}")
+        _stage(f"rendering {gif} ({walk.motion.n_frames} frames)")
+        render.save_animation(gif, walk.motion)
+        _say(f"wrote {gif}")
     return 0
 
 
+def _range(values, fmt="{:g}") -> str:
+    lo, hi = min(values), max(values)
+    return fmt.format(lo) if lo == hi else f"{fmt.format(lo)} to {fmt.format(hi)}"
+
+
 def cmd_info(args) -> int:
+    path = _existing(args.file, "file")
+    with open(path, "rb") as f:
+        head = f.read(16)
+    if path.suffix.lower() == ".bvh" or head.lstrip().upper().startswith(b"HIERARCHY"):
+        return _info_bvh(path, args.length_unit)
     import h5py
 
-    path = Path(args.file)
-    if not path.is_file():
-        raise CLIError(f"{path}: no such file")
     try:
         with h5py.File(path, "r") as f:
-            fmt = str(f.attrs.get("format", ""))
+            attrs = dict(f.attrs)
     except OSError:
-        raise CLIError(f"{path}: not an HDF5 file") from None
+        raise CLIError(f"{path}: neither a BVH file nor an HDF5 file "
+                       "(jaxgait database or model)") from None
+    fmt = attrs.get("format", "")
+    fmt = fmt.decode() if isinstance(fmt, bytes) else str(fmt)
     if fmt == "jaxgait-model":
-        from .io.model_file import load_model, load_model_metadata
+        return _info_model(path, attrs)
+    if fmt == "jaxgait-database":
+        return _info_database(path)
+    raise CLIError(f"{path}: an HDF5 file, but neither a jaxgait database nor a model file "
+                   f"(format attribute {fmt!r})")
 
-        model = load_model(path)
-        meta = load_model_metadata(path)
-        kind = f"a bank of {model.batch_shape} models" if model.batch_shape else "one model"
-        _say(f"{path}: jaxgait gait model file, {kind}")
-        _say(f"  step models : {', '.join(model.step_names)} ({model.n_states} states each)")
-        _say(f"  joints      : {model.n_joints} ({', '.join(model.joint_names)})")
-        n_win = len(model.windows)
-        _say(f"  features    : {model.n_features} ({n_win} windows), fps {model.fps:g}")
-        if "keys" in meta:
-            keys = meta["keys"]
-            _say(f"  keys        : {len(keys)}, e.g. {', '.join('/'.join(k) for k in keys[:4])}")
-        return 0
+
+def _info_model(path: Path, attrs) -> int:
+    import numpy as np
+
+    from .io.model_file import load_model, load_model_metadata
+
+    model = load_model(path)
+    meta = load_model_metadata(path)
+    shape = tuple(model.batch_shape)
+    if shape:
+        n = math.prod(shape)
+        kind = f"a bank of {n} models" + (f" {shape}" if len(shape) > 1 else "")
+    else:
+        kind = "one model"
+    version = attrs.get("jaxgait_version", meta.get("jaxgait_version", "not recorded"))
+    version = version.decode() if isinstance(version, bytes) else str(version)
+    _say(f"{path}: jaxgait model file, {kind}")
+    if "keys" in meta:
+        keys = ["/".join(map(str, k)) for k in meta["keys"]]
+        by = " x ".join(meta.get("by", [])) or "group"
+        _say(f"  keys          : {len(keys)} ({by}): {_listing(keys, 12)}")
+    _say(f"  joints        : {model.n_joints} ({', '.join(model.joint_names)})")
+    _say(f"  fps           : {model.fps:g}")
+    _say(f"  step models   : {', '.join(model.step_names)} ({model.n_states} states each)")
+    _say(f"  trained steps : {', '.join(model.trained_steps)}")
+    max_dur = model.max_duration
+    _say(f"  max_duration  : {max_dur if max_dur is not None else 'not set'} frames")
+    feet = model.feet
+    _say("  feet          : " + (", ".join(f"{side} {'+'.join(names)}" for side, names in
+                                           zip(("left", "right"), feet)) if feet else "not set"))
+    scale = np.asarray(model.stride_scale, dtype=float).ravel()
+    _say(f"  stride_scale  : {_range(scale.tolist(), '{:.3f}')}")
+    _say(f"  features      : {model.n_features} ({len(model.windows)} windows)")
+    _say(f"  jaxgait       : {version}")
+    training = meta.get("training")
+    if training:
+        _say("  training      : " + ", ".join(
+            f"{k}={_short(v)}" for k, v in training.items() if v is not None))
+    return 0
+
+
+def _short(value) -> str:
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}={_short(v)}" for k, v in value.items() if v is not None) + "}"
+    if isinstance(value, list):
+        return "+".join(_short(v) for v in value) if len(value) <= 2 else \
+            f"[{len(value)} items]"
+    return str(value)
+
+
+def _info_database(path: Path) -> int:
+    from collections import Counter
+
     from .io.database import GaitDatabase
 
     with GaitDatabase.open(path) as db:
         keys = db.takes()
-        _say(f"{path}: jaxgait gait database, {len(keys)} takes")
-        _say(f"  subjects : {len(db.subjects)} ({', '.join(list(db.subjects)[:8])}"
-             f"{' ...' if len(db.subjects) > 8 else ''})")
-        for style in db.styles:
-            n = len(db.takes(style=style))
-            _say(f"  style {style!r}: {n} takes")
+        subjects, styles = db.subjects, db.styles
+        frames, fps, units, steps, labels = [], set(), set(), [], Counter()
+        for k in keys:
+            take = db.load(k)
+            frames.append(take.motion.n_frames)
+            fps.add(float(take.motion.fps))
+            units.add(take.motion.length_unit)
+            steps.append(take.steps.n_steps)
+            labels.update(take.steps.labels)
+    _say(f"{path}: jaxgait gait database, {len(keys)} takes, {len(subjects)} subjects, "
+         f"{len(styles)} styles")
+    _say(f"  subjects : {_listing(subjects, 12)}")
+    _say(f"  styles   : {', '.join(styles)}")
+    if keys:
+        _say(f"  frames   : {sum(frames)} in all, {_range(frames)} per take")
+        _say(f"  fps      : {_range(sorted(fps))}")
+        _say(f"  length   : {', '.join(sorted(units))} (stored in metres)")
+        _say(f"  steps    : {sum(steps)} in all, {_range(steps)} per take")
+        _say("  labels   : " + ", ".join(f"{name} {n}" for name, n in sorted(labels.items())))
+        counts = Counter((k.subject, k.style) for k in keys)
+        width = max(len("subject"), *(len(s) for s in subjects))
+        cols = [max(len(st), 3) for st in styles]
+        _say("  takes per subject x style:")
+        _say("    " + "subject".ljust(width)
+             + "".join(f"  {st:>{w}}" for st, w in zip(styles, cols)))
+        for s in subjects:
+            _say("    " + s.ljust(width)
+                 + "".join(f"  {counts[(s, st)]:>{w}}" for st, w in zip(styles, cols)))
+    return 0
+
+
+def _info_bvh(path: Path, length_unit) -> int:
+    from ._control import walking_speed
+    from ._feet import find_feet
+    from ._steps import detect_steps
+    from .errors import JaxgaitError
+    from .io.bvh import read_bvh
+
+    motion = read_bvh(path, length_unit=length_unit)
+    skel = motion.skeleton
+    _say(f"{path}: BVH file, {motion.n_frames} frames at {motion.fps:g} fps "
+         f"({motion.n_frames / motion.fps:.2f} s)")
+    _say(f"  joints  : {skel.n_joints} ({_listing(skel.names, 30)})")
+    scale = motion.length_scale
+    _say(f"  length  : {motion.length_unit}"
+         + (f", {scale:g} m per file unit" if scale is not None else ""))
+    try:
+        feet = find_feet(skel)
+        _say(f"  feet    : left {'+'.join(feet[0])}, right {'+'.join(feet[1])}")
+    except JaxgaitError as e:
+        _say(f"  feet    : not found ({_one_line(e)})")
+        return 0
+    try:
+        steps = detect_steps(motion)
+    except JaxgaitError as e:
+        _say(f"  steps   : not detected ({_one_line(e)})")
+        return 0
+    _say(f"  steps   : {steps.n_steps} ({', '.join(steps.labels)})")
+    try:
+        _say(f"  speed   : {walking_speed(motion, steps):.2f} m/s")
+    except JaxgaitError as e:
+        _say(f"  speed   : not measured ({_one_line(e)})")
     return 0
 
 
 # ------------------------------------------------------------------------------ parser
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its errors on one line (argparse prints the whole usage first)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {_one_line(message)} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="jaxgait",
         description="Statistical gait synthesis with trajectory HSMMs (Tilmanne & Dutoit).",
+        epilog="Results go to stdout, progress to stderr; `jaxgait COMMAND --help` for details.",
     )
+    p.add_argument("--version", action="version", version=f"jaxgait {_version()}")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress, only results and errors")
+    # the same flag after the subcommand; SUPPRESS keeps a -q given before it
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                        help="no progress, only results and errors")
+    writes = argparse.ArgumentParser(add_help=False)
+    writes.add_argument("--overwrite", action="store_true",
+                        help="replace output files that exist already")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
+    feet_help = ("foot joints LEFT,RIGHT, each an ankle or ankle+toe, e.g. LeftFoot,RightFoot "
+                 "(default: found by name)")
 
-    d = sub.add_parser("demo", help="the whole pipeline on the embedded synthetic walker",
+    d = sub.add_parser("demo", parents=[common, writes],
+                       help="the whole pipeline on the embedded synthetic walker",
                        description="Generate the synthetic database, train, adapt, synthesize "
                        "walks at interp -1..2 between one subject's slow and fast models, write "
                        "BVH files, pictures and a speed table.")
     d.add_argument("--out", default="jaxgait-demo", help="output folder (default: jaxgait-demo)")
     d.add_argument("--small", action="store_true", help="6 subjects x 2 takes instead of 41 x 3")
-    d.add_argument("--subjects", type=int, help="number of subjects (overrides --small)")
-    d.add_argument("--takes", type=int, help="takes per subject and speed (overrides --small)")
+    d.add_argument("--subjects", type=_at_least(1), help="number of subjects (overrides --small)")
+    d.add_argument("--takes", type=_at_least(1),
+                   help="takes per subject and speed (overrides --small)")
     d.add_argument("--subject", help="subject to synthesize (default: the first)")
-    d.add_argument("--steps", type=int, default=8, help="steps per synthesized walk (default 8)")
+    d.add_argument("--steps", type=_at_least(2), default=8,
+                   help="steps per synthesized walk (default 8)")
     d.add_argument("--seed", type=int, default=0, help="random seed of the synthetic walker")
     d.add_argument("--no-render", action="store_true", help="skip pictures and animation")
     d.set_defaults(func=cmd_demo)
 
-    i = sub.add_parser("import", help="a folder of BVH files + a mapping file -> database",
+    i = sub.add_parser("import", parents=[common, writes],
+                       help="a folder of BVH files + a mapping file -> database",
                        description="Read BVH files listed in a CSV mapping file (columns "
-                       "file,subject,style; file relative to FOLDER) into a gait database.")
+                       "file,subject,style; file relative to FOLDER) into a gait database. "
+                       "Exits with status 1 when any file could not be used (each is listed).")
     i.add_argument("folder")
     i.add_argument("--mapping", required=True, help="CSV with columns file,subject,style")
     i.add_argument("--out", required=True, help="database file to write (.h5)")
-    i.add_argument("--length-unit", default=None, help="m, cm, mm, in (default: inferred)")
+    i.add_argument("--length-unit", type=_length_unit, default=None, metavar="UNIT",
+                   help="the files' length unit (m, cm, mm, in, ft, cmu) or metres per file "
+                   "unit (default: inferred from the body's size)")
+    i.add_argument("--feet", type=_feet, help=feet_help)
     i.set_defaults(func=cmd_import)
 
-    t = sub.add_parser("train", help="train the average model on one style of a database")
+    t = sub.add_parser("train", parents=[common, writes],
+                       help="train the average model on one style of a database")
     t.add_argument("database")
     t.add_argument("--out", required=True, help="model file to write (.h5)")
-    t.add_argument("--style", default="normal", help="style of the training takes (normal)")
-    t.add_argument("--iterations", type=int, default=10, help="maximum EM iterations (10)")
+    t.add_argument("--style", default=None,
+                   help="style of the training takes (default: normal, or the only style)")
+    t.add_argument("--iterations", type=_at_least(1), default=10,
+                   help="maximum EM iterations (10)")
+    t.add_argument("--joints", type=_names, metavar="A,B,C",
+                   help="the joints to model (default: the locomotion joints: the chains from "
+                   "the root to the feet, hands and head)")
+    t.add_argument("--feet", type=_feet, help=feet_help)
     t.set_defaults(func=cmd_train)
 
-    a = sub.add_parser("adapt", help="adapt the average model to every subject x style")
+    a = sub.add_parser("adapt", parents=[common, writes],
+                       help="adapt the average model to every subject x style")
     a.add_argument("database")
     a.add_argument("--average", required=True, help="average model file")
     a.add_argument("--out", required=True, help="bank file to write (.h5)")
     a.add_argument("--by", default="subject,style", help="grouping fields (subject,style)")
+    a.add_argument("--feet", type=_feet,
+                   help="check the foot joints LEFT,RIGHT: adaptation uses those the average "
+                   "model was trained with, and refuses others")
     a.set_defaults(func=cmd_adapt)
 
-    s = sub.add_parser("synth", help="synthesize a walk (interpolating two models)",
+    s = sub.add_parser("synth", parents=[common, writes],
+                       help="synthesize a walk (interpolating two models)",
                        description="Synthesize a walk from a bank (with --subject, --style-a, "
                        "--style-b) or from two single model files (MODEL and --model-b).")
     s.add_argument("model", help="a bank file (from adapt) or a single model file")
@@ -419,13 +867,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--style-b", default="fast", help="style at interp 1 (fast)")
     s.add_argument("--interp", type=float, default=0.5, help="interpolation factor (0.5)")
     s.add_argument("--speed", type=float, help="target speed in m/s (fits interp)")
-    s.add_argument("--steps", type=int, default=8, help="number of steps (8)")
+    s.add_argument("--steps", type=_at_least(2), default=8, help="number of steps (8)")
+    s.add_argument("--sample", action="store_true",
+                   help="sample durations and trajectory noise instead of the mean walk")
+    s.add_argument("--seed", type=int, help="random seed of --sample (0)")
     s.add_argument("--out", required=True, help="BVH file to write")
-    s.add_argument("--gif", help="also write an animation (GIF or MP4)")
+    s.add_argument("--length-unit", type=_length_unit, default=None, metavar="UNIT",
+                   help="length unit of the written BVH (default: the training data's)")
+    s.add_argument("--gif", help="also write an animated GIF of the walk (matplotlib, imageio)")
     s.set_defaults(func=cmd_synth)
 
-    n = sub.add_parser("info", help="what a database or model file holds")
+    n = sub.add_parser("info", parents=[common],
+                       help="what a database, model or BVH file holds")
     n.add_argument("file")
+    n.add_argument("--length-unit", type=_length_unit, default=None, metavar="UNIT",
+                   help="a BVH file's length unit (default: inferred)")
     n.set_defaults(func=cmd_info)
     return p
 
@@ -433,21 +889,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    for name in ("steps",):
-        if getattr(args, name, None) is not None and getattr(args, name) < 2:
-            parser.error(f"--{name} must be at least 2")
+    _Out.quiet = bool(args.quiet)
     from .errors import JaxgaitError
 
     try:
         return int(args.func(args) or 0)
     except (CLIError, JaxgaitError) as e:
-        print(f"jaxgait {args.command}: error: {e}", file=sys.stderr)
-        return 1
-    except FileNotFoundError as e:
-        print(f"jaxgait {args.command}: error: {e}", file=sys.stderr)
+        print(f"jaxgait {args.command}: error: {_one_line(e)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        print(f"jaxgait {args.command}: interrupted", file=sys.stderr)
         return 130
 
 

@@ -1,10 +1,26 @@
-"""The command line: every subcommand on a tiny synthetic database, errors, --help."""
+"""The command line, through ``jaxgait.cli.main`` (and subprocesses for --help and pipes).
+
+One tiny average model and bank (1 subject x 3 styles x 2 takes, 2 EM iterations) are trained
+once per test session through the command line itself and shared by the pytest-xdist workers
+(the first worker trains, the others wait on a file lock), so every other test is seconds.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import importlib.metadata
+import importlib.util
+import io
+import json
+import os
+import statistics
 import subprocess
 import sys
+import time
+from pathlib import Path
 
+import h5py
 import jax
 import numpy as np
 import pytest
@@ -12,93 +28,423 @@ import pytest
 import jaxgait
 from jaxgait.cli import main
 
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = Path(sys.executable).with_name("jaxgait")
+# the synthetic walker without its arms: a --joints selection that keeps every kept joint's
+# ancestors (Hips is the root, Spine and Neck carry the head)
+NO_ARMS = ("Hips,Spine,Neck,Head,LeftUpLeg,LeftLeg,LeftFoot,LeftToe,"
+           "RightUpLeg,RightLeg,RightFoot,RightToe")
+FEET = "LeftFoot+LeftToe,RightFoot+RightToe"
 
+
+def run(capsys, *argv) -> tuple[int, str, str]:
+    """``main(argv)`` -> (exit status, stdout, stderr); argparse's SystemExit is an exit status."""
+    try:
+        rc = main([str(a) for a in argv])
+    except SystemExit as e:
+        rc = e.code
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def assert_one_line_error(rc, err, *needles):
+    """The error is ONE line, the last one on stderr (after any progress lines)."""
+    assert rc != 0
+    lines = err.strip().splitlines()
+    errors = [line for line in lines if ": error: " in line]
+    assert len(errors) == 1 and errors[0] == lines[-1], f"not one error line: {err!r}"
+    assert errors[0].startswith("jaxgait") and "Traceback" not in err, err
+    for n in needles:
+        assert n in errors[0], f"{n!r} not in {errors[0]!r}"
+
+
+def assert_plain(text):
+    """What a log file or pipe receives: no carriage-return bars, no escape codes."""
+    assert "\r" not in text and "\x1b" not in text, repr(text[:400])
+
+
+# ------------------------------------------------------------------------------ fixtures
 @pytest.fixture(scope="module")
 def tiny_db(tmp_path_factory):
     path = tmp_path_factory.mktemp("cli") / "db.h5"
-    jaxgait.synthetic_database(path, n_subjects=2, takes_per_style=2, key=jax.random.key(3),
+    jaxgait.synthetic_database(path, n_subjects=1, takes_per_style=2, key=jax.random.key(3),
                                progress=False)
     return path
 
 
-def test_help_everywhere():
+@pytest.fixture(scope="session")
+def models(tmp_path_factory, worker_id):
+    """(database, average, bank, stderr of train + adapt): trained once for all workers."""
+    base = tmp_path_factory.getbasetemp()
+    shared = (base.parent if worker_id != "master" else base) / "cli-models"
+    shared.mkdir(exist_ok=True)
+    db, avg, bank, log = (shared / n for n in ("db.h5", "avg.h5", "bank.h5", "log.json"))
+    with open(shared / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not log.exists():
+            jaxgait.synthetic_database(db, n_subjects=1, takes_per_style=2,
+                                       key=jax.random.key(3), progress=False, overwrite=True)
+            streams = {}
+            for name, argv in (
+                ("train", ["train", db, "--out", avg, "--iterations", "2",
+                           "--joints", NO_ARMS, "--feet", FEET, "--overwrite"]),
+                ("adapt", ["adapt", db, "--average", avg, "--out", bank, "--feet", FEET,
+                           "--overwrite"]),
+            ):
+                out, err = io.StringIO(), io.StringIO()
+                with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                    rc = main([str(a) for a in argv])
+                assert rc == 0, err.getvalue()
+                streams[name] = {"out": out.getvalue(), "err": err.getvalue()}
+            log.write_text(json.dumps(streams))
+    return db, avg, bank, json.loads(log.read_text())
+
+
+@pytest.fixture(scope="module")
+def bvh_folder(tmp_path_factory):
+    """Two synthetic takes as BVH (slow in metres, fast in centimetres) and a broken file."""
+    folder = tmp_path_factory.mktemp("bvh")
+    subject = jaxgait.synthetic_subject(0, key=jax.random.key(1))
+    for style, unit in (("slow", "m"), ("fast", "cm")):
+        motion, _ = jaxgait.synthetic_take(subject, style, take=0, key=jax.random.key(2))
+        jaxgait.write_bvh(folder / f"{style}.bvh", motion, length_unit=unit)
+    (folder / "broken.bvh").write_text("HIERARCHY\nROOT Hips\n{\n")
+    (folder / "good.csv").write_text("file,subject,style\nslow.bvh,anna,slow\nfast.bvh,anna,fast\n")
+    (folder / "takes.csv").write_text((folder / "good.csv").read_text()
+                                      + "broken.bvh,anna,normal\n")
+    return folder
+
+
+# ------------------------------------------------------------------------------ no model needed
+def test_help_version_and_quiet_flags(capsys):
     for cmd in ([], ["demo"], ["import"], ["train"], ["adapt"], ["synth"], ["info"]):
-        out = subprocess.run([sys.executable, "-m", "jaxgait", *cmd, "--help"],
-                             capture_output=True, text=True, timeout=120)
-        assert out.returncode == 0, out.stderr
-        assert "usage: jaxgait" in out.stdout
+        rc, out, _ = run(capsys, *cmd, "--help")
+        assert rc == 0 and "usage: jaxgait" in out
+        if cmd:
+            assert "--quiet" in out
+        if cmd and cmd[0] in ("demo", "import", "train", "adapt", "synth"):
+            assert "--overwrite" in out, cmd
+    rc, out, _ = run(capsys, "synth", "--help")
+    assert "MP4" not in out and "mp4" not in out  # not advertised: the render extra has no ffmpeg
+    rc, out, _ = run(capsys, "--version")
+    assert rc == 0 and out.strip() == f"jaxgait {importlib.metadata.version('jaxgait')}"
 
 
-def test_bad_arguments_exit_nonzero(tmp_path, capsys):
-    with pytest.raises(SystemExit) as e:
-        main(["synth"])  # missing model and --out
-    assert e.value.code == 2
-    assert main(["info", str(tmp_path / "missing.h5")]) == 1
-    assert "no such file" in capsys.readouterr().err
+def test_cli_module_is_light():
+    """cli.py alone (without the package __init__) imports neither jax nor numpy to --help."""
+    code = (
+        "import importlib.util, sys\n"
+        f"spec = importlib.util.spec_from_file_location('cli_alone', "
+        f"{str(ROOT / 'jaxgait/cli.py')!r})\n"
+        "m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m)\n"
+        "m.build_parser().format_help()\n"
+        "heavy = [n for n in ('jax', 'numpy', 'h5py', 'equinox', 'jaxgait') if n in sys.modules]\n"
+        "assert not heavy, heavy\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+
+
+def test_help_is_fast():
+    """``jaxgait --help`` answers in under 0.5 s (median of 3, console script)."""
+    probe = subprocess.run(
+        [sys.executable, "-c", "import sys, jaxgait; print('jax' in sys.modules)"],
+        capture_output=True, text=True, timeout=120)
+    if probe.stdout.strip() == "True":
+        pytest.xfail("jaxgait/__init__.py imports jax eagerly (the lazy __init__ is pending)")
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        out = subprocess.run([str(SCRIPT), "--help"], capture_output=True, text=True, timeout=60)
+        times.append(time.perf_counter() - t0)
+        assert out.returncode == 0 and "usage: jaxgait" in out.stdout
+    assert statistics.median(times) < 0.5, times
+
+
+@pytest.mark.parametrize("argv, needles", [
+    (["synth"], ["required", "--out"]),
+    (["synth", "m.h5", "--out", "w.bvh", "--steps", "1"], ["--steps", "at least 2"]),
+    (["synth", "m.h5", "--out", "w.bvh", "--length-unit", "furlong"], ["furlong", "cm"]),
+    (["import", "f", "--mapping", "m.csv", "--out", "o.h5", "--feet", "LeftFoot"],
+     ["--feet", "LeftFoot,RightFoot"]),
+    (["import", "f", "--mapping", "m.csv", "--out", "o.h5", "--length-unit", "-3"],
+     ["positive"]),
+    (["train", "db.h5", "--out", "a.h5", "--joints", ","], ["--joints"]),
+    (["train", "db.h5", "--out", "a.h5", "--iterations", "0"], ["at least 1"]),
+    ([], ["COMMAND"]),
+])
+def test_argument_errors_are_one_line(argv, needles, capsys):
+    rc, _, err = run(capsys, *argv)
+    assert rc == 2
+    assert_one_line_error(rc, err, *needles)
+
+
+def test_file_errors_are_one_line(tiny_db, tmp_path, capsys):
+    missing = tmp_path / "missing.h5"
     junk = tmp_path / "junk.h5"
     junk.write_text("not hdf5")
-    assert main(["info", str(junk)]) == 1
-    assert "not an HDF5 file" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as e:
-        main(["synth", str(junk), "--out", "x.bvh", "--steps", "1"])
-    assert e.value.code == 2
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as f:
+        f.attrs["format"] = "something-else"
+    exists = tmp_path / "exists.h5"
+    exists.write_text("x")
+    cases = [
+        (["info", missing], ["no such file"]),
+        (["info", junk], ["neither a BVH file nor an HDF5 file"]),
+        (["info", other], ["neither a jaxgait database nor a model"]),
+        (["train", missing, "--out", tmp_path / "a.h5"], ["missing.h5", "no such"]),
+        (["train", tiny_db, "--out", exists], ["exists already", "--overwrite"]),
+        (["train", tiny_db, "--out", tmp_path / "a.h5", "--style", "jog"],
+         ["no takes of style 'jog'", "styles: fast, normal, slow", "subjects: s01"]),
+        (["train", tiny_db, "--out", tmp_path / "a.h5", "--joints", "Hips,Tail"],
+         ["Tail"]),
+        (["adapt", tiny_db, "--average", missing, "--out", tmp_path / "b.h5"], ["no such"]),
+        (["synth", missing, "--out", tmp_path / "w.bvh"], ["no such model file"]),
+        (["synth", tiny_db, "--out", tmp_path / "w.bvh", "--gif", tmp_path / "w.png"],
+         [".gif"]),
+        (["synth", tiny_db, "--out", tmp_path / "w.bvh", "--seed", "3"], ["--sample"]),
+        (["import", tmp_path / "nofolder", "--mapping", missing, "--out", exists],
+         ["no such folder"]),
+        (["import", tmp_path, "--mapping", missing, "--out", tmp_path / "o.h5"],
+         ["no such mapping file"]),
+        (["demo", "--out", exists], ["is a file"]),
+    ]
+    from jaxgait.render import mp4_writer
+
+    if mp4_writer() is None:
+        cases.append((["synth", tiny_db, "--out", tmp_path / "w.bvh", "--gif",
+                       tmp_path / "w.mp4"], ["imageio-ffmpeg"]))
+    for argv, needles in cases:
+        rc, _, err = run(capsys, *argv)
+        assert rc == 1, (argv, err)
+        assert_one_line_error(rc, err, *needles)
+    # an earlier demo's outputs are not replaced without --overwrite
+    demo = tmp_path / "demo"
+    demo.mkdir()
+    (demo / "summary.json").write_text("{}")
+    rc, _, err = run(capsys, "demo", "--small", "--out", demo)
+    assert_one_line_error(rc, err, "summary.json", "--overwrite")
 
 
-def test_train_adapt_synth_info(tiny_db, tmp_path, capsys):
-    avg = tmp_path / "avg.h5"
-    bank = tmp_path / "bank.h5"
-    assert main(["train", str(tiny_db), "--out", str(avg), "--iterations", "3"]) == 0
-    assert main(["adapt", str(tiny_db), "--average", str(avg), "--out", str(bank)]) == 0
-    assert main(["info", str(bank)]) == 0
-    out = capsys.readouterr().out
-    assert "a bank of (6,) models" in out and "s01/fast" in out
-    assert main(["info", str(tiny_db)]) == 0
-    assert "12 takes" in capsys.readouterr().out
+def test_train_style_default(tiny_db, tmp_path, capsys):
+    """No --style: 'normal'; a database without it and several styles: an error listing them;
+    a database of one style: that style (said on stderr)."""
+    def subset(path, styles):
+        with jaxgait.GaitDatabase.open(tiny_db) as src, \
+                jaxgait.GaitDatabase.create(path) as dst:
+            for k in src.takes():
+                if k.style in styles:
+                    t = src.load(k)
+                    dst.add_take(t.motion, t.steps, subject=k.subject, style=k.style, take=k.take)
+        return path
 
-    walk = tmp_path / "walk.bvh"
-    assert main(["synth", str(bank), "--subject", "s01", "--interp", "0.5", "--steps", "6",
-                 "--out", str(walk)]) == 0
-    motion = jaxgait.read_bvh(walk)
-    assert motion.skeleton.n_joints == 18 and motion.n_frames > 60
-    # interp 0.5 between slow and fast: a speed between the two models' own walks.
-    speeds = {}
-    for t in (0.0, 0.5, 1.0):
-        p = tmp_path / f"w{t}.bvh"
-        assert main(["synth", str(bank), "--subject", "s01", "--interp", str(t), "--steps", "6",
-                     "--out", str(p)]) == 0
-        m = jaxgait.read_bvh(p)
-        speeds[t] = jaxgait.walking_speed(m, jaxgait.detect_steps(m))
-    assert speeds[0.0] < speeds[0.5] < speeds[1.0]
-
-    assert main(["synth", str(bank), "--subject", "nobody", "--out", str(walk)]) == 1
-    assert "no model for subject 'nobody'" in capsys.readouterr().err
-    assert main(["synth", str(bank), "--out", str(walk)]) == 1
-    assert "--subject" in capsys.readouterr().err
+    two = subset(tmp_path / "two.h5", ("slow", "fast"))
+    rc, _, err = run(capsys, "train", two, "--out", tmp_path / "a.h5")
+    assert_one_line_error(rc, err, "no 'normal' takes", "--style", "styles: fast, slow",
+                          "subjects: s01")
+    one = subset(tmp_path / "one.h5", ("fast",))
+    rc, out, err = run(capsys, "train", one, "--out", tmp_path / "a.h5", "--iterations", "1")
+    assert rc == 0, err
+    assert "one style, 'fast': training on it" in err and "fast takes" in out
+    assert_plain(err)
+    assert jaxgait.load_model_metadata(tmp_path / "a.h5")["training"]["style"] == "fast"
 
 
-def test_import_folder_with_mapping(tmp_path, capsys):
-    folder = tmp_path / "bvh"
-    folder.mkdir()
-    subject = jaxgait.synthetic_subject(0, key=jax.random.key(1))
-    rows = ["file,subject,style"]
-    for style in ("slow", "fast"):
-        motion, _ = jaxgait.synthetic_take(subject, style, take=0, key=jax.random.key(2))
-        jaxgait.write_bvh(folder / f"{style}.bvh", motion)
-        rows.append(f"{style}.bvh,anna,{style}")
-    (folder / "broken.bvh").write_text("HIERARCHY\nROOT Hips\n{\n")
-    rows.append("broken.bvh,anna,normal")
-    mapping = tmp_path / "takes.csv"
-    mapping.write_text("\n".join(rows) + "\n")
+def test_import_reports_each_failure_once(bvh_folder, tmp_path, capsys):
     out = tmp_path / "imported.h5"
-    assert main(["import", str(folder), "--mapping", str(mapping), "--out", str(out)]) == 0
-    text = capsys.readouterr().out
-    assert "1 file(s) could not be used" in text and "broken.bvh" in text
+    rc, stdout, err = run(capsys, "import", bvh_folder, "--mapping", bvh_folder / "takes.csv",
+                          "--out", out)
+    assert rc == 1
+    both = stdout + err
+    assert len([line for line in both.splitlines() if "broken.bvh" in line]) == 1, both
+    assert not [line for line in both.splitlines() if line.lstrip().startswith("(")]  # no repr
+    assert f"{bvh_folder / 'broken.bvh'}, line 3: the file ends" in err  # path: reason
+    assert err.strip().splitlines()[-1] == (
+        f"jaxgait import: error: 1 of 3 files could not be used (2 takes stored in {out})")
+    assert_plain(err)
     with jaxgait.GaitDatabase.open(out) as db:
         assert db.styles == ["fast", "slow"] and db.subjects == ["anna"]
         take = db.load(db.takes(style="slow")[0])
         assert take.steps.labels[0].startswith("start_") and take.steps.n_steps >= 4
-        assert np.all(np.isfinite(take.motion.rotations))
+        slow_root = take.motion.root_positions
+    # no silent overwrite; --overwrite replaces
+    rc, _, err = run(capsys, "import", bvh_folder, "--mapping", bvh_folder / "good.csv",
+                     "--out", out)
+    assert_one_line_error(rc, err, "exists already", "--overwrite")
+    rc, stdout, err = run(capsys, "import", bvh_folder, "--mapping", bvh_folder / "good.csv",
+                          "--out", out, "--overwrite", "--feet", "LeftFoot,RightFoot")
+    assert rc == 0 and "2 takes" in stdout, err
+    # --length-unit: the metre file read as metres gives the same take; read as cm, 1/100
+    rc, _, err = run(capsys, "import", bvh_folder, "--mapping", bvh_folder / "good.csv",
+                     "--out", out, "--overwrite", "--length-unit", "m", "-q")
+    assert rc == 0 and err == "", err
+    with jaxgait.GaitDatabase.open(out) as db:
+        np.testing.assert_allclose(db.load(db.takes(style="slow")[0]).motion.root_positions,
+                                   slow_root, atol=1e-6)
+    (bvh_folder / "slow_only.csv").write_text("file,subject,style\nslow.bvh,anna,slow\n")
+    rc, _, err = run(capsys, "import", bvh_folder, "--mapping", bvh_folder / "slow_only.csv",
+                     "--out", out, "--overwrite", "--length-unit", "0.01")
+    if rc == 0:  # a 1.8 cm walker may still be segmented: then it is stored 100x smaller
+        with jaxgait.GaitDatabase.open(out) as db:
+            np.testing.assert_allclose(db.load(db.takes()[0]).motion.root_positions,
+                                       slow_root / 100, atol=1e-6)
+    else:
+        assert "slow.bvh: " in err
+    # a foot that the rig does not have: every file fails, named once each
+    rc, _, err = run(capsys, "import", bvh_folder, "--mapping", bvh_folder / "good.csv",
+                     "--out", out, "--overwrite", "--feet", "Paw_L,RightFoot")
+    assert rc == 1 and err.count("Paw_L") >= 2 and "2 of 2 files" in err
     bad = tmp_path / "bad.csv"
     bad.write_text("path,who\nx.bvh,anna\n")
-    assert main(["import", str(folder), "--mapping", str(bad), "--out", str(out)]) == 1
-    assert "file,subject,style" in capsys.readouterr().err
+    rc, _, err = run(capsys, "import", bvh_folder, "--mapping", bad, "--out", out, "--overwrite")
+    assert_one_line_error(rc, err, "file,subject,style")
+
+
+def test_import_through_a_pipe_prints_plain_lines(bvh_folder, tmp_path):
+    """stderr a pipe (a log): stage lines, no tqdm bar, no carriage return or escape code."""
+    out = subprocess.run(
+        [str(SCRIPT), "import", str(bvh_folder), "--mapping", str(bvh_folder / "good.csv"),
+         "--out", str(tmp_path / "p.h5")],
+        capture_output=True, text=True, timeout=120, env={**os.environ, "TERM": "xterm"})
+    assert out.returncode == 0, out.stderr
+    assert "importing 2 BVH files" in out.stderr
+    assert_plain(out.stderr)
+    assert "it/s" not in out.stderr
+
+
+def test_info_bvh(bvh_folder, capsys):
+    rc, out, err = run(capsys, "info", bvh_folder / "fast.bvh")
+    assert rc == 0, err
+    motion = jaxgait.read_bvh(bvh_folder / "fast.bvh")
+    steps = jaxgait.detect_steps(motion)
+    assert f"{motion.n_frames} frames at {motion.fps:g} fps" in out
+    assert f"({motion.n_frames / motion.fps:.2f} s)" in out
+    assert f"joints  : {motion.skeleton.n_joints} (Hips, " in out
+    assert f"length  : {motion.length_unit}" in out and "cm" in out
+    assert "feet    : left LeftFoot+LeftToe, right RightFoot+RightToe" in out
+    assert f"steps   : {steps.n_steps} (start_" in out
+    assert f"speed   : {jaxgait.walking_speed(motion, steps):.2f} m/s" in out
+    rc, out, _ = run(capsys, "info", bvh_folder / "fast.bvh", "--length-unit", "cm")
+    assert rc == 0 and "0.01 m per file unit" in out
+    rc, _, err = run(capsys, "info", bvh_folder / "broken.bvh")
+    assert_one_line_error(rc, err, "broken.bvh")
+
+
+def test_info_database(tiny_db, capsys):
+    rc, out, err = run(capsys, "info", tiny_db)
+    assert rc == 0, err
+    with jaxgait.GaitDatabase.open(tiny_db) as db:
+        takes = list(db)
+    frames = sum(t.motion.n_frames for t in takes)
+    steps = sum(t.steps.n_steps for t in takes)
+    assert "6 takes, 1 subjects, 3 styles" in out
+    assert "styles   : fast, normal, slow" in out
+    assert f"frames   : {frames} in all" in out and "fps      : 30" in out
+    assert f"steps    : {steps} in all" in out and "length   : m" in out
+    assert "start_left" in out and "stop_right" in out
+    table = out[out.index("takes per subject x style"):].splitlines()
+    assert table[1].split() == ["subject", "fast", "normal", "slow"]
+    assert table[2].split() == ["s01", "2", "2", "2"]
+
+
+# ------------------------------------------------------------------------------ with models
+def test_train_and_adapt_flags(models, capsys):
+    db, avg, bank, streams = models
+    assert_plain(streams["train"]["err"] + streams["adapt"]["err"])
+    assert "EM iteration 1" in streams["train"]["err"]
+    assert "adapting the average model to 3 groups" in streams["adapt"]["err"]
+    average = jaxgait.load_model(avg)
+    assert average.joint_names == tuple(NO_ARMS.split(","))  # --joints
+    assert average.feet == (("LeftFoot", "LeftToe"), ("RightFoot", "RightToe"))  # --feet
+    rc, out, err = run(capsys, "info", avg)
+    assert rc == 0, err
+    for field in ("one model", "joints        : 12 (Hips,", "fps           : 30",
+                  "5 states each", "trained steps : start_left", "max_duration  : ",
+                  "feet          : left LeftFoot+LeftToe", "stride_scale  : ",
+                  f"jaxgait       : {importlib.metadata.version('jaxgait')}",
+                  "training      : command=train", "style=normal", "max_iterations=2"):
+        assert field in out, (field, out)
+    rc, out, err = run(capsys, "info", bank)
+    assert rc == 0, err
+    assert "a bank of 3 models" in out
+    assert "keys          : 3 (subject x style): s01/fast, s01/normal, s01/slow" in out
+    assert "command=adapt" in out and "joints        : 12" in out
+    # the bank is not an average model; other feet than the model's are refused
+    rc, _, err = run(capsys, "adapt", db, "--average", bank, "--out", bank.with_name("x.h5"))
+    assert_one_line_error(rc, err, "found a bank of 3 models")
+    rc, _, err = run(capsys, "adapt", db, "--average", avg, "--out", bank.with_name("x.h5"),
+                     "--feet", "LeftToe,RightToe")
+    assert_one_line_error(rc, err, "LeftFoot+LeftToe", "jaxgait train --feet")
+
+
+def test_synth_interp_quiet_and_units(models, tmp_path, capsys):
+    _, _, bank, _ = models
+    speeds = {}
+    for t in (0.0, 0.5, 1.0):
+        p = tmp_path / f"w{t}.bvh"
+        rc, out, err = run(capsys, "synth", bank, "--subject", "s01", "--interp", t,
+                           "--steps", 6, "--out", p)
+        assert rc == 0, err
+        assert_plain(err)
+        assert "synthesizing 6 steps" in err and f"wrote {p}" in out
+        m = jaxgait.read_bvh(p)
+        assert m.skeleton.n_joints == 12
+        speeds[t] = jaxgait.walking_speed(m, jaxgait.detect_steps(m))
+    assert speeds[0.0] < speeds[0.5] < speeds[1.0]
+    # -q: only the result; --overwrite; --length-unit cm writes 100x the numbers
+    p = tmp_path / "w0.5.bvh"
+    rc, out, err = run(capsys, "synth", bank, "--subject", "s01", "--steps", 6, "--out", p, "-q")
+    assert_one_line_error(rc, err, "exists already")
+    cm = tmp_path / "cm.bvh"
+    rc, out, err = run(capsys, "-q", "synth", bank, "--subject", "s01", "--steps", 6,
+                       "--out", cm, "--length-unit", "cm")
+    assert rc == 0 and err == "" and f"wrote {cm}" in out
+    rc, out, err = run(capsys, "synth", bank, "--subject", "s01", "--steps", 6, "--out", p,
+                       "--overwrite", "--quiet")
+    assert rc == 0 and err == ""
+    a, b = jaxgait.read_bvh(p, length_unit="m"), jaxgait.read_bvh(cm, length_unit="m")
+    np.testing.assert_allclose(b.root_positions, 100 * a.root_positions, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(jaxgait.read_bvh(cm).root_positions, a.root_positions,
+                               rtol=1e-5, atol=1e-7)  # inferred back as cm
+    rc, _, err = run(capsys, "synth", bank, "--subject", "nobody", "--out", tmp_path / "n.bvh")
+    assert_one_line_error(rc, err, "no model for subject 'nobody'", "subjects: s01")
+    rc, _, err = run(capsys, "synth", bank, "--out", tmp_path / "n.bvh")
+    assert_one_line_error(rc, err, "--subject", "subjects: s01")
+
+
+def test_synth_sample_seed(models, tmp_path, capsys):
+    _, _, bank, _ = models
+    texts = {}
+    for name, extra in (("mean", []), ("s1", ["--sample", "--seed", 1]),
+                        ("s1b", ["--sample", "--seed", 1]), ("s2", ["--sample", "--seed", 2])):
+        p = tmp_path / f"{name}.bvh"
+        rc, _, err = run(capsys, "synth", bank, "--subject", "s01", "--steps", 6, "--out", p,
+                         *extra)
+        assert rc == 0, err
+        texts[name] = p.read_text()
+    assert texts["s1"] == texts["s1b"]  # the same seed, the same walk
+    assert texts["s1"] != texts["s2"] and texts["s1"] != texts["mean"]
+    assert "sampled, seed 2" in err
+
+
+def test_synth_speed_and_gif(models, tmp_path, capsys):
+    _, _, bank, _ = models
+    walk = tmp_path / "walk.bvh"
+    rc, out, err = run(capsys, "synth", bank, "--subject", "s01", "--speed", 50,
+                       "--steps", 6, "--out", walk)
+    assert_one_line_error(rc, err, "--speed 50 m/s cannot be reached", "reachable range is",
+                          "interp -2 to 3")
+    assert not walk.exists()
+    lo, hi = (float(x) for x in err.split("reachable range is ")[1].split(" m/s")[0]
+              .split(" to "))
+    target = round(0.5 * (lo + hi), 2)
+    gif = tmp_path / "walk.gif"
+    rc, out, err = run(capsys, "synth", bank, "--subject", "s01", "--speed", target,
+                       "--steps", 6, "--out", walk, "--gif", gif)
+    assert rc == 0, err
+    assert f"reaches {target:.2f} m/s" in out and f"wrote {gif}" in out
+    assert "rendering" in err
+    assert_plain(err)
+    assert gif.read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+    m = jaxgait.read_bvh(walk)
+    assert abs(jaxgait.walking_speed(m, jaxgait.detect_steps(m)) - target) < 0.1 * target
