@@ -106,6 +106,7 @@ from ._synthetic import synthetic_skeleton as synthetic_skeleton
 from ._synthetic import synthetic_subject as synthetic_subject
 from ._synthetic import synthetic_take as synthetic_take
 from ._validation import validate_training_takes as validate_training_takes
+from ._version import __version__ as __version__
 from .errors import BVHError as BVHError
 from .errors import ConfigurationError as ConfigurationError
 from .errors import DatabaseError as DatabaseError
@@ -124,5 +125,3 @@ from .io.database import build_database as build_database
 from .io.model_file import load_model as load_model
 from .io.model_file import load_model_metadata as load_model_metadata
 from .io.model_file import save_model as save_model
-
-__version__ = "0.1.0"

@@ -40,10 +40,12 @@ from ._em import (
     TakeBatch,
     TrainingTake,
     _as_training_takes,
+    convert_takes,
     fit_average_model,
     gait_statistics,
     make_batch,
     max_duration_for,
+    stride_scale_of,
 )
 from ._model import GaitModel
 from ._types import Array, Float
@@ -468,11 +470,13 @@ def _bank_of(average: GaitModel, params) -> GaitModel:
     g = params[0].shape[0]
     offsets = jnp.broadcast_to(average.offsets, (g,) + average.offsets.shape)
     es = jnp.broadcast_to(average.end_site_offsets, (g,) + average.end_site_offsets.shape)
+    frames = jnp.broadcast_to(average.source_frames, (g,) + average.source_frames.shape)
+    scale = jnp.broadcast_to(average.stride_scale, (g,))
     return eqx.tree_at(
         lambda x: (x.mean, x.variance, x.duration_mean, x.duration_variance, x.offsets,
-                   x.end_site_offsets),
+                   x.end_site_offsets, x.source_frames, x.stride_scale),
         average,
-        (*params, offsets, es),
+        (*params, offsets, es, frames, scale),
     )
 
 
@@ -561,12 +565,12 @@ def adapt(
     slow = jaxgait.adapt(average, [db.load(k) for k in db.takes(subject="s03", style="slow")])
     ```
     """
-    takes = [_to_training_take(t, average_model) for t in takes]
+    takes = _to_training_takes(takes, average_model)
     validate_training_takes(takes, n_states=average_model.n_states, model=average_model)
     config = _config(average_model, [takes], max_duration, config, options)
     batches = _stack_batches([takes], average_model.windows, average_model.mean.dtype, pad)
     model, _, _ = _adapt_groups(average_model, batches, config, 1)
-    return model[0]
+    return _with_group_offsets(model, average_model, [takes])[0]
 
 
 def _config(average, groups, max_duration, config, options) -> AdaptationConfig:
@@ -582,13 +586,24 @@ def _config(average, groups, max_duration, config, options) -> AdaptationConfig:
     return config
 
 
-def _to_training_take(t, model: GaitModel) -> TrainingTake:
-    if isinstance(t, TrainingTake):
-        return t
-    motion, steps = t.motion, t.steps
-    labels = np.array([model.step_index(n) for n in steps.labels], np.int32)
-    static = np.asarray(motion.rotations).reshape(motion.rotations.shape[0], -1)
-    return TrainingTake(static, labels, np.asarray(steps.boundaries), getattr(t, "key", None))
+def _to_training_takes(takes, model: GaitModel) -> list[TrainingTake]:
+    """Database takes (``.motion``, ``.steps``) into the model's convention; TrainingTakes kept."""
+    raw = [t for t in takes if not isinstance(t, TrainingTake)]
+    converted = iter(convert_takes(raw, step_names=model.step_names, model=model)[0]
+                     if raw else [])
+    return [t if isinstance(t, TrainingTake) else next(converted) for t in takes]
+
+
+def _group_offsets(average: GaitModel, groups) -> tuple[np.ndarray, np.ndarray]:
+    """Each group's own bone lengths: the skeleton of its first take that carries one."""
+    offs, es = [], []
+    for g in groups:
+        skel = next((t.skeleton for t in g if getattr(t, "skeleton", None) is not None), None)
+        same = skel is not None and skel.names == average.joint_names and \
+            skel.end_site_offsets.shape == tuple(average.end_site_offsets.shape)
+        offs.append(skel.offsets if same else np.asarray(average.offsets))
+        es.append(skel.end_site_offsets if same else np.asarray(average.end_site_offsets))
+    return np.stack(offs), np.stack(es)
 
 
 def adapt_all(
@@ -630,7 +645,7 @@ def adapt_all(
     if groups is None:
         groups = _group_database(database, by, average_model)
     keys = list(groups)
-    glist = [[_to_training_take(t, average_model) for t in groups[k]] for k in keys]
+    glist = [_to_training_takes(groups[k], average_model) for k in keys]
     validate_training_takes([t for g in glist for t in g], n_states=average_model.n_states,
                             model=average_model)
     config = _config(average_model, glist, max_duration, config, options)
@@ -638,13 +653,25 @@ def adapt_all(
     bank, transforms, lls = _adapt_groups(
         average_model, batches, config, max(1, min(group_chunk, len(keys)))
     )
+    bank = _with_group_offsets(bank, average_model, glist)
     if return_details:
         return bank, keys, transforms, lls
     return bank, keys
 
 
+def _with_group_offsets(bank: GaitModel, average: GaitModel, groups) -> GaitModel:
+    """Each adapted model gets its group's own limb lengths and stride scale."""
+    offs, es = _group_offsets(average, groups)
+    scale = np.array([stride_scale_of(g) if any(getattr(t, "rebuilt_path", 0) for t in g)
+                      else float(average.stride_scale) for g in groups])
+    return eqx.tree_at(lambda m: (m.offsets, m.end_site_offsets, m.stride_scale), bank,
+                       (jnp.asarray(offs, bank.offsets.dtype),
+                        jnp.asarray(es, bank.end_site_offsets.dtype),
+                        jnp.asarray(scale, bank.stride_scale.dtype)))
+
+
 def _group_database(database, by, model) -> dict:
-    takes, _, _ = _as_training_takes(database, style=None, step_names=model.step_names)
+    takes, _, _ = _as_training_takes(database, style=None, model=model)
     groups: dict = {}
     for t in takes:
         k = tuple(getattr(t.key, f) for f in by)
@@ -753,7 +780,7 @@ def adaptive_training(
     **Returns:** the canonical GaitModel.
     """
     keys = list(groups)
-    glist = [[_to_training_take(t, average_model) for t in groups[k]] for k in keys]
+    glist = [_to_training_takes(groups[k], average_model) for k in keys]
     validate_training_takes([t for g in glist for t in g], n_states=average_model.n_states,
                             model=average_model)
     config = _config(average_model, glist, max_duration, config, options)
@@ -781,6 +808,8 @@ def train_gait_models(
     progress: bool = True,
     group_chunk: int = 8,
     em_callback: Callable | None = None,
+    joints: Sequence[str] | None = None,
+    feet=None,
     **adapt_options,
 ):
     """The paper's training pipeline in one call: average model, SAT, one adapted model per group.
@@ -806,7 +835,7 @@ def train_gait_models(
     """
     from tqdm.auto import tqdm
 
-    takes, skeleton, fps = _as_training_takes(database, style=None)
+    takes, skeleton, fps = _as_training_takes(database, style=None, joints=joints, feet=feet)
     if max_duration is None:
         max_duration = max_duration_for(takes, 5)
     fields = ("subject", "style", "take")
@@ -815,12 +844,15 @@ def train_gait_models(
             raise ConfigurationError(f"by fields must be among {fields}; got {f!r}")
     avg_takes = [t for t in takes if getattr(t.key, "style", None) == average_style]
     if not avg_takes:
-        raise TrainingDataError(f"no takes of style {average_style!r} for the average model")
+        styles = sorted({str(getattr(t.key, "style", None)) for t in takes})
+        raise TrainingDataError(
+            f"no takes of style {average_style!r} for the average model; the database has "
+            f"styles {styles} (pass average_style=)")
     bar = tqdm(total=3, desc="train_gait_models", disable=not progress)
     bar.set_postfix_str("average model (EM)")
     average, _ = fit_average_model(
         avg_takes, skeleton, fps=fps, max_duration=max_duration, max_iterations=em_iterations,
-        progress=progress, callback=em_callback,
+        progress=progress, callback=em_callback, feet=feet,
     )
     bar.update(1)
     if sat_iterations:

@@ -131,7 +131,7 @@ def synthesize_batch(
     interps = jnp.asarray(interps, bank_a.mean.dtype)
     if interps.ndim != 1:
         raise ShapeError(f"interps must be (interps,), got {interps.shape}")
-    labels = jnp.asarray(walk_labels(n_steps, first_foot, bank_a.step_names))
+    labels = jnp.asarray(walk_labels(n_steps, first_foot, bank_a.step_names, bank_a.trained_steps))
     if n_frames is None:
         n_frames = batch_frames(bank_a, bank_b, interps, labels)
         if relaxed:

@@ -73,18 +73,21 @@ def _boundaries_of(motion: Motion, steps) -> np.ndarray:
     return b
 
 
-def walking_speed(motion: Motion, steps=None) -> float:
-    """Walking speed over the steady part of a walk, metres per second.
+def walking_speed(motion, steps=None) -> float:
+    """Walking speed along the path over the steady part of a walk, metres per second.
 
-    ``speed = |root_xz[b_{n-1}] - root_xz[b_1]| * fps / (b_{n-1} - b_1)``, with ``b`` the step
-    boundaries (``b_1`` ends the start step, ``b_{n-1}`` starts the stop step) and the
-    horizontal plane x, z.
+    ``speed = fps * sum_{i=1}^{n-2} |root_xz[b_{i+1}] - root_xz[b_i]| / (b_{n-1} - b_1)``: the
+    root's path, measured step by step between the step boundaries ``b`` (heel strikes), over
+    every step but the first and the last (the start and stop steps of a walk that has them).
+    Measured along the path, a curved walk (a turn, a figure-eight) reports the speed the walker
+    walks, not its net displacement over time.
 
     **Arguments:**
 
-    - `motion`: a :class:`Motion`.
-    - `steps`: its step segmentation (anything with ``.boundaries``) or the boundaries
-      `(steps + 1,)`; default: ``jaxgait.detect_steps(motion)``.
+    - `motion`: a :class:`Motion`, or a :class:`jaxgait.SynthesizedWalk` (which knows its steps).
+    - `steps`: the motion's step segmentation (anything with ``.boundaries``) or the boundaries
+      `(steps + 1,)`; default: the walk's own steps, or ``jaxgait.detect_steps(motion)`` for a
+      recorded Motion.
 
     **Returns:** a float, m/s.
 
@@ -92,12 +95,16 @@ def walking_speed(motion: Motion, steps=None) -> float:
     walking_speed(take.motion, take.steps)
     ```
     """
+    if hasattr(motion, "motion") and hasattr(motion, "boundaries"):  # a SynthesizedWalk
+        steps = motion.boundaries if steps is None else steps
+        motion = motion.motion
     b = _boundaries_of(motion, steps)
     lo, hi = int(b[1]), int(b[-2])
     if hi <= lo:
         raise ShapeError(f"the steady part of the walk is empty (boundaries {b})")
-    d = motion.root_positions[hi] - motion.root_positions[lo]
-    return float(np.hypot(d[0], d[2]) * motion.fps / (hi - lo))
+    pts = motion.root_positions[np.minimum(b[1:-1], motion.n_frames - 1)]
+    d = np.diff(pts, axis=0)
+    return float(np.sum(np.hypot(d[:, 0], d[:, 2])) * motion.fps / (hi - lo))
 
 
 def step_durations(boundaries: Int[ArrayLike, " steps_plus_1"], fps: float) -> np.ndarray:
@@ -195,7 +202,8 @@ def fit_interp_to_speed(
     """
     if model_a.batch_shape or model_b.batch_shape:
         raise ShapeError("fit_interp_to_speed takes two single models (vmap for banks)")
-    labels = jnp.asarray(walk_labels(n_steps, first_foot, model_a.step_names))
+    labels = jnp.asarray(
+        walk_labels(n_steps, first_foot, model_a.step_names, model_a.trained_steps))
     n_frames = _relaxed_frames(model_a, model_b, labels, *bounds)
     dtype = model_a.mean.dtype
     target = jnp.asarray(target_speed, dtype)
@@ -249,25 +257,31 @@ def _root_find(fn, args, y0, bounds, rtol, atol, max_steps):
 
 
 # ------------------------------------------------------------------ estimation
-def _observations_and_labels(model: GaitModel, motion: Motion, labels, steps):
+def _observations_and_labels(model: GaitModel, motion, labels, steps):
+    """Features of an observed walk in the model's convention (see :mod:`jaxgait._prepare`)."""
+    from ._prepare import convert_take
+    from ._rig import nearest_rotations
+
+    boundaries = None
+    if hasattr(motion, "motion") and hasattr(motion, "boundaries"):  # a SynthesizedWalk
+        if labels is None and steps is None:
+            labels, boundaries = motion.labels, np.asarray(motion.boundaries)
+        motion = motion.motion
     if labels is None:
         if steps is None:
-            try:
-                from ._steps import detect_steps
-            except ImportError:
-                raise ConfigurationError(
-                    "estimate_* needs the step labels of the motion (labels=... or steps=...)"
-                ) from None
-            steps = detect_steps(motion)
+            from ._steps import detect_steps
+
+            steps = detect_steps(motion, feet=model.feet)
         labels = getattr(steps, "labels", steps)
+        if hasattr(steps, "boundaries"):
+            boundaries = np.asarray(steps.boundaries)
     idx = np.asarray([model.step_index(s) if isinstance(s, str) else int(s) for s in labels],
                      dtype=np.int32)
-    if motion.skeleton.n_joints != model.n_joints:
-        raise ShapeError(
-            f"the motion has {motion.skeleton.n_joints} joints and the model {model.n_joints}; "
-            "select the model's joints first (Motion.select_joints)"
-        )
-    static = jnp.asarray(motion.rotations.reshape(motion.n_frames, -1), model.mean.dtype)
+    if boundaries is None:
+        boundaries = np.array([0, motion.n_frames])
+    frames = nearest_rotations(model.source_frames)
+    static, _, _ = convert_take(motion, boundaries, frames, model.joint_names)
+    static = jnp.asarray(static, model.mean.dtype)
     obs = delta_features(static, windows=model.windows)
     # pad to a multiple of 128 frames (masked), so walks of similar length share one compilation
     n = obs.shape[0]

@@ -83,6 +83,12 @@ class TrainingTake:
     labels: np.ndarray
     boundaries: np.ndarray
     key: object = None
+    skeleton: Skeleton | None = None
+    """The take's own skeleton in the model's convention (its limb lengths), if known."""
+    recorded_path: float = 0.0
+    rebuilt_path: float = 0.0
+    """Steady-step root path of the recording, and of the root rebuilt from its stance feet
+    (metres; see :func:`jaxgait._prepare.contact_path_ratio`)."""
 
     @property
     def n_frames(self) -> int:
@@ -546,6 +552,33 @@ def global_variance_floor(batch: TakeBatch, fraction: float, min_variance: float
 
 
 # ------------------------------------------------------------------------------------- EM
+def stride_scale_of(takes: Sequence[TrainingTake]) -> float:
+    """``sum(recorded path) / sum(rebuilt path)`` of takes (1 when nothing was measured).
+
+    The root of a synthesized walk is rebuilt from its stance feet; recordings whose stance
+    feet slide travel further than that. This ratio, measured on the training takes
+    themselves, scales the synthesized root's horizontal motion so that a model walks at the
+    speed of its recordings (:attr:`GaitModel.stride_scale`)."""
+    rec = sum(float(getattr(t, "recorded_path", 0.0)) for t in takes)
+    reb = sum(float(getattr(t, "rebuilt_path", 0.0)) for t in takes)
+    return rec / reb if reb > 0 and rec > 0 else 1.0
+
+
+def resolve_feet(skeleton: Skeleton, feet=None):
+    """``((left ankle, left toe?), (right ankle, right toe?))`` joint names of a skeleton."""
+    from ._feet import foot_joints
+
+    try:
+        fj = foot_joints(skeleton.names, skeleton.parents, skeleton.end_site_parents, feet=feet)
+    except ConfigurationError:
+        if feet is not None:
+            raise
+        return None  # not a legged skeleton (e.g. test data): synthesis will say so
+    return tuple(
+        tuple(skeleton.names[i] for i in (ankle, toe) if i is not None) for ankle, toe, _ in fj
+    )
+
+
 @dataclass(frozen=True)
 class EMProgress:
     """What the EM reports after each iteration (given to the ``callback``)."""
@@ -575,12 +608,15 @@ def fit_average_model(
     dtype=jnp.float32,
     callback: Callable[[EMProgress], None] | None = None,
     progress: bool = False,
+    feet=None,
 ) -> tuple[GaitModel, list[EMProgress]]:
     """Initialise from the segmentation and run embedded EM; returns the model and history.
 
     Stops when the relative improvement of the total log-likelihood falls below
     ``tolerance`` or after ``max_iterations``. ``history[k].log_likelihood`` is the likelihood
-    of the model *entering* iteration k (the last entry is the returned model's).
+    of the model *entering* iteration k (the last entry is the returned model's). The model
+    records ``max_duration``, the step models the takes contain (``trained_steps``) and the foot
+    joints (``feet``: the override given, else those found by name on ``skeleton``).
     """
     from ._validation import validate_training_takes
 
@@ -595,6 +631,14 @@ def fit_average_model(
         variance_floor_fraction=variance_floor_fraction,
         min_duration_variance=min_duration_variance, min_variance=min_variance, dtype=dtype,
     )
+    trained = tuple(
+        n for i, n in enumerate(model.step_names)
+        if any(int(lab) == i for t in takes for lab in np.asarray(t.labels))
+    )
+    if init is None:
+        model = model.replace(max_duration=int(max_duration), trained_steps=trained,
+                              feet=resolve_feet(skeleton, feet),
+                              stride_scale=stride_scale_of(takes))
     batch = make_batch(takes, windows=model.windows, dtype=model.mean.dtype)
     floor = global_variance_floor(batch, variance_floor_fraction, min_variance)
     history: list[EMProgress] = []
@@ -646,13 +690,21 @@ def fit_average_model(
 
 
 # --------------------------------------------------------------------------- from a database
-def _as_training_takes(database, keys=None, *, style=None, subjects=None, step_names=None):
-    """Load takes of a GaitDatabase (or a path to one) as TrainingTakes + skeleton + fps."""
+def _as_training_takes(database, keys=None, *, style=None, subjects=None, step_names=None,
+                       model=None, joints=None, feet=None):
+    """Load takes of a GaitDatabase (or a path, or Take-like objects) as TrainingTakes.
+
+    Without ``model`` the convention is fitted to these takes (common joint set, reference
+    pose, see :mod:`jaxgait._prepare`); with ``model`` the takes are converted into the model's
+    convention. Returns ``(takes, aligned skeleton of the first take, fps)``.
+    """
     from contextlib import nullcontext
     from pathlib import Path
 
     from ._steps import STEP_MODELS
 
+    if model is not None:
+        step_names = model.step_names
     step_names = tuple(STEP_MODELS if step_names is None else step_names)
     if isinstance(database, (list, tuple)):  # Take-like objects: .key, .motion, .steps
         database = _TakeList(database)
@@ -662,30 +714,77 @@ def _as_training_takes(database, keys=None, *, style=None, subjects=None, step_n
         ctx = GaitDatabase.open(database)
     else:
         ctx = nullcontext(database)
-    out, skeleton, fps = [], None, None
     with ctx as db:
         if keys is None:
             keys = db.takes(style=style) if subjects is None else [
                 k for s in subjects for k in db.takes(subject=s, style=style)
             ]
         if not keys:
+            avail = ""
+            if hasattr(db, "styles"):
+                avail = f"; the database has styles {db.styles} and subjects {db.subjects}"
             raise TrainingDataError(
-                f"no takes in the database for style={style!r}, subjects={subjects!r}"
+                f"no takes in the database for style={style!r}, subjects={subjects!r}{avail}"
             )
-        for k in keys:
-            take = db.load(k)
-            motion, steps = take.motion, take.steps
-            labels = np.array([step_names.index(n) for n in steps.labels], np.int32)
-            out.append(
-                TrainingTake(
-                    np.asarray(motion.rotations).reshape(motion.rotations.shape[0], -1),
-                    labels,
-                    np.asarray(steps.boundaries),
-                    k,
-                )
+        raw = [db.load(k) for k in keys]
+    return convert_takes(raw, step_names=step_names, model=model, joints=joints, feet=feet)
+
+
+def convert_takes(raw, *, step_names, model=None, joints=None, feet=None):
+    """Take-like objects (``.key``, ``.motion``, ``.steps``) -> TrainingTakes (see _prepare)."""
+    from ._prepare import (
+        common_joint_set,
+        contact_path_ratio,
+        convert_take,
+        fit_reference_frames,
+        prepared_matrices,
+        select_take_joints,
+        warn_mapping,
+    )
+    from ._rig import nearest_rotations
+
+    names = ["/".join(str(x) for x in k) if isinstance(k := getattr(t, "key", None), tuple)
+             else str(k) for t in raw]
+    for t, name in zip(raw, names):
+        unknown = [lab for lab in t.steps.labels if lab not in step_names]
+        if unknown:
+            raise TrainingDataError(
+                f"take {name}: step label {unknown[0]!r} is not one of the model's step names "
+                f"{step_names}; relabel the take or train with matching step_names"
             )
-            if skeleton is None:
-                skeleton, fps = motion.skeleton, float(motion.fps)
+    if model is None:
+        mapping = common_joint_set([t.motion.skeleton for t in raw], names, joints=joints,
+                                   feet=feet)
+        warn_mapping(mapping)
+        joint_names = mapping.joint_names
+        selected = [select_take_joints(t.motion, joint_names, n) for t, n in zip(raw, names)]
+        selected = [m.to_source() for m in selected]
+        frames = fit_reference_frames(
+            selected[0].skeleton,
+            [prepared_matrices(m, t.steps.boundaries)[0] for m, t in zip(selected, raw)],
+        )
+    else:
+        if model.batch_shape:
+            raise TrainingDataError("takes are converted with ONE model, not a bank")
+        joint_names = model.joint_names
+        selected = [t.motion for t in raw]
+        frames = nearest_rotations(model.source_frames)
+    out, skeleton, fps = [], None, None
+    use_feet = model.feet if model is not None and feet is None else feet
+    for t, m, name in zip(raw, selected, names):
+        static, b, skel = convert_take(m, t.steps.boundaries, frames, joint_names, name=name)
+        labels = np.array([step_names.index(n) for n in t.steps.labels], np.int32)
+        sel = select_take_joints(t.motion, joint_names, name)
+        rec, reb = contact_path_ratio(static, skel, t.steps.boundaries, t.steps.labels,
+                                      sel.root_positions, feet=use_feet)
+        out.append(TrainingTake(static, labels, b, getattr(t, "key", None), skel, rec, reb))
+        if skeleton is None:
+            skeleton, fps = skel, float(m.fps)
+        elif abs(float(m.fps) - fps) > 1e-6 * fps:
+            raise TrainingDataError(
+                f"take {name} runs at {m.fps:g} fps and the first take at {fps:g} fps; a model "
+                "has one frame rate (resample the takes first)"
+            )
     return out, skeleton, fps
 
 
@@ -725,6 +824,8 @@ def train_average_model(
     dtype=jnp.float32,
     callback: Callable[[EMProgress], None] | None = None,
     progress: bool = True,
+    joints: Sequence[str] | None = None,
+    feet=None,
 ) -> GaitModel:
     """Train the average (reference) gait model on all subjects' takes of one style.
 
@@ -744,6 +845,13 @@ def train_average_model(
       variance; `min_duration_variance`: in frames^2.
     - `callback`: called with an :class:`EMProgress` after every iteration;
       `progress`: show a tqdm bar.
+    - `joints`: the joints to model (default: :func:`jaxgait.locomotion_joints` of the takes,
+      common to all of them; see :mod:`jaxgait._prepare`).
+    - `feet`: foot joints override, e.g. ``("LeftFoot", "RightFoot")`` (default: by name).
+
+    Takes are converted as :mod:`jaxgait._prepare` describes: mapped onto one joint set, cut to
+    their labelled steps, heading removed per stride, rotations relative to the takes' mean
+    pose (the model's ``source_frames``).
 
     **Returns:** a GaitModel (no leading ``models`` axes).
 
@@ -751,11 +859,12 @@ def train_average_model(
     average = jaxgait.train_average_model("gait.h5", style="normal")
     ```
     """
-    takes, skeleton, fps = _as_training_takes(database, style=style, subjects=subjects)
+    takes, skeleton, fps = _as_training_takes(database, style=style, subjects=subjects,
+                                              joints=joints, feet=feet)
     model, _ = fit_average_model(
         takes, skeleton, fps=fps, max_duration=max_duration, max_iterations=max_iterations,
         tolerance=tolerance, variance_floor_fraction=variance_floor_fraction,
         min_duration_variance=min_duration_variance, dtype=dtype, callback=callback,
-        progress=progress,
+        progress=progress, feet=feet,
     )
     return model

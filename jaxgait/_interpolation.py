@@ -106,7 +106,7 @@ def interpolate(
 
     return eqx.tree_at(
         lambda m: (m.duration_mean, m.duration_variance, m.mean, m.variance, m.offsets,
-                   m.end_site_offsets),
+                   m.end_site_offsets, m.stride_scale),
         model_a,
         (
             lin(model_a.duration_mean, model_b.duration_mean),
@@ -117,6 +117,7 @@ def interpolate(
                               variance_floor),
             lin(model_a.offsets, model_b.offsets),
             lin(model_a.end_site_offsets, model_b.end_site_offsets),
+            lin(model_a.stride_scale, model_b.stride_scale),
         ),
     )
 
@@ -174,7 +175,7 @@ def mix(
     single = jax.tree_util.tree_map(lambda x: x[0], model_bank)
     return eqx.tree_at(
         lambda m: (m.duration_mean, m.duration_variance, m.mean, m.variance, m.offsets,
-                   m.end_site_offsets),
+                   m.end_site_offsets, m.stride_scale),
         single,
         (
             wsum(model_bank.duration_mean),
@@ -183,5 +184,6 @@ def mix(
             wvar(model_bank.variance),
             wsum(model_bank.offsets),
             wsum(model_bank.end_site_offsets),
+            wsum(model_bank.stride_scale),
         ),
     )

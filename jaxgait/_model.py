@@ -10,6 +10,7 @@ import numpy as np
 
 from ._hsmm import LeftRightHSMM
 from ._motion import Skeleton
+from ._rig import nearest_rotations
 from ._steps import STEP_MODELS
 from ._types import Array, ArrayLike, Float, Int
 from .errors import ShapeError
@@ -34,7 +35,18 @@ class GaitModel(eqx.Module):
     - `mean`, `variance`: `(*models, step_models, states, feat)`.
     - `offsets`: `(*models, joints, 3)` bone offsets of the skeleton (metres).
     - `end_site_offsets`: `(*models, end_sites, 3)`.
-    - static: `step_names`, `joint_names`, `parents`, `end_site_parents`, `fps`, `windows`.
+    - `source_frames`: `(*models, joints, 3, 3)` the joint frames of the model's skeleton
+      relative to the source rig (``Skeleton.source_frames``; identity unless the model was
+      trained in the aligned convention of :mod:`jaxgait._rig`, where they make the features
+      the deviations from the training data's mean pose).
+    - `stride_scale`: `(*models,)` the ratio of the training recordings' root path to the path
+      their stance feet explain (1 for recordings whose feet do not slide); the synthesized
+      root's horizontal motion is scaled by it.
+    - static: `step_names`, `joint_names`, `parents`, `end_site_parents`, `fps`, `windows`;
+      `max_duration` (the support ``1 .. max_duration`` the duration pdfs were trained on, or
+      ``None``), `trained_steps` (the step models that saw training data; synthesis uses only
+      those), `feet` (``(left, right)`` foot joint names chosen at training, or ``None`` to find
+      them by name).
     """
 
     duration_mean: Float[Array, "*models step_models states"]
@@ -43,12 +55,17 @@ class GaitModel(eqx.Module):
     variance: Float[Array, "*models step_models states feat"]
     offsets: Float[Array, "*models joints 3"]
     end_site_offsets: Float[Array, "*models end_sites 3"]
+    source_frames: Float[Array, "*models joints 3 3"]
+    stride_scale: Float[Array, "*models"]
     step_names: tuple[str, ...] = eqx.field(static=True)
     joint_names: tuple[str, ...] = eqx.field(static=True)
     parents: tuple[int, ...] = eqx.field(static=True)
     end_site_parents: tuple[int, ...] = eqx.field(static=True)
     fps: float = eqx.field(static=True)
     windows: tuple[tuple[float, ...], ...] = eqx.field(static=True)
+    max_duration: int | None = eqx.field(static=True)
+    trained_steps: tuple[str, ...] = eqx.field(static=True)
+    feet: tuple[tuple[str, ...], tuple[str, ...]] | None = eqx.field(static=True)
 
     def __init__(
         self,
@@ -66,6 +83,11 @@ class GaitModel(eqx.Module):
         joint_names: Sequence[str] | None = None,
         parents: Sequence[int] | None = None,
         end_site_parents: Sequence[int] | None = None,
+        source_frames: Float[ArrayLike, "*models joints 3 3"] | None = None,
+        stride_scale: Float[ArrayLike, "*models"] | None = None,
+        max_duration: int | None = None,
+        trained_steps: Sequence[str] | None = None,
+        feet=None,
     ):
         self.duration_mean = jnp.asarray(duration_mean)
         self.duration_variance = jnp.asarray(duration_variance)
@@ -79,6 +101,7 @@ class GaitModel(eqx.Module):
             end_site_offsets = (
                 skeleton.end_site_offsets if end_site_offsets is None else end_site_offsets
             )
+            source_frames = skeleton.source_frames if source_frames is None else source_frames
         if joint_names is None or parents is None or offsets is None:
             raise ShapeError("GaitModel needs a skeleton (or joint_names, parents and offsets)")
         self.offsets = jnp.asarray(offsets, dtype=self.mean.dtype)
@@ -92,6 +115,19 @@ class GaitModel(eqx.Module):
         self.step_names = tuple(str(s) for s in step_names)
         self.fps = float(fps)
         self.windows = tuple(tuple(float(c) for c in w) for w in windows)
+        n_j = len(self.joint_names)
+        if source_frames is None:
+            source_frames = np.broadcast_to(
+                np.eye(3), self.offsets.shape[:-2] + (n_j, 3, 3))
+        self.source_frames = jnp.asarray(source_frames, dtype=self.mean.dtype)
+        self.stride_scale = jnp.broadcast_to(
+            jnp.asarray(1.0 if stride_scale is None else stride_scale, dtype=self.mean.dtype),
+            self.duration_mean.shape[:-2])
+        self.max_duration = None if max_duration is None else int(max_duration)
+        self.trained_steps = (self.step_names if trained_steps is None
+                              else tuple(str(s) for s in trained_steps))
+        self.feet = None if feet is None else (
+            tuple(str(n) for n in feet[0]), tuple(str(n) for n in feet[1]))
 
     def __check_init__(self):
         m, n = len(self.step_names), self.duration_mean.shape[-1]
@@ -110,6 +146,31 @@ class GaitModel(eqx.Module):
             )
         if self.variance.shape != self.mean.shape:
             raise ShapeError("variance and mean shapes differ")
+        if self.source_frames.shape[-3:] != (len(self.joint_names), 3, 3):
+            raise ShapeError(
+                f"source_frames must end in (joints={len(self.joint_names)}, 3, 3); got "
+                f"{self.source_frames.shape}")
+        unknown = [s for s in self.trained_steps if s not in self.step_names]
+        if unknown:
+            raise ShapeError(f"trained_steps {unknown} are not step models {self.step_names}")
+
+    def replace(self, **changes) -> GaitModel:
+        """A copy with some fields changed (static ones too, which ``eqx.tree_at`` cannot)."""
+        fields = dict(
+            duration_mean=self.duration_mean, duration_variance=self.duration_variance,
+            mean=self.mean, variance=self.variance, offsets=self.offsets,
+            end_site_offsets=self.end_site_offsets, source_frames=self.source_frames,
+            stride_scale=self.stride_scale,
+            fps=self.fps, step_names=self.step_names, windows=self.windows,
+            joint_names=self.joint_names, parents=self.parents,
+            end_site_parents=self.end_site_parents, max_duration=self.max_duration,
+            trained_steps=self.trained_steps, feet=self.feet,
+        )
+        unknown = set(changes) - set(fields)
+        if unknown:
+            raise ShapeError(f"GaitModel has no fields {sorted(unknown)}")
+        fields.update(changes)
+        return GaitModel(**fields)
 
     # ----------------------------------------------------------------- structure
     @property
@@ -152,6 +213,7 @@ class GaitModel(eqx.Module):
             np.asarray(self.offsets, dtype=np.float64),
             self.end_site_parents,
             np.asarray(self.end_site_offsets, dtype=np.float64),
+            source_frames=nearest_rotations(self.source_frames),
         )
 
     def step_index(self, name: str) -> int:

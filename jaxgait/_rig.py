@@ -40,6 +40,7 @@ __all__ = [
     "mean_rotations",
     "aligned_frames",
     "principal_expmaps",
+    "nearest_rotations",
 ]
 
 
@@ -53,6 +54,13 @@ def _matrix_to_expmap(m):
     from ._rotations import matrix_to_expmap
 
     return matrix_to_expmap(m)
+
+
+def nearest_rotations(m) -> np.ndarray:
+    """The nearest rotation matrices (polar decomposition by SVD) of near-rotations, e.g.
+    float32-rounded ``source_frames`` of a model: float64, orthonormal to 1e-15."""
+    u, _, vt = np.linalg.svd(np.asarray(m, np.float64))
+    return u @ vt
 
 
 def local_matrices(motion: Motion) -> np.ndarray:
@@ -134,7 +142,9 @@ def mean_rotations(matrices: np.ndarray, weights: np.ndarray | None = None) -> n
 
 
 def aligned_frames(parents: tuple[int, ...], reference: np.ndarray) -> np.ndarray:
-    """The frame changes ``C`` of the aligned convention: ``C_root = A_root^T``, ``C_j = A_j^T C_p``.
+    """The frame changes ``C`` of the aligned convention.
+
+    ``C_root = A_root^T`` and ``C_j = A_j^T C_p``, so that ``R'_j = C_p^T A_j C_j = I``.
 
     **Arguments:**
 

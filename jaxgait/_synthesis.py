@@ -83,12 +83,20 @@ _SOFT_MIN_SHARPNESS = 4.0
 
 # ----------------------------------------------------------------------------- labels
 def walk_labels(
-    n_steps: int, first_foot: str = "left", step_names: Sequence[str] | None = None
+    n_steps: int,
+    first_foot: str = "left",
+    step_names: Sequence[str] | None = None,
+    trained_steps: Sequence[str] | None = None,
 ) -> np.ndarray:
     """Step-model indices of a walk: ``start_<first>``, alternating cyclic steps, ``stop_<last>``.
 
     ``walk_labels(4)`` is ``start_left, right, left, stop_right`` as indices into
-    :data:`jaxgait.STEP_MODELS` (or ``step_names``). ``n_steps >= 2``.
+    :data:`jaxgait.STEP_MODELS` (or ``step_names``); a step is named after its swinging foot.
+    With ``trained_steps`` (a model's :attr:`GaitModel.trained_steps`) only trained step models
+    are used: without a trained ``start_<first>`` the walk starts with the cyclic step
+    ``<first>``, without a trained ``stop_<last>`` it ends with the cyclic step ``<last>``
+    (e.g. a cyclic walk ``left, right, left, ...`` from data that starts and ends mid-walk).
+    ``n_steps >= 2``.
     """
     from ._steps import STEP_MODELS
 
@@ -97,13 +105,46 @@ def walk_labels(
         raise ConfigurationError(f"first_foot must be 'left' or 'right', got {first_foot!r}")
     if int(n_steps) != n_steps or n_steps < 2:
         raise ConfigurationError(f"n_steps must be an integer >= 2 (start + stop), got {n_steps}")
+    trained = set(names if trained_steps is None else trained_steps)
     other = "right" if first_foot == "left" else "left"
     feet = [first_foot if i % 2 == 0 else other for i in range(int(n_steps))]
-    seq = [f"start_{feet[0]}"] + feet[1:-1] + [f"stop_{feet[-1]}"]
+    missing = [f for f in set(feet[1:-1]) | {feet[0], feet[-1]} if f not in trained]
+    if missing and trained_steps is not None:
+        raise ShapeError(
+            f"the model has no trained cyclic step model {sorted(missing)} (trained: "
+            f"{sorted(trained)}); a walk needs the cyclic 'left' and 'right' steps"
+        )
+    start = f"start_{feet[0]}" if f"start_{feet[0]}" in trained else feet[0]
+    stop = f"stop_{feet[-1]}" if f"stop_{feet[-1]}" in trained else feet[-1]
+    seq = [start] + feet[1:-1] + [stop]
     try:
         return np.asarray([names.index(s) for s in seq], dtype=np.int32)
     except ValueError as e:
         raise ShapeError(f"the model's step names {names} lack a step of {seq}: {e}") from None
+
+
+_SAID: set = set()
+
+
+def model_walk_labels(model: GaitModel, n_steps: int, first_foot: str = "left") -> np.ndarray:
+    """:func:`walk_labels` with the model's trained step models (says once when it has to
+    leave out the start or stop step)."""
+    labels = walk_labels(n_steps, first_foot, model.step_names, model.trained_steps)
+    names = [model.step_names[i] for i in labels]
+    plain = not names[0].startswith("start_") or not names[-1].startswith("stop_")
+    key = (model.trained_steps, names[0].startswith("start_"), names[-1].startswith("stop_"))
+    if plain and key not in _SAID:
+        _SAID.add(key)
+        import warnings
+
+        which = "start" if not names[0].startswith("start_") else "stop"
+        warnings.warn(
+            f"the model's training data had no {which} steps (trained step models: "
+            f"{', '.join(model.trained_steps)}): synthesizing the walk {names[0]}, ..., "
+            f"{names[-1]} from trained step models only",
+            stacklevel=3,
+        )
+    return labels
 
 
 def _swing_is_left(labels: Int[ArrayLike, " steps"], step_names: tuple[str, ...]) -> Array:
@@ -122,7 +163,10 @@ def state_durations(
 ) -> Float[Array, " states"]:
     """Continuous state durations (frames) of a walk's chain: pdf means, or HTS rate control.
 
-    ``rule="mean"``: ``d_s = m_s``. ``rule="rate"``: ``d_s = m_s + rho v_s`` with
+    ``m_s`` is the mean of the duration pmf the model was trained with
+    (:func:`duration_pmf_mean`: the Gaussian truncated to ``1 .. model.max_duration`` and
+    discretised), which is the Gaussian's mean parameter only when the pdf sits well inside
+    that support. ``rule="mean"``: ``d_s = m_s``. ``rule="rate"``: ``d_s = m_s + rho v_s`` with
     ``rho = (total_frames - sum_s m_s) / sum_s v_s``; ``speed_factor`` ``f`` gives
     ``total_frames = sum_s m_s / f``. Jit-able and differentiable; round with
     :func:`integer_durations` for the integer path.
@@ -141,7 +185,8 @@ def state_durations(
     ```
     """
     chain = model.chain(labels)
-    m, v = chain.duration_mean, chain.duration_variance
+    m, v = duration_pmf_mean(chain.duration_mean, chain.duration_variance,
+                             model.max_duration), chain.duration_variance
     if rule == "mean":
         if total_frames is not None or speed_factor is not None:
             raise ConfigurationError("total_frames / speed_factor need rule='rate'")
@@ -153,6 +198,24 @@ def state_durations(
     total = jnp.sum(m) / speed_factor if total_frames is None else jnp.asarray(total_frames)
     rho = (total - jnp.sum(m)) / jnp.sum(v)
     return m + rho * v
+
+
+def duration_pmf_mean(
+    mean: Float[ArrayLike, "*states"], variance: Float[ArrayLike, "*states"],
+    max_duration: int | None,
+) -> Float[Array, "*states"]:
+    """The mean of the duration pmf training fitted: ``sum_d d p(d)`` over ``d = 1 ..
+    max_duration`` (the Gaussian discretised and truncated to that support, see
+    :func:`jaxgait.duration_log_pmf`); the Gaussian's own mean when ``max_duration`` is None.
+    Differentiable in both parameters."""
+    from ._duration import duration_log_pmf
+
+    mean = jnp.asarray(mean)
+    if max_duration is None:
+        return mean
+    p = jnp.exp(duration_log_pmf(mean, jnp.asarray(variance, mean.dtype), int(max_duration)))
+    d = jnp.arange(1, int(max_duration) + 1, dtype=mean.dtype)
+    return jnp.sum(p * d, axis=-1)
 
 
 def integer_durations(durations: Float[ArrayLike, " states"]) -> Int[Array, " states"]:
@@ -200,25 +263,21 @@ def steady_speed(
     fps: float,
     temperature: float | None = None,
 ) -> Float[Array, ""]:
-    """Horizontal speed (m/s) over the steady steps (all but the start and stop steps).
+    """Horizontal speed (m/s) along the path over the steady steps (all but the first and last).
 
-    With ``m_t`` the membership of the interval ``[t, t + 1)`` in ``[step_ends[0],
-    step_ends[-2])`` (one-hot, or sigmoids with ``temperature``), ``speed = fps *
-    |sum_t m_t (root[t+1] - root[t])_xz| / sum_t m_t``.
+    With ``r_ti`` the membership of the interval ``[t, t + 1)`` in step ``i`` (one-hot, or the
+    sigmoid memberships of :func:`jaxgait._root.boundary_responsibilities` with
+    ``temperature``), step ``i``'s displacement is ``d_i = sum_t r_ti (root[t+1] - root[t])_xz``
+    and ``speed = fps * sum_{i=1}^{n-2} |d_i| / sum_t sum_{i=1}^{n-2} r_ti``: the path between
+    step boundaries, as :func:`jaxgait.walking_speed` measures it.
     """
     ends = step_ends.astype(root_positions.dtype)
     n = root_positions.shape[0] - 1
-    t = jnp.arange(n, dtype=root_positions.dtype) + 0.5
-    if temperature is None:
-        m = ((t >= ends[0]) & (t < ends[-2])).astype(root_positions.dtype)
-    else:
-        m = jax.nn.sigmoid((t - ends[0]) / temperature) - jax.nn.sigmoid(
-            (t - ends[-2]) / temperature
-        )
+    resp = boundary_responsibilities(ends, n, temperature, offset=0.5)[:, 1:-1]  # (T-1, S-2)
     vel = root_positions[1:] - root_positions[:-1]
-    disp = jnp.einsum("t,tc->c", m, vel)
-    dist = jnp.sqrt(disp[0] ** 2 + disp[2] ** 2 + 1e-30)
-    return fps * dist / jnp.maximum(jnp.sum(m), 1.0)
+    disp = jnp.einsum("ts,tc->sc", resp, vel)
+    dist = jnp.sum(jnp.sqrt(disp[:, 0] ** 2 + disp[:, 2] ** 2 + 1e-30))
+    return fps * dist / jnp.maximum(jnp.sum(resp), 1.0)
 
 
 @eqx.filter_jit
@@ -312,10 +371,13 @@ def synthesize_arrays(
     stance = stance_from_boundaries(
         step_ends, _swing_is_left(labels, model.step_names), n_frames, tau
     )
-    feet = foot_joints(model.joint_names, model.parents, model.end_site_parents)
+    feet = foot_joints(model.joint_names, model.parents, model.end_site_parents, feet=model.feet)
     points = foot_points(model.parents, model.offsets, model.end_site_parents,
                          model.end_site_offsets, rotations, feet)
     root = root_trajectory(points, stance)
+    # the recordings' stance feet slid by (stride_scale - 1) of their path: so does the walk
+    root = root * jnp.stack([model.stride_scale, jnp.ones_like(model.stride_scale),
+                             model.stride_scale])
     speed = steady_speed(root, step_ends, model.fps, tau)
     return SynthesisArrays(rotations, root, n_valid, step_ends, stance, speed)
 
@@ -373,7 +435,7 @@ def synthesize_walk(
     if model.batch_shape:
         raise ShapeError(f"synthesize takes one model; got a bank {model.batch_shape} "
                          "(use jaxgait.synthesize_batch)")
-    labels = walk_labels(n_steps, first_foot, model.step_names)
+    labels = model_walk_labels(model, n_steps, first_foot)
     d = _resolve_durations(model, labels, durations, total_frames, speed_factor)
     traj_key = None
     if key is not None:
@@ -398,7 +460,7 @@ def synthesize_walk(
     boundaries = np.concatenate([[0], np.round(step_ends).astype(int)])
     boundaries[-1] = n_frames
     names = tuple(model.step_names[i] for i in labels)
-    slip = measure_slip(motion, boundaries, names)
+    slip = measure_slip(motion, boundaries, names, feet=model.feet)
     return SynthesizedWalk(motion, boundaries, names, np.asarray(d), float(out.speed), slip)
 
 
@@ -426,7 +488,8 @@ def _numpy_world(skel, root, rotations):
 
 
 def measure_slip(
-    motion: Motion, boundaries: Int[ArrayLike, " steps_plus_1"], labels: Sequence[str]
+    motion: Motion, boundaries: Int[ArrayLike, " steps_plus_1"], labels: Sequence[str],
+    *, feet=None,
 ) -> np.ndarray:
     """Stance-foot horizontal slip per step (metres) of a motion with known step boundaries.
 
@@ -437,7 +500,7 @@ def measure_slip(
     of the lowest one is summed over the step (:func:`jaxgait._root.stance_foot_slip`).
     """
     skel = motion.skeleton
-    feet = foot_joints(skel.names, skel.parents, skel.end_site_parents)
+    feet = foot_joints(skel.names, skel.parents, skel.end_site_parents, feet=feet)
     rest_rot, rest_pos = _numpy_world(skel, np.zeros((1, 3)), np.zeros((1, skel.n_joints, 3)))
     rot_w, pos_w = _numpy_world(skel, motion.root_positions, motion.rotations)
     es_off = skel.end_site_offsets

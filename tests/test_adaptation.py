@@ -226,7 +226,7 @@ def pipeline():
 
 def _per_frame(model, takes, maxd=48):
     """Per-frame log-likelihood, padded to one shape (one compilation for every call)."""
-    return model_log_likelihood(model, [ad._to_training_take(t, model) for t in takes],
+    return model_log_likelihood(model, ad._to_training_takes(takes, model),
                                 max_duration=maxd, pad_frames=512, pad_steps=16)[1]
 
 
@@ -315,11 +315,11 @@ def test_real_data_pipeline(bandai_dir, tmp_path):
     average, bank, keys = ad.train_gait_models(train, by=("style",), sat_iterations=1,
                                                em_iterations=5, progress=False)
     from jaxgait._em import max_duration_for
-    maxd = max_duration_for([ad._to_training_take(t, average) for t in takes], 5)
+    maxd = max_duration_for(ad._to_training_takes(takes, average), 5)
     lines = []
     for st in styles:
         model = ad.select_model(bank, keys, st)
-        tt = [ad._to_training_take(t, average) for t in held[st]]
+        tt = ad._to_training_takes(held[st], average)
         a = model_log_likelihood(average, tt, max_duration=maxd)[1]
         b = model_log_likelihood(model, tt, max_duration=maxd)[1]
         lines.append(f"{st}: held-out loglik/frame average {a:.1f} adapted {b:.1f}")

@@ -52,7 +52,8 @@ def test_round_trip_exact(tmp_path, rng, batch):
     # one dataset per array leaf, read independently with h5py
     with h5py.File(path, "r") as f:
         assert set(f["arrays"]) == {"duration_mean", "duration_variance", "mean", "variance",
-                                    "offsets", "end_site_offsets"}
+                                    "offsets", "end_site_offsets", "source_frames",
+                                    "stride_scale"}
         np.testing.assert_array_equal(f["arrays/mean"][...], np.asarray(m.mean))
         assert int(f.attrs["schema_version"]) == model_file.MODEL_SCHEMA_VERSION
 
@@ -72,12 +73,29 @@ def test_newer_schema_refused(tmp_path, rng):
         load_model(path)
 
 
-def test_older_schema_says_why(tmp_path, rng):
+@pytest.mark.parametrize("version", [0, 1])
+def test_older_schema_says_why(tmp_path, rng, version):
     path = save_model(tmp_path / "m.h5", small_model(rng))
     with h5py.File(path, "a") as f:
-        f.attrs["schema_version"] = 0
-    with pytest.raises(jaxgait.SchemaVersionError, match="predates"):
+        f.attrs["schema_version"] = version
+    with pytest.raises(jaxgait.SchemaVersionError, match="cannot be converted. Retrain"):
         load_model(path)
+
+
+def test_model_file_keeps_the_convention_and_records_the_version(tmp_path, rng):
+    m = small_model(rng)
+    frames = np.broadcast_to(np.eye(3), m.source_frames.shape).copy()
+    frames[0] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    m = m.replace(source_frames=frames, stride_scale=1.07, max_duration=24,
+                  trained_steps=("left", "right"), feet=(("j1",), ("j0",)))
+    path = save_model(tmp_path / "m.h5", m)
+    back = load_model(path)
+    np.testing.assert_array_equal(np.asarray(back.source_frames), np.asarray(m.source_frames))
+    assert float(back.stride_scale) == pytest.approx(1.07)
+    assert (back.max_duration, back.trained_steps, back.feet) == (
+        24, ("left", "right"), (("j1",), ("j0",)))
+    with h5py.File(path, "r") as f:
+        assert f.attrs["jaxgait_version"] == jaxgait.__version__
 
 
 def test_not_a_model_and_missing(tmp_path):

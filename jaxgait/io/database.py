@@ -398,7 +398,8 @@ def build_database(
     path: str | os.PathLike,
     entries: Iterable[tuple[str | os.PathLike, str, str]],
     *,
-    length_unit: str | None = None,
+    length_unit: str | float | None = None,
+    feet=None,
     overwrite: bool = False,
     progress: bool = True,
 ) -> BuildReport:
@@ -414,7 +415,10 @@ def build_database(
 
     - `path`: the database file to write (atomically).
     - `entries`: ``(bvh_path, subject, style)`` tuples.
-    - `length_unit`: the files' length unit (default: inferred per file from its skeleton).
+    - `length_unit`: the files' length unit, or metres per file unit (default: inferred per
+      file from the body's size, see :func:`jaxgait.read_bvh`).
+    - `feet`: foot joints override for step detection, e.g. ``("LeftFoot", "RightFoot")``
+      (default: found by name, see :func:`jaxgait.find_feet`).
     - `overwrite`: replace an existing database.
     - `progress`: show a progress bar.
 
@@ -440,7 +444,7 @@ def build_database(
         for bvh_path, subject, style in tqdm(entries, desc="importing BVH", disable=not progress):
             try:
                 motion = normalize_heading(read_bvh(bvh_path, length_unit=length_unit))
-                steps = detect_steps(motion)
+                steps = detect_steps(motion, feet=feet)
                 k = (str(subject), str(style))
                 n = counters.get(k, 0)
                 stored.append(db.add_take(motion, steps, subject=subject, style=style, take=n,

@@ -1,11 +1,20 @@
 """Gait models on disk: one HDF5 file per model or bank of models (no pickle).
 
-Layout (``schema_version`` 1)::
+Layout (``schema_version`` 2)::
 
-    /                      attrs: format="jaxgait-model", schema_version=1, batch_shape (json),
-                                  one attribute per static field of GaitModel (json)
+    /                      attrs: format="jaxgait-model", schema_version=2, batch_shape (json),
+                                  jaxgait_version, one attribute per static field of GaitModel
+                                  (json: step_names, joint_names, parents, end_site_parents, fps,
+                                  windows, max_duration, trained_steps, feet)
     /arrays/<field>        one dataset per array field (duration_mean, duration_variance, mean,
-                           variance, offsets, end_site_offsets), dtype as saved
+                           variance, offsets, end_site_offsets, source_frames,
+                           stride_scale), dtype as saved
+
+Version 2 (jaxgait 0.2) stores the models of the rig-independent feature convention (features
+relative to the training data's mean pose, ``source_frames``), the duration support
+(``max_duration``) and the trained step models. Version-1 files hold features of the old
+per-take exponential-map convention, which cannot be converted: they are refused with a message
+to retrain.
 
 A bank (leading ``models`` axes) is stored exactly like a single model; its datasets simply
 carry the extra leading axes. Extra metadata (e.g. the ``(subject, style)`` keys of a bank) go
@@ -27,12 +36,13 @@ import numpy as np
 
 from .._model import GaitModel
 from .._motion import Skeleton
+from .._version import __version__
 from ..errors import JaxgaitError, ModelFileError, SchemaVersionError
 from ._atomic import atomic_path
 
 __all__ = ["save_model", "load_model", "load_model_metadata", "MODEL_SCHEMA_VERSION"]
 
-MODEL_SCHEMA_VERSION = 1
+MODEL_SCHEMA_VERSION = 2
 """Schema of the model files this jaxgait writes (and the newest it reads)."""
 
 _FORMAT = "jaxgait-model"
@@ -83,6 +93,7 @@ def save_model(
             f.attrs["format"] = _FORMAT
             f.attrs["schema_version"] = MODEL_SCHEMA_VERSION
             f.attrs["batch_shape"] = json.dumps(list(model.batch_shape))
+            f.attrs["jaxgait_version"] = __version__
             for name, value in statics.items():
                 f.attrs[name] = json.dumps(value)
             group = f.create_group("arrays")
@@ -146,10 +157,12 @@ def _open(path: Path) -> h5py.File:
                 f"{path}: model schema_version {version} is newer than this jaxgait reads "
                 f"({MODEL_SCHEMA_VERSION}); upgrade jaxgait"
             )
-        if version < 1:
+        if version < MODEL_SCHEMA_VERSION:
             raise SchemaVersionError(
-                f"{path}: model schema_version {version} predates the first released schema (1) "
-                "and cannot be migrated; retrain or re-save the model with this jaxgait"
+                f"{path}: model schema_version {version} is older than this jaxgait reads "
+                f"({MODEL_SCHEMA_VERSION}): its features use the old per-take exponential-map "
+                "convention and cannot be converted. Retrain the models with this jaxgait "
+                "(jaxgait train / jaxgait adapt, or jaxgait.train_gait_models)"
             )
     except BaseException:
         f.close()
@@ -205,7 +218,7 @@ def load_model(path: str | os.PathLike) -> GaitModel:
             f"{path}: duration_mean has shape {arrays['duration_mean'].shape}, which does not "
             f"start with the saved batch_shape {batch_shape}"
         )
-    for name in ("offsets", "end_site_offsets"):
+    for name in ("offsets", "end_site_offsets", "source_frames"):
         if arrays[name].shape[: len(batch_shape)] != batch_shape:
             raise ModelFileError(
                 f"{path}: {name} has shape {arrays[name].shape}; expected leading {batch_shape}"
@@ -224,6 +237,11 @@ def load_model(path: str | os.PathLike) -> GaitModel:
             joint_names=tuple(statics["joint_names"]),
             parents=tuple(statics["parents"]),
             end_site_parents=tuple(statics["end_site_parents"]),
+            source_frames=arrays["source_frames"],
+            stride_scale=arrays["stride_scale"],
+            max_duration=statics["max_duration"],
+            trained_steps=tuple(statics["trained_steps"]),
+            feet=statics["feet"],
         )
         first = (0,) * len(batch_shape)  # the skeleton fields must form a Skeleton
         if 0 not in batch_shape:

@@ -1,0 +1,159 @@
+"""Take conversion (issue 11): rig-independent features, slicing, heading, durations, step models.
+
+Oracles: the rig variants of tests/_rigs.py are built with scipy and their own forward
+kinematics (not jaxgait._rig); brute-force sums for the duration pmf; the straight take for
+the curved one.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from _rigs import bones_along_x, dummy_root, rename, with_fingers, with_tpose
+
+import jaxgait
+from jaxgait._prepare import (
+    common_joint_set,
+    convert_take,
+    fit_reference_frames,
+    heading_per_stride,
+    prepared_matrices,
+)
+from jaxgait._rig import change_frames, to_source
+from jaxgait._synthesis import duration_pmf_mean, walk_labels
+
+
+@pytest.fixture(scope="module")
+def take():
+    subject = jaxgait.synthetic_subject(0, key=jax.random.key(0))
+    return jaxgait.synthetic_take(subject, "normal", key=jax.random.key(1))
+
+
+def _features(motion, steps, names=None):
+    names = motion.skeleton.names if names is None else names
+    m = motion.select_joints(names) if motion.skeleton.names != tuple(names) else motion
+    mats, _ = prepared_matrices(m, steps.boundaries)
+    frames = fit_reference_frames(m.skeleton, [mats])
+    return convert_take(m, steps.boundaries, frames, names)
+
+
+def test_aligned_features_do_not_depend_on_the_rigs_joint_frames(take):
+    motion, steps = take
+    ref, b, skel = _features(motion, steps)
+    for seed in (0, 3):
+        x_rig = bones_along_x(motion, seed=seed)
+        # the variant really is a rig near the branch cut
+        assert np.percentile(np.linalg.norm(x_rig.rotations, axis=-1), 50) > 2.5
+        got, b2, skel2 = _features(x_rig, steps)
+        np.testing.assert_allclose(got, ref, atol=1e-9)
+        np.testing.assert_array_equal(b2, b)
+        np.testing.assert_allclose(skel2.offsets, skel.offsets, atol=1e-12)
+
+
+def test_aligned_features_stay_away_from_pi_on_a_rig_near_pi(take):
+    motion, steps = take
+    static, _, _ = _features(bones_along_x(motion, seed=1), steps)
+    angles = np.linalg.norm(static.reshape(static.shape[0], -1, 3), axis=-1)
+    assert np.percentile(angles, 99.9) < 2.5
+    assert angles.max() < 0.9 * np.pi
+
+
+def test_to_source_undoes_the_alignment_and_keeps_positions(take):
+    motion, steps = take
+    x_rig = bones_along_x(motion, seed=2)
+    mats, _ = prepared_matrices(x_rig, steps.boundaries, heading=False)
+    aligned = change_frames(x_rig, fit_reference_frames(x_rig.skeleton, [mats]))
+    np.testing.assert_allclose(aligned.positions(), x_rig.positions(), atol=1e-9)
+    back = to_source(aligned)
+    assert back.skeleton.is_source
+    np.testing.assert_allclose(back.skeleton.offsets, x_rig.skeleton.offsets, atol=1e-12)
+    rb = jaxgait.expmap_to_matrix(jnp.asarray(back.rotations, jnp.float64))
+    rx = jaxgait.expmap_to_matrix(jnp.asarray(x_rig.rotations, jnp.float64))
+    with jax.enable_x64(True):
+        np.testing.assert_allclose(np.asarray(rb), np.asarray(rx), atol=1e-9)
+
+
+def test_takes_are_cut_to_their_steps(take):
+    motion, steps = take
+    padded = with_tpose(motion)  # a rest-pose frame before the walk
+    b = steps.boundaries + 1
+    static, b_out, _ = convert_take(padded, b, np.broadcast_to(np.eye(3), (18, 3, 3)),
+                                    padded.skeleton.names)
+    assert static.shape[0] == b[-1] - b[0]
+    np.testing.assert_array_equal(b_out, b - b[0])
+
+
+def test_common_joint_set_drops_dummy_roots_and_fingers_with_a_report(take):
+    motion, _ = take
+    plain = rename(motion, "cc")
+    extra = rename(dummy_root(with_fingers(motion)), "cc")
+    mapping = common_joint_set([plain.skeleton, extra.skeleton], ["plain", "extra"])
+    assert mapping.joint_names == plain.skeleton.names  # the 18 locomotion joints
+    assert "extra" in mapping.dropped and "plain" not in mapping.dropped
+    assert len(mapping.dropped["extra"]) == extra.skeleton.n_joints - 18
+    assert "not modelled" in str(mapping)
+
+
+def _curved(motion: jaxgait.Motion, turn_per_metre: float) -> jaxgait.Motion:
+    """The take bent into an arc: heading psi = k * distance walked (rotate the velocity)."""
+    root = motion.root_positions
+    vel = np.diff(root, axis=0)
+    dist = np.concatenate([[0.0], np.cumsum(np.hypot(vel[:, 0], vel[:, 2]))])
+    psi = turn_per_metre * dist
+    c, s = np.cos(psi), np.sin(psi)
+    rot = np.zeros((len(psi), 3, 3))
+    rot[:, 0, 0], rot[:, 0, 2], rot[:, 1, 1], rot[:, 2, 0], rot[:, 2, 2] = c, s, 1, -s, c
+    new_vel = np.einsum("tab,tb->ta", rot[:-1], vel)
+    new_root = np.concatenate([root[:1], root[:1] + np.cumsum(new_vel, axis=0)])
+    r0 = np.asarray(jaxgait.expmap_to_matrix(jnp.asarray(motion.rotations[:, 0], jnp.float64)))
+    rotations = motion.rotations.copy()
+    with jax.enable_x64(True):
+        rotations[:, 0] = np.asarray(jaxgait.matrix_to_expmap(jnp.asarray(rot @ r0)))
+    return jaxgait.Motion(motion.skeleton, motion.fps, new_root, rotations)
+
+
+def test_curved_takes_give_straight_features_and_their_speed_along_the_path(take):
+    motion, steps = take
+    curved = _curved(motion, turn_per_metre=0.6)  # ~0.6 rad per metre: a 1.7 m radius circle
+    straight_speed = jaxgait.walking_speed(motion, steps)
+    assert jaxgait.walking_speed(curved, steps) == pytest.approx(straight_speed, rel=0.01)
+    d = curved.root_positions[steps.boundaries[-2]] - curved.root_positions[steps.boundaries[1]]
+    net = np.hypot(d[0], d[2]) * motion.fps / (steps.boundaries[-2] - steps.boundaries[1])
+    assert net < 0.9 * straight_speed  # the net displacement would have been wrong
+    psi = heading_per_stride(curved.root_positions, steps.boundaries)
+    assert psi[-1] - psi[0] > 1.0
+    names = motion.skeleton.names
+    mats, _ = prepared_matrices(motion, steps.boundaries)
+    frames = fit_reference_frames(motion.skeleton, [mats])
+    a, _, _ = convert_take(motion, steps.boundaries, frames, names)
+    b, _, _ = convert_take(curved, steps.boundaries, frames, names)
+    # the root's features differ by the heading left inside a stride (< 3 degrees)
+    assert np.abs(a - b)[:, :3].max() < np.deg2rad(3)
+    np.testing.assert_allclose(a[:, 3:], b[:, 3:], atol=1e-9)
+
+
+def test_duration_pmf_mean_is_the_mean_of_the_truncated_discretised_gaussian():
+    with jax.enable_x64(True):
+        mean = jnp.array([-4.1, 3.0, 12.0, 30.0])
+        var = jnp.array([33.8, 1.0, 4.0, 50.0])
+        got = np.asarray(duration_pmf_mean(mean, var, 20))
+        d = np.arange(1, 21)
+        for i in range(4):
+            w = np.exp(-0.5 * (d - float(mean[i])) ** 2 / float(var[i]))
+            assert got[i] == pytest.approx(np.sum(w * d) / np.sum(w), rel=1e-12)
+        assert got[2] == pytest.approx(12.0, abs=1e-4)  # well inside the support: the mean
+        assert got[0] > 1.0  # a negative mean parameter still gives a real duration
+        np.testing.assert_allclose(duration_pmf_mean(mean, var, None), mean)
+
+
+def test_walks_use_only_trained_step_models():
+    names = jaxgait.STEP_MODELS
+    cyclic = [names[i] for i in walk_labels(5, "left", names, ("left", "right"))]
+    assert cyclic == ["left", "right", "left", "right", "left"]
+    start_only = [names[i] for i in walk_labels(4, "right", names,
+                                                ("start_right", "left", "right"))]
+    assert start_only == ["start_right", "left", "right", "left"]
+    with pytest.raises(jaxgait.ShapeError, match="cyclic"):
+        walk_labels(4, "left", names, ("start_left", "stop_right", "left"))
