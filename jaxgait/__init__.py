@@ -20,108 +20,154 @@ The public API is what this module re-exports, by stage of the data flow:
 
 Pictures and animations live in the optional :mod:`jaxgait.render` (matplotlib), the command
 line in :mod:`jaxgait.cli`.
+
+The names are loaded lazily (PEP 562): ``import jaxgait`` imports neither JAX nor h5py, so the
+command line starts fast; the first use of a name imports its module. Type checkers and the
+documentation read the imports in the ``TYPE_CHECKING`` block below, which is also the one list
+the lazy loader reads.
 """
 
+from __future__ import annotations
+
+import ast as _ast
+import importlib as _importlib
+from pathlib import Path as _Path
+from typing import TYPE_CHECKING
+
 from . import errors as errors
-from ._adaptation import AdaptationConfig as AdaptationConfig
-from ._adaptation import GaitTransform as GaitTransform
-from ._adaptation import adapt as adapt
-from ._adaptation import adapt_all as adapt_all
-from ._adaptation import adaptive_training as adaptive_training
-from ._adaptation import apply_transform as apply_transform
-from ._adaptation import select_model as select_model
-from ._adaptation import train_gait_models as train_gait_models
-from ._batch import synthesize_batch as synthesize_batch
-from ._checkpoint import Checkpoint as Checkpoint
-from ._checkpoint import load_checkpoint as load_checkpoint
-from ._checkpoint import save_checkpoint as save_checkpoint
-from ._control import SpeedFit as SpeedFit
-from ._control import estimate_interp as estimate_interp
-from ._control import estimate_mix as estimate_mix
-from ._control import fit_interp_to_speed as fit_interp_to_speed
-from ._control import relaxed_speed as relaxed_speed
-from ._control import step_duration_statistics as step_duration_statistics
-from ._control import step_durations as step_durations
-from ._control import walking_speed as walking_speed
-from ._duration import duration_log_pmf as duration_log_pmf
-from ._em import EMProgress as EMProgress
-from ._em import fit_average_model as fit_average_model
-from ._em import take_features as take_features
-from ._em import train_average_model as train_average_model
-from ._features import delta_features as delta_features
-from ._features import window_valid_mask as window_valid_mask
-from ._forward_backward import HSMMPosterior as HSMMPosterior
-from ._forward_backward import ViterbiPath as ViterbiPath
-from ._forward_backward import hsmm_log_likelihood as hsmm_log_likelihood
-from ._forward_backward import hsmm_posterior as hsmm_posterior
-from ._forward_backward import hsmm_viterbi as hsmm_viterbi
-from ._forward_backward import observation_log_likelihood as observation_log_likelihood
-from ._hsmm import LeftRightHSMM as LeftRightHSMM
-from ._hsmm import concatenate as concatenate
-from ._interpolation import interpolate as interpolate
-from ._interpolation import mix as mix
-from ._kinematics import forward_kinematics as forward_kinematics
-from ._limits import JointLimits as JointLimits
-from ._limits import apply_joint_limits as apply_joint_limits
-from ._limits import count_limit_violations as count_limit_violations
-from ._limits import learn_joint_limits as learn_joint_limits
-from ._mlpg import mlpg as mlpg
-from ._model import HTS_WINDOWS as HTS_WINDOWS
-from ._model import GaitModel as GaitModel
-from ._motion import Motion as Motion
-from ._motion import Skeleton as Skeleton
-from ._motion import normalize_heading as normalize_heading
-from ._root import root_trajectory as root_trajectory
-from ._root import stance_foot_slip as stance_foot_slip
-from ._rotations import euler_to_matrix as euler_to_matrix
-from ._rotations import expmap_to_matrix as expmap_to_matrix
-from ._rotations import expmap_to_quaternion as expmap_to_quaternion
-from ._rotations import make_expmap_continuous as make_expmap_continuous
-from ._rotations import matrix_to_euler as matrix_to_euler
-from ._rotations import matrix_to_expmap as matrix_to_expmap
-from ._rotations import matrix_to_quaternion as matrix_to_quaternion
-from ._rotations import quaternion_to_expmap as quaternion_to_expmap
-from ._rotations import quaternion_to_matrix as quaternion_to_matrix
-from ._steps import STEP_MODELS as STEP_MODELS
-from ._steps import StepSegmentation as StepSegmentation
-from ._steps import detect_steps as detect_steps
-from ._steps import find_feet as find_feet
-from ._steps import foot_contacts as foot_contacts
-from ._steps import heel_strikes as heel_strikes
-from ._synthesis import SynthesisArrays as SynthesisArrays
-from ._synthesis import SynthesizedWalk as SynthesizedWalk
-from ._synthesis import integer_durations as integer_durations
-from ._synthesis import measure_slip as measure_slip
-from ._synthesis import state_durations as state_durations
-from ._synthesis import synthesize as synthesize
-from ._synthesis import synthesize_arrays as synthesize_arrays
-from ._synthesis import synthesize_walk as synthesize_walk
-from ._synthesis import walk_labels as walk_labels
-from ._synthetic import JOINT_RANGES as JOINT_RANGES
-from ._synthetic import SYNTHETIC_JOINTS as SYNTHETIC_JOINTS
-from ._synthetic import SYNTHETIC_STYLES as SYNTHETIC_STYLES
-from ._synthetic import SyntheticSubject as SyntheticSubject
-from ._synthetic import synthetic_database as synthetic_database
-from ._synthetic import synthetic_skeleton as synthetic_skeleton
-from ._synthetic import synthetic_subject as synthetic_subject
-from ._synthetic import synthetic_take as synthetic_take
-from ._validation import validate_training_takes as validate_training_takes
 from ._version import __version__ as __version__
-from .errors import BVHError as BVHError
-from .errors import ConfigurationError as ConfigurationError
-from .errors import DatabaseError as DatabaseError
-from .errors import JaxgaitError as JaxgaitError
-from .errors import ModelFileError as ModelFileError
-from .errors import SchemaVersionError as SchemaVersionError
-from .errors import ShapeError as ShapeError
-from .errors import TrainingDataError as TrainingDataError
-from .io.bvh import read_bvh as read_bvh
-from .io.bvh import write_bvh as write_bvh
-from .io.database import BuildReport as BuildReport
-from .io.database import GaitDatabase as GaitDatabase
-from .io.database import Take as Take
-from .io.database import TakeKey as TakeKey
-from .io.database import build_database as build_database
-from .io.model_file import load_model as load_model
-from .io.model_file import load_model_metadata as load_model_metadata
-from .io.model_file import save_model as save_model
+
+if TYPE_CHECKING:
+    from ._adaptation import AdaptationConfig as AdaptationConfig
+    from ._adaptation import GaitTransform as GaitTransform
+    from ._adaptation import adapt as adapt
+    from ._adaptation import adapt_all as adapt_all
+    from ._adaptation import adaptive_training as adaptive_training
+    from ._adaptation import apply_transform as apply_transform
+    from ._adaptation import select_model as select_model
+    from ._adaptation import train_gait_models as train_gait_models
+    from ._batch import synthesize_batch as synthesize_batch
+    from ._checkpoint import Checkpoint as Checkpoint
+    from ._checkpoint import load_checkpoint as load_checkpoint
+    from ._checkpoint import save_checkpoint as save_checkpoint
+    from ._control import SpeedFit as SpeedFit
+    from ._control import estimate_interp as estimate_interp
+    from ._control import estimate_mix as estimate_mix
+    from ._control import fit_interp_to_speed as fit_interp_to_speed
+    from ._control import relaxed_speed as relaxed_speed
+    from ._control import step_duration_statistics as step_duration_statistics
+    from ._control import step_durations as step_durations
+    from ._control import walking_speed as walking_speed
+    from ._duration import duration_log_pmf as duration_log_pmf
+    from ._em import EMProgress as EMProgress
+    from ._em import fit_average_model as fit_average_model
+    from ._em import take_features as take_features
+    from ._em import train_average_model as train_average_model
+    from ._features import delta_features as delta_features
+    from ._features import window_valid_mask as window_valid_mask
+    from ._feet import find_feet as find_feet
+    from ._feet import foot_joints as foot_joints
+    from ._feet import locomotion_joints as locomotion_joints
+    from ._feet import side_of as side_of
+    from ._forward_backward import HSMMPosterior as HSMMPosterior
+    from ._forward_backward import ViterbiPath as ViterbiPath
+    from ._forward_backward import hsmm_log_likelihood as hsmm_log_likelihood
+    from ._forward_backward import hsmm_posterior as hsmm_posterior
+    from ._forward_backward import hsmm_viterbi as hsmm_viterbi
+    from ._forward_backward import observation_log_likelihood as observation_log_likelihood
+    from ._hsmm import LeftRightHSMM as LeftRightHSMM
+    from ._hsmm import concatenate as concatenate
+    from ._interpolation import interpolate as interpolate
+    from ._interpolation import mix as mix
+    from ._kinematics import forward_kinematics as forward_kinematics
+    from ._limits import JointLimits as JointLimits
+    from ._limits import apply_joint_limits as apply_joint_limits
+    from ._limits import count_limit_violations as count_limit_violations
+    from ._limits import learn_joint_limits as learn_joint_limits
+    from ._mlpg import mlpg as mlpg
+    from ._model import HTS_WINDOWS as HTS_WINDOWS
+    from ._model import GaitModel as GaitModel
+    from ._motion import Motion as Motion
+    from ._motion import Skeleton as Skeleton
+    from ._motion import normalize_heading as normalize_heading
+    from ._prepare import JointMapping as JointMapping
+    from ._prepare import common_joint_set as common_joint_set
+    from ._root import root_trajectory as root_trajectory
+    from ._root import stance_foot_slip as stance_foot_slip
+    from ._rotations import euler_to_matrix as euler_to_matrix
+    from ._rotations import expmap_to_matrix as expmap_to_matrix
+    from ._rotations import expmap_to_quaternion as expmap_to_quaternion
+    from ._rotations import make_expmap_continuous as make_expmap_continuous
+    from ._rotations import matrix_to_euler as matrix_to_euler
+    from ._rotations import matrix_to_expmap as matrix_to_expmap
+    from ._rotations import matrix_to_quaternion as matrix_to_quaternion
+    from ._rotations import quaternion_to_expmap as quaternion_to_expmap
+    from ._rotations import quaternion_to_matrix as quaternion_to_matrix
+    from ._steps import STEP_MODELS as STEP_MODELS
+    from ._steps import StepSegmentation as StepSegmentation
+    from ._steps import detect_steps as detect_steps
+    from ._steps import foot_contacts as foot_contacts
+    from ._steps import heel_strikes as heel_strikes
+    from ._synthesis import SynthesisArrays as SynthesisArrays
+    from ._synthesis import SynthesizedWalk as SynthesizedWalk
+    from ._synthesis import duration_pmf_mean as duration_pmf_mean
+    from ._synthesis import integer_durations as integer_durations
+    from ._synthesis import measure_slip as measure_slip
+    from ._synthesis import state_durations as state_durations
+    from ._synthesis import synthesize as synthesize
+    from ._synthesis import synthesize_arrays as synthesize_arrays
+    from ._synthesis import synthesize_walk as synthesize_walk
+    from ._synthesis import walk_labels as walk_labels
+    from ._synthetic import JOINT_RANGES as JOINT_RANGES
+    from ._synthetic import SYNTHETIC_JOINTS as SYNTHETIC_JOINTS
+    from ._synthetic import SYNTHETIC_STYLES as SYNTHETIC_STYLES
+    from ._synthetic import SyntheticSubject as SyntheticSubject
+    from ._synthetic import synthetic_database as synthetic_database
+    from ._synthetic import synthetic_skeleton as synthetic_skeleton
+    from ._synthetic import synthetic_subject as synthetic_subject
+    from ._synthetic import synthetic_take as synthetic_take
+    from ._validation import validate_training_takes as validate_training_takes
+    from .errors import BVHError as BVHError
+    from .errors import ConfigurationError as ConfigurationError
+    from .errors import DatabaseError as DatabaseError
+    from .errors import JaxgaitError as JaxgaitError
+    from .errors import ModelFileError as ModelFileError
+    from .errors import SchemaVersionError as SchemaVersionError
+    from .errors import ShapeError as ShapeError
+    from .errors import TrainingDataError as TrainingDataError
+    from .io.bvh import read_bvh as read_bvh
+    from .io.bvh import write_bvh as write_bvh
+    from .io.database import BuildReport as BuildReport
+    from .io.database import GaitDatabase as GaitDatabase
+    from .io.database import Take as Take
+    from .io.database import TakeKey as TakeKey
+    from .io.database import build_database as build_database
+    from .io.model_file import load_model as load_model
+    from .io.model_file import load_model_metadata as load_model_metadata
+    from .io.model_file import save_model as save_model
+
+
+def _exports() -> dict[str, str]:
+    """``{public name: module}`` from the ``TYPE_CHECKING`` imports of this file."""
+    tree = _ast.parse(_Path(__file__).read_text(encoding="utf-8"))
+    block = next(n for n in tree.body if isinstance(n, _ast.If)
+                 and getattr(n.test, "id", None) == "TYPE_CHECKING")
+    return {a.asname or a.name: "." * n.level + (n.module or "")
+            for n in block.body if isinstance(n, _ast.ImportFrom) for a in n.names}
+
+
+_EXPORTS = _exports()
+__all__ = sorted([*_EXPORTS, "errors", "__version__"])
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'jaxgait' has no attribute {name!r}")
+    value = getattr(_importlib.import_module(module, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

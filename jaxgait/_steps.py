@@ -226,6 +226,28 @@ def heel_strikes(contacts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t[order] + 1, foot[order]
 
 
+def walk_span(motion, *, max_pose_frames: int = 10) -> tuple[int, int]:
+    """The frames ``[lo, hi)`` of a take without pose frames glued to its ends.
+
+    Converters often prepend a T-pose (or append a reference pose) to a walk: the skeleton
+    jumps between that frame and the walk. A jump is a frame-to-frame displacement of some
+    joint larger than both 0.2 m and 20 times the take's median largest displacement; frames
+    before a jump among the first ``max_pose_frames`` (after one among the last) are not part
+    of the walk.
+    """
+    n = motion.n_frames
+    if n < 4:
+        return 0, n
+    pos = motion.positions()
+    jump = np.max(np.linalg.norm(np.diff(pos, axis=0), axis=-1), axis=-1)  # (frames - 1,)
+    big = jump > max(0.2, 20.0 * float(np.median(jump)))
+    k = min(max_pose_frames, n // 4)
+    lo = int(np.flatnonzero(big[:k])[-1]) + 1 if big[:k].any() else 0
+    tail = np.flatnonzero(big[n - 1 - k:])
+    hi = n - 1 - k + int(tail[0]) + 1 if tail.size else n
+    return lo, max(hi, lo + 1)
+
+
 def detect_steps(
     motion,
     *,
@@ -265,11 +287,22 @@ def detect_steps(
     ```
     """
     n_frames = motion.n_frames
+    if contacts is not None:
+        contacts = np.asarray(contacts, bool)
+        if contacts.shape != (n_frames, 2):
+            raise ShapeError(
+                f"contacts must be (frames, 2) = ({n_frames}, 2), got {contacts.shape}")
+    lo, hi = walk_span(motion)
+    if (lo, hi) != (0, n_frames):  # pose frames (a T-pose) before or after the walk
+        inner = detect_steps(
+            motion.slice(lo, hi), feet=feet,
+            contacts=None if contacts is None else contacts[lo:hi],
+            standing_speed=standing_speed, **contact_options)
+        full = np.zeros((n_frames, 2), bool)
+        full[lo:hi] = inner.contacts
+        return StepSegmentation(inner.boundaries + lo, inner.labels, full)
     if contacts is None:
         contacts = foot_contacts(motion, feet=feet, **contact_options)
-    contacts = np.asarray(contacts, bool)
-    if contacts.shape != (n_frames, 2):
-        raise ShapeError(f"contacts must be (frames, 2) = ({n_frames}, 2), got {contacts.shape}")
     t, foot = heel_strikes(contacts)
     same = np.flatnonzero(foot[1:] == foot[:-1])
     if same.size:

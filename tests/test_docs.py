@@ -32,7 +32,7 @@ ENTRY = re.compile(r"^::: jaxgait\.(\w+)\s*$", re.MULTILINE)
 
 def _public_names() -> set[str]:
     return {
-        n for n in vars(jaxgait)
+        n for n in jaxgait.__all__
         if not n.startswith("_") and not isinstance(getattr(jaxgait, n), types.ModuleType)
     }
 

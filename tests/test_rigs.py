@@ -163,10 +163,7 @@ def test_tpose_file_starts_at_rest_and_mid_walk_files_walk(take, tmp_path):
 @pytest.mark.parametrize("name", [
     "cc_rig",
     "mid_walk",
-    pytest.param("bandai_rig", marks=pytest.mark.xfail(strict=True, reason=(
-        "2026-06 library defect: the rig's rest-pose first frame (feet off the floor) makes "
-        "both feet 'strike' at frame 1; detect_steps then builds duplicate boundaries "
-        "[1, 1, ...] and fails with StepSegmentation's ShapeError"))),
+    "bandai_rig",  # a rest-pose first frame with the feet off the floor (jaxgait.walk_span)
 ])
 def test_variant_database_entries_build_a_database(name, tmp_path):
     entries = variant_database_entries(tmp_path / "bvh", name, subjects=2,
