@@ -175,8 +175,8 @@ def fit_interp_to_speed(
     init: float = 0.5,
     bounds: tuple[float, float] = (-2.0, 3.0),
     temperature: float = 0.25,
-    rtol: float = 1e-6,
-    atol: float = 1e-6,
+    rtol: float | None = None,
+    atol: float | None = None,
     max_steps: int = 50,
 ) -> SpeedFit:
     """The interp at which the synthesized walk of ``interpolate(a, b, interp)`` has a speed.
@@ -192,6 +192,8 @@ def fit_interp_to_speed(
     - `n_steps`, `first_foot`: the walk used to measure the speed.
     - `init`, `bounds`: start and clipping box of the search.
     - `temperature`: softness (frames) of the relaxed state boundaries.
+    - `rtol`, `atol`: Newton's tolerances on interp (default: 1e-4 for float32 models, whose
+      speed is only resolved to ~1e-6 m/s, 1e-8 for float64).
 
     **Returns:** :class:`SpeedFit` (raises optimistix's error if Newton does not converge).
 
@@ -207,6 +209,9 @@ def fit_interp_to_speed(
     n_frames = _relaxed_frames(model_a, model_b, labels, *bounds)
     dtype = model_a.mean.dtype
     target = jnp.asarray(target_speed, dtype)
+    default_tol = 1e-4 if jnp.finfo(dtype).bits <= 32 else 1e-8
+    rtol = default_tol if rtol is None else rtol
+    atol = default_tol if atol is None else atol
 
     objective = _SpeedError(n_frames, float(temperature))
     sol = _root_find(objective, (model_a, model_b, labels, target), jnp.asarray(init, dtype),

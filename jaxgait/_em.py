@@ -741,7 +741,7 @@ def convert_takes(raw, *, step_names, model=None, joints=None, feet=None):
         select_take_joints,
         warn_mapping,
     )
-    from ._rig import nearest_rotations
+    from ._rig import nearest_rotations, to_source
 
     names = ["/".join(str(x) for x in k) if isinstance(k := getattr(t, "key", None), tuple)
              else str(k) for t in raw]
@@ -758,7 +758,7 @@ def convert_takes(raw, *, step_names, model=None, joints=None, feet=None):
         warn_mapping(mapping)
         joint_names = mapping.joint_names
         selected = [select_take_joints(t.motion, joint_names, n) for t, n in zip(raw, names)]
-        selected = [m.to_source() for m in selected]
+        selected = [to_source(m) for m in selected]
         frames = fit_reference_frames(
             selected[0].skeleton,
             [prepared_matrices(m, t.steps.boundaries)[0] for m, t in zip(selected, raw)],

@@ -73,7 +73,7 @@ class Skeleton:
     :func:`jaxgait.internal.align_motion`) keeps every world position; its local rotations are
     ``R'_j = C_p^T R_j C_j`` and its offsets ``C_p^T o_j`` (``p`` the parent, ``C_p = I`` above the
     root), so the source rig's are ``R_j = C_p R'_j C_j^T`` and ``o_j = C_p o'_j``
-    (:meth:`Motion.to_source`).
+    (:func:`jaxgait.internal.to_source`).
     """
 
     names: tuple[str, ...]
@@ -211,12 +211,6 @@ class Motion:
         from ._kinematics import world_transforms_numpy
 
         return world_transforms_numpy(self.skeleton, self.root_positions, self.rotations)[1]
-
-    def to_source(self) -> Motion:
-        """This motion in the source rig's own joint frames (see ``Skeleton.source_frames``)."""
-        from ._rig import to_source
-
-        return to_source(self)
 
     def slice(self, start: int, stop: int) -> Motion:
         """Frames ``start:stop`` as a new Motion."""

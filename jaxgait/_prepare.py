@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._motion import Motion, Skeleton
-from ._rig import aligned_frames, change_frames, local_matrices, mean_rotations
+from ._rig import aligned_frames, change_frames, local_matrices, mean_rotations, to_source
 from ._types import UP_AXIS
 from .errors import TrainingDataError
 
@@ -264,7 +264,7 @@ def convert_take(
     """
     motion = select_take_joints(motion, joint_names, name)
     if not motion.skeleton.is_source:
-        motion = motion.to_source()
+        motion = to_source(motion)
     m, b = prepared_matrices(motion, boundaries, heading=heading)
     sliced = motion.slice(int(boundaries[0]), int(boundaries[-1]))
     aligned = change_frames(sliced, frames, matrices=m, principal=True)

@@ -14,15 +14,15 @@ import pytest
 from _rigs import bones_along_x, dummy_root, rename, with_fingers, with_tpose
 
 import jaxgait
-from jaxgait._prepare import (
-    common_joint_set,
+from jaxgait import common_joint_set, duration_pmf_mean, walk_labels
+from jaxgait.internal import (
+    change_frames,
     convert_take,
     fit_reference_frames,
     heading_per_stride,
     prepared_matrices,
+    to_source,
 )
-from jaxgait._rig import change_frames, to_source
-from jaxgait._synthesis import duration_pmf_mean, walk_labels
 
 
 @pytest.fixture(scope="module")

@@ -63,6 +63,7 @@ from typing import Literal
 import numpy as np
 
 from .._motion import Motion, Skeleton, matrices_to_continuous_expmaps, on_frames
+from .._rig import to_source
 from .._rotations import (
     expmap_to_matrix,
     matrix_to_euler,
@@ -673,7 +674,8 @@ def write_bvh(
     **Arguments:**
 
     - `path`: the file to write (replaced atomically: temporary file, fsync, rename).
-    - `motion`: the motion (`root_positions` `(frames, 3)`, `rotations` `(frames, joints, 3)`).
+    - `motion`: the motion (`root_positions` `(frames, 3)`, `rotations` `(frames, joints, 3)`),
+      or a :class:`jaxgait.SynthesizedWalk` (its motion).
     - `length_unit`: unit of the file's lengths, as for :func:`read_bvh` (a name of
       ``LENGTH_UNITS`` or metres per unit); default: the unit the motion was read in
       (``motion.length_scale``, else the first word of ``motion.length_unit``), metres otherwise.
@@ -689,9 +691,11 @@ def write_bvh(
     """
     if frames not in ("source", "model"):
         raise ConfigurationError(f"frames={frames!r}: pass 'source' or 'model'")
+    if not isinstance(motion, Motion) and isinstance(getattr(motion, "motion", None), Motion):
+        motion = motion.motion  # a SynthesizedWalk
     metres = _unit_of(motion, length_unit)
     if frames == "source" and not motion.skeleton.is_source:
-        motion = motion.to_source()
+        motion = to_source(motion)
     scale = 1.0 / metres
     skel = motion.skeleton
     children = [[] for _ in range(skel.n_joints)]

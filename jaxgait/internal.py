@@ -1,0 +1,29 @@
+"""Semi-private names: what tests, notebooks and research code may use beyond ``jaxgait.X``.
+
+As ``equinox.internal``: stable enough to import (``from jaxgait.internal import ...``) instead
+of reaching into ``jaxgait._module`` files, but not part of the documented user API and free to
+change between minor versions (the CHANGELOG says when).
+"""
+
+from __future__ import annotations
+
+from ._em import TrainingTake as TrainingTake
+from ._em import convert_takes as convert_takes
+from ._em import stride_scale_of as stride_scale_of
+from ._prepare import contact_path_ratio as contact_path_ratio
+from ._prepare import convert_take as convert_take
+from ._prepare import fit_reference_frames as fit_reference_frames
+from ._prepare import heading_per_stride as heading_per_stride
+from ._prepare import prepared_matrices as prepared_matrices
+from ._prepare import select_take_joints as select_take_joints
+from ._rig import aligned_frames as aligned_frames
+from ._rig import change_frames as change_frames
+from ._rig import local_matrices as local_matrices
+from ._rig import mean_rotations as mean_rotations
+from ._rig import nearest_rotations as nearest_rotations
+from ._rig import principal_expmaps as principal_expmaps
+from ._rig import to_source as to_source
+from ._steps import walk_span as walk_span
+from ._synthesis import model_walk_labels as model_walk_labels
+
+__all__ = sorted(n for n in dir() if not n.startswith("_") and n != "annotations")
