@@ -116,7 +116,6 @@ if TYPE_CHECKING:
     from ._synthesis import state_durations as state_durations
     from ._synthesis import synthesize as synthesize
     from ._synthesis import synthesize_arrays as synthesize_arrays
-    from ._synthesis import synthesize_walk as synthesize_walk
     from ._synthesis import walk_labels as walk_labels
     from ._synthetic import JOINT_RANGES as JOINT_RANGES
     from ._synthetic import SYNTHETIC_JOINTS as SYNTHETIC_JOINTS
@@ -160,7 +159,16 @@ _EXPORTS = _exports()
 __all__ = sorted([*_EXPORTS, "errors", "__version__"])
 
 
+_DEPRECATED = {"synthesize_walk": "synthesize"}  # 0.2: synthesize returns the SynthesizedWalk
+
+
 def __getattr__(name: str):
+    if name in _DEPRECATED:
+        import warnings
+
+        warnings.warn(f"jaxgait.{name} is deprecated: use jaxgait.{_DEPRECATED[name]}, which "
+                      "returns the same SynthesizedWalk", DeprecationWarning, stacklevel=2)
+        return __getattr__(_DEPRECATED[name])
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'jaxgait' has no attribute {name!r}")

@@ -48,7 +48,7 @@ from ._em import (
     stride_scale_of,
 )
 from ._model import GaitModel
-from ._types import Array, Float
+from ._types import Array, Float, Int
 from ._validation import validate_training_takes
 from .errors import ConfigurationError, TrainingDataError
 
@@ -97,6 +97,10 @@ class GaitTransform(eqx.Module):
     bias: Float[Array, "*models step_models n_blocks block"]
     duration_scale: Float[Array, "*models step_models"]
     duration_bias: Float[Array, "*models step_models"]
+    n_unconverged: Int[Array, "*models"] = eqx.field(
+        default_factory=lambda: jnp.zeros((), jnp.int32))
+    """How many of the optimistix fits behind this transform (CMLLR blocks, duration classes)
+    stopped without reaching their tolerance (their last iterate is used); 0 when all did."""
 
 
 def identity_transform(model: GaitModel, blocking: str = "joint") -> GaitTransform:
@@ -154,7 +158,7 @@ def solve_cmllr_block(g, k, beta, tau, w_prior, w_init, *, rtol=1e-7, atol=1e-7,
     **Arguments:** `g`: `(block, block+1, block+1)`; `k`: `(block, block+1)`; `beta`: `()`
     occupancy; `tau`: `()` prior weight; `w_prior`, `w_init`: `(block, block+1)`.
 
-    **Returns:** `(block, block+1)` the transform rows ``[A | b]``.
+    **Returns:** `(block, block+1)` the transform rows ``[A | b]``, and whether BFGS converged.
     """
     scale = jnp.maximum(beta + tau, 1e-6)
     sol = optx.minimise(
@@ -163,9 +167,9 @@ def solve_cmllr_block(g, k, beta, tau, w_prior, w_init, *, rtol=1e-7, atol=1e-7,
         w_init,
         args=(g, k, beta, tau, w_prior, scale),
         max_steps=max_steps,
-        throw=False,
+        throw=False,  # inside vmapped fits: the outcome is returned, counted and reported
     )
-    return sol.value
+    return sol.value, sol.result == optx.RESULTS.successful
 
 
 def cmllr_statistics(model: GaitModel, stats: GaitStatistics):
@@ -191,7 +195,7 @@ def fit_cmllr(
     rtol: float = 1e-7,
     atol: float = 1e-7,
     max_steps: int = 256,
-) -> tuple[Array, Array]:
+) -> tuple[Array, Array, Array]:
     """Fit CMLLR / CSMAPLR feature transforms of ONE model to statistics (optimistix BFGS).
 
     ``regression="global"``: one class (prior: identity). ``"step"``: the CSMAPLR tree
@@ -202,7 +206,8 @@ def fit_cmllr(
     **Arguments:** `model`: the model the transform maps the data onto (average model);
     `stats`: statistics with `blocks`.
 
-    **Returns:** ``(A, bias)`` as in :class:`GaitTransform`.
+    **Returns:** ``(A, bias, n_unconverged)``: as in :class:`GaitTransform`, and how many block
+    fits stopped before their tolerance.
     """
     if stats.blocks is None:
         raise ConfigurationError("fit_cmllr needs statistics with blocks (block_size=...)")
@@ -225,16 +230,18 @@ def fit_cmllr(
         in_axes=(0, 0, None, 0, 0),
     )
     root_init = w_init.mean(0) if init is not None else eye
-    w_root = solve(g.sum(0), k.sum(0), beta.sum(), eye, root_init)  # (nb, B, B+1)
+    w_root, ok_root = solve(g.sum(0), k.sum(0), beta.sum(), eye, root_init)  # (nb, B, B+1)
+    n_bad = jnp.sum(~ok_root).astype(jnp.int32)
     if regression == "global":
         w = jnp.broadcast_to(w_root, (m,) + w_root.shape)
     else:
-        w_child = jax.vmap(lambda g_, k_, b_, wi: solve(g_, k_, b_, w_root, wi))(
+        w_child, ok_child = jax.vmap(lambda g_, k_, b_, wi: solve(g_, k_, b_, w_root, wi))(
             g, k, beta, w_init
         )
         use = (beta > min_class_occupancy)[:, None, None, None]
         w = jnp.where(use, w_child, w_root[None])
-    return w[..., :-1], w[..., -1]
+        n_bad = n_bad + jnp.sum(~ok_child & use[:, :, 0, 0]).astype(jnp.int32)
+    return w[..., :-1], w[..., -1], n_bad
 
 
 # ------------------------------------------------------------------------------ durations
@@ -261,13 +268,14 @@ def fit_duration_transform(
     regression: str = "step",
     prior_weight: float = 1.0,
     min_class_occupancy: float = 3.0,
-) -> tuple[Array, Array]:
+) -> tuple[Array, Array, Array]:
     """Fit the duration transform ``(alpha, delta)`` per step model (CSMAPLR tree as features).
 
     Maximises :math:`\\sum_s\\sum_d \\chi_s(d)\\log\\mathcal N(d;\\alpha m_s + \\delta,
     \\alpha^2 v_s)` with optimistix BFGS over :math:`(\\log\\alpha, \\delta)`.
 
-    **Returns:** ``(duration_scale, duration_bias)``, each `(step_models,)`.
+    **Returns:** ``(duration_scale, duration_bias, n_unconverged)``: each `(step_models,)`, and
+    how many class fits stopped before their tolerance.
     """
     n0, n1, n2 = _duration_moments(stats)  # (M, N)
     dt = model.mean.dtype
@@ -282,20 +290,23 @@ def fit_duration_transform(
             p_prior,
             args=(n0_, n1_, n2_, mean, var, tau, p_prior, scale),
             max_steps=128,
-            throw=False,
+            throw=False,  # inside vmapped fits: the outcome is returned, counted and reported
         )
-        return sol.value
+        return sol.value, sol.result == optx.RESULTS.successful
 
     dm, dv = model.duration_mean, model.duration_variance
-    root = solve(n0.ravel(), n1.ravel(), n2.ravel(), dm.ravel(), dv.ravel(), zero)
+    root, ok_root = solve(n0.ravel(), n1.ravel(), n2.ravel(), dm.ravel(), dv.ravel(), zero)
+    n_bad = (~ok_root).astype(jnp.int32)
     if regression == "global":
         p = jnp.broadcast_to(root, (n0.shape[0], 2))
     else:
-        child = jax.vmap(lambda a, b, c, d, e: solve(a, b, c, d, e, root))(n0, n1, n2, dm, dv)
+        child, ok_child = jax.vmap(lambda a, b, c, d, e: solve(a, b, c, d, e, root))(
+            n0, n1, n2, dm, dv)
         # per step model occupancy in "occurrences" of the step: duration counts per state
         use = (n0.mean(-1) > min_class_occupancy)[:, None]
         p = jnp.where(use, child, root[None])
-    return jnp.exp(p[:, 0]), p[:, 1]
+        n_bad = n_bad + jnp.sum(~ok_child & use[:, 0]).astype(jnp.int32)
+    return jnp.exp(p[:, 0]), p[:, 1], n_bad
 
 
 # ------------------------------------------------------------------------------ MLLR (means)
@@ -330,8 +341,8 @@ def fit_mllr_mean(
         return sw * (pred - obar) / sd
 
     sol = optx.least_squares(
-        residuals, optx.LevenbergMarquardt(rtol=1e-9, atol=1e-9), w0, max_steps=64, throw=False
-    )
+        residuals, optx.LevenbergMarquardt(rtol=1e-9, atol=1e-9), w0, max_steps=64, throw=True
+    )  # a host-level fit: an optimistix error names the failure
     return sol.value[..., :-1], sol.value[..., -1]
 
 
@@ -414,7 +425,7 @@ class AdaptationConfig:
 
 
 def _fit_transform(average, stats, config: AdaptationConfig, init):
-    a, bias = fit_cmllr(
+    a, bias, n_bad = fit_cmllr(
         average,
         stats,
         regression=config.regression,
@@ -425,10 +436,10 @@ def _fit_transform(average, stats, config: AdaptationConfig, init):
         atol=config.solver_tolerance,
         max_steps=config.solver_max_steps,
     )
-    ds, db = fit_duration_transform(
+    ds, db, n_bad_d = fit_duration_transform(
         average, stats, regression=config.regression, prior_weight=config.duration_prior_weight
     )
-    return GaitTransform(a, bias, ds, db)
+    return GaitTransform(a, bias, ds, db, n_bad + n_bad_d)
 
 
 def _adapt_group(average: GaitModel, batch: TakeBatch, config: AdaptationConfig):
@@ -569,7 +580,8 @@ def adapt(
     validate_training_takes(takes, n_states=average_model.n_states, model=average_model)
     config = _config(average_model, [takes], max_duration, config, options)
     batches = _stack_batches([takes], average_model.windows, average_model.mean.dtype, pad)
-    model, _, _ = _adapt_groups(average_model, batches, config, 1)
+    model, transforms, _ = _adapt_groups(average_model, batches, config, 1)
+    _report_unconverged(transforms.n_unconverged, ["the takes"], "adapt")
     return _with_group_offsets(model, average_model, [takes])[0]
 
 
@@ -654,6 +666,7 @@ def adapt_all(
         average_model, batches, config, max(1, min(group_chunk, len(keys)))
     )
     bank = _with_group_offsets(bank, average_model, glist)
+    _report_unconverged(transforms.n_unconverged, keys, "adapt_all")
     if return_details:
         return bank, keys, transforms, lls
     return bank, keys
@@ -727,9 +740,9 @@ def _sat_step(canonical, batches, config: AdaptationConfig, floor, group_chunk):
         stats = gait_statistics(model, b, max_duration=config.max_duration, block_size=bsz)
         ts = _transformed_statistics(stats, transform)
         n0, n1, n2 = _sat_moment_durations(stats, transform)
-        return ts, n0, n1, n2
+        return ts, n0, n1, n2, transform.n_unconverged
 
-    ts, n0, n1, n2 = _map_groups(group, batches, group_chunk)
+    ts, n0, n1, n2, n_bad = _map_groups(group, batches, group_chunk)
     ts = jax.tree_util.tree_map(lambda x: x.sum(0), ts)
     n0, n1, n2 = n0.sum(0), n1.sum(0), n2.sum(0)
     occ = ts.occupancy[..., None]
@@ -752,7 +765,25 @@ def _sat_step(canonical, batches, config: AdaptationConfig, floor, group_chunk):
         canonical,
         (mean, var, jnp.maximum(dm, 1.0), dv),
     )
-    return new, ts.log_likelihood / jnp.maximum(ts.n_frames, 1)
+    return new, ts.log_likelihood / jnp.maximum(ts.n_frames, 1), n_bad
+
+
+def _report_unconverged(n_unconverged, keys, what: str) -> None:
+    """Warn (ConvergenceWarning) naming the groups whose transform fits did not converge."""
+    import warnings
+
+    from .errors import ConvergenceWarning
+
+    counts = np.asarray(n_unconverged).reshape(-1)
+    bad = [(k, int(c)) for k, c in zip(keys, counts) if c > 0]
+    if bad:
+        listed = ", ".join(f"{k}: {c}" for k, c in bad[:8]) + (" ..." if len(bad) > 8 else "")
+        warnings.warn(
+            f"{what}: optimistix stopped before its tolerance in {sum(c for _, c in bad)} "
+            f"transform fits of {len(bad)} of {len(counts)} groups ({listed}); their last "
+            "iterate is used. Raise solver_max_steps or loosen solver_tolerance "
+            "(AdaptationConfig) if the adapted models look wrong.",
+            ConvergenceWarning, stacklevel=3)
 
 
 def adaptive_training(
@@ -789,8 +820,9 @@ def adaptive_training(
         variance_floor = 1e-3 * jnp.min(average_model.variance, axis=(0, 1))
     model = average_model
     for it in range(iterations):
-        model, ll = _sat_step(model, batches, config, variance_floor, max(1, min(group_chunk,
-                                                                                len(keys))))
+        model, ll, n_bad = _sat_step(model, batches, config, variance_floor,
+                                     max(1, min(group_chunk, len(keys))))
+        _report_unconverged(n_bad, keys, f"adaptive training, iteration {it}")
         if callback is not None:
             callback(it, float(ll))
     return model

@@ -30,11 +30,11 @@ from ._em import EMProgress
 from ._model import GaitModel
 from .errors import JaxgaitError, ModelFileError, SchemaVersionError
 from .io._atomic import atomic_path
-from .io.model_file import _array_fields, _static_fields
+from .io.model_file import _array_fields, _static_fields, model_from_fields
 
 __all__ = ["Checkpoint", "save_checkpoint", "load_checkpoint", "CHECKPOINT_SCHEMA_VERSION"]
 
-CHECKPOINT_SCHEMA_VERSION = 1
+CHECKPOINT_SCHEMA_VERSION = 2
 _FORMAT = "jaxgait-checkpoint"
 
 
@@ -62,6 +62,7 @@ def _history_from_json(text: str) -> list[EMProgress]:
             per_frame=float(h["per_frame"]), relative_improvement=float(h["relative_improvement"]),
             empty_states=tuple((str(m), int(s)) for m, s in h["empty_states"]),
             failed_takes=int(h["failed_takes"]),
+            unconverged_durations=int(h.get("unconverged_durations", 0)),
         )
         for h in json.loads(text)
     ]
@@ -156,10 +157,13 @@ def load_checkpoint(path: str | os.PathLike) -> Checkpoint:
                     f"{path}: not a jaxgait checkpoint (format={fmt!r}, expected {_FORMAT!r})"
                 )
             version = int(f.attrs["schema_version"])
-            if not 1 <= version <= CHECKPOINT_SCHEMA_VERSION:
+            if version != CHECKPOINT_SCHEMA_VERSION:
+                why = ("its model uses the old per-take exponential-map features and cannot "
+                       "be converted: restart the training" if version < CHECKPOINT_SCHEMA_VERSION
+                       else "upgrade jaxgait")
                 raise SchemaVersionError(
-                    f"{path}: checkpoint schema_version {version}; this jaxgait reads 1 to "
-                    f"{CHECKPOINT_SCHEMA_VERSION}"
+                    f"{path}: checkpoint schema_version {version}; this jaxgait reads "
+                    f"{CHECKPOINT_SCHEMA_VERSION} ({why})"
                 )
             g = f["model"]
             arrays = {n: np.asarray(g["arrays"][n][...]) for n in _array_fields()}
@@ -169,15 +173,7 @@ def load_checkpoint(path: str | os.PathLike) -> Checkpoint:
             history = _history_from_json(f.attrs["history"])
             extra: dict[str, Any] = {k: json.loads(v) for k, v in f["extra"].attrs.items()}
             extra.update({k: np.asarray(d[...]) for k, d in f["extra"].items()})
-        model = GaitModel(
-            arrays["duration_mean"], arrays["duration_variance"], arrays["mean"],
-            arrays["variance"], fps=float(statics["fps"]),
-            step_names=tuple(statics["step_names"]),
-            windows=tuple(tuple(w) for w in statics["windows"]),
-            offsets=arrays["offsets"], end_site_offsets=arrays["end_site_offsets"],
-            joint_names=tuple(statics["joint_names"]), parents=tuple(statics["parents"]),
-            end_site_parents=tuple(statics["end_site_parents"]),
-        )
+        model = model_from_fields(arrays, statics)
         if model.batch_shape != batch_shape:
             raise ModelFileError(f"{path}: model shape {model.batch_shape} != {batch_shape}")
     except JaxgaitError as e:

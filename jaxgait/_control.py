@@ -158,11 +158,36 @@ def relaxed_speed(
 
 @dataclass(frozen=True)
 class SpeedFit:
-    """Result of :func:`fit_interp_to_speed`: `interp`, the relaxed `speed` reached, `steps`."""
+    """Result of :func:`fit_interp_to_speed`.
+
+    - `interp`: the interp found; `speed`: the relaxed walk's speed there (m/s).
+    - `n_steps_taken`: Newton iterations.
+    - `converged`: whether Newton reached its tolerance; `result`: optimistix's message.
+    """
 
     interp: float
     speed: float
     n_steps_taken: int
+    converged: bool = True
+    result: str = "successful"
+
+
+def _outcome(sol) -> tuple[bool, str]:
+    """(converged, optimistix's description) of a Solution, on the host."""
+    ok = bool(sol.result == optx.RESULTS.successful)
+    return ok, "successful" if ok else str(optx.RESULTS[sol.result])
+
+
+def _report(ok: bool, what: str, throw: bool) -> None:
+    import warnings
+
+    from .errors import ConvergenceError, ConvergenceWarning
+
+    if ok:
+        return
+    if throw:
+        raise ConvergenceError(what)
+    warnings.warn(what, ConvergenceWarning, stacklevel=3)
 
 
 def fit_interp_to_speed(
@@ -178,6 +203,7 @@ def fit_interp_to_speed(
     rtol: float | None = None,
     atol: float | None = None,
     max_steps: int = 50,
+    throw: bool = True,
 ) -> SpeedFit:
     """The interp at which the synthesized walk of ``interpolate(a, b, interp)`` has a speed.
 
@@ -195,7 +221,13 @@ def fit_interp_to_speed(
     - `rtol`, `atol`: Newton's tolerances on interp (default: 1e-4 for float32 models, whose
       speed is only resolved to ~1e-6 m/s, 1e-8 for float64).
 
-    **Returns:** :class:`SpeedFit` (raises optimistix's error if Newton does not converge).
+    - `throw`: raise :class:`jaxgait.errors.ConvergenceError` when Newton does not converge
+      (else the :class:`SpeedFit` says so, with a ConvergenceWarning).
+
+    **Returns:** :class:`SpeedFit`.
+
+    **Raises:** :class:`jaxgait.ConfigurationError` when the target is outside the speeds the
+    two models reach over ``bounds`` (the message gives that range).
 
     ```python
     fit = fit_interp_to_speed(slow, fast, 1.4)
@@ -213,12 +245,25 @@ def fit_interp_to_speed(
     rtol = default_tol if rtol is None else rtol
     atol = default_tol if atol is None else atol
 
+    ends = [float(relaxed_speed(model_a, model_b, jnp.asarray(b, dtype), labels,
+                                n_frames=n_frames, temperature=temperature)) for b in bounds]
+    lo, hi = min(ends), max(ends)
+    if not lo <= float(target_speed) <= hi:
+        raise ConfigurationError(
+            f"a speed of {float(target_speed):g} m/s cannot be reached: these two models walk "
+            f"at {lo:.2f} to {hi:.2f} m/s for interp in [{bounds[0]:g}, {bounds[1]:g}] "
+            "(widen bounds= to extrapolate further)")
     objective = _SpeedError(n_frames, float(temperature))
     sol = _root_find(objective, (model_a, model_b, labels, target), jnp.asarray(init, dtype),
                      bounds, rtol, atol, max_steps)
     t = sol.value
     speed = relaxed_speed(model_a, model_b, t, labels, n_frames=n_frames, temperature=temperature)
-    return SpeedFit(float(t), float(speed), int(sol.stats["num_steps"]))
+    ok, result = _outcome(sol)
+    fit = SpeedFit(float(t), float(speed), int(sol.stats["num_steps"]), ok, result)
+    _report(ok, f"fit_interp_to_speed: Newton did not converge ({result}) after "
+                f"{fit.n_steps_taken} steps; last interp {fit.interp:.4f} gives "
+                f"{fit.speed:.3f} m/s for a target of {float(target_speed):g}", throw)
+    return fit
 
 
 class _SpeedError(eqx.Module):
@@ -257,7 +302,7 @@ def _root_find(fn, args, y0, bounds, rtol, atol, max_steps):
     return optx.root_find(
         fn, optx.Newton(rtol=rtol, atol=atol), y0, args,
         options={"lower": jnp.asarray(lo, y0.dtype), "upper": jnp.asarray(hi, y0.dtype)},
-        max_steps=max_steps,
+        max_steps=max_steps, throw=False,  # the outcome is read by fit_interp_to_speed
     )
 
 
@@ -305,10 +350,36 @@ def _log_likelihood(model: GaitModel, labels, obs, mask, max_duration):
     return hsmm_log_likelihood(model.chain(labels), obs, max_duration=max_duration, mask=mask)
 
 
-def _max_duration(model_list, labels) -> int:
+def _max_duration(model_list, labels, n_frames: int | None = None) -> int:
+    """The longest state duration the HSMM must consider: mean + 4 sd over the models the
+    search can visit, and never more than a state of the observed walk can last
+    (``frames - states + 1``: every other state takes at least one frame). Without that cap an
+    extrapolated model (interp -2) asks for durations of thousands of frames."""
     longest = max(float(jnp.max(m.chain(labels).duration_mean + 4 * jnp.sqrt(
         m.chain(labels).duration_variance))) for m in model_list)
-    return int(max(np.ceil(longest / 8) * 8, 8))
+    d = np.ceil(longest / 8) * 8
+    if n_frames is not None:
+        n_states = len(labels) * model_list[0].n_states
+        d = min(d, np.ceil(max(n_frames - n_states + 1, 1) / 8) * 8)
+    return int(max(d, 8))
+
+
+_MEMORY_LIMIT = 2e9  # bytes: estimate_* refuse to go beyond (issue: never an allocation failure)
+
+
+def _check_memory(obs, labels, model: GaitModel, max_duration: int, what: str) -> None:
+    """Refuse, with what to change, a likelihood whose working arrays would exceed 2 GB.
+
+    The HSMM forward-backward with its gradient keeps a few ``(frames, states, max_duration)``
+    arrays; 8 of them is a measured upper bound (benchmarks/bench_memory.py)."""
+    n_states = len(labels) * model.n_states
+    need = 8.0 * obs.shape[0] * n_states * max_duration * obs.dtype.itemsize
+    if need > _MEMORY_LIMIT:
+        raise ConfigurationError(
+            f"{what} would need about {need / 1e9:.1f} GB ({obs.shape[0]} frames x {n_states} "
+            f"states x max_duration {max_duration}); pass a smaller max_duration= (the "
+            "longest state duration to consider, frames) or a shorter walk"
+        )
 
 
 def _with_variance(model: GaitModel, variance) -> GaitModel:
@@ -352,12 +423,14 @@ def _affine(u):
 
 @eqx.filter_jit
 def _interp_grid(objective, grid, args):
-    return jax.vmap(lambda t: objective(t, args))(grid)
+    # one grid point at a time: the memory of one likelihood, whatever grid_points is
+    return jax.lax.map(lambda t: objective(t, args), grid)
 
 
 @eqx.filter_jit
-def _minimise(fn, y0, args, max_steps):
-    return optx.minimise(fn, optx.BFGS(rtol=1e-7, atol=1e-7), y0, args, max_steps=max_steps,
+def _minimise(fn, y0, args, max_steps, rtol, atol):
+    # the outcome is read by the caller (estimate_interp / estimate_mix: _outcome, _report)
+    return optx.minimise(fn, optx.BFGS(rtol=rtol, atol=atol), y0, args, max_steps=max_steps,
                          throw=False)
 
 
@@ -380,6 +453,8 @@ def estimate_interp(
     grid_points: int = 21,
     max_duration: int | None = None,
     variances: str = "fixed",
+    max_steps: int = 64,
+    throw: bool = False,
 ) -> float:
     """The interp that best explains an observed walk: ``argmax_t log p(O | interpolate(a, b, t))``.
 
@@ -390,7 +465,9 @@ def estimate_interp(
     **Arguments:**
 
     - `model_a`, `model_b`: single models.
-    - `motion`: the observed walk, on the models' joints.
+    - `motion`: the observed walk: a :class:`jaxgait.SynthesizedWalk` (its own steps are
+      used), or a recorded :class:`Motion` on any rig with the models' joints (converted into
+      the models' convention, see :mod:`jaxgait._prepare`).
     - `labels` / `steps`: its step labels (names or indices), or a segmentation with
       ``.labels``; default ``detect_steps(motion)``.
     - `bounds`, `grid_points`: the coarse scan.
@@ -403,6 +480,11 @@ def estimate_interp(
       its log-determinant term and drifts towards whichever model has the tighter variances
       (measured on trained models: about 0.9 x the true interp, and the wrong basin at -1);
       with fixed variances the recovery error is below 0.05 over -1 .. 2.
+    - `max_steps`: BFGS iterations; `throw`: raise :class:`jaxgait.errors.ConvergenceError`
+      when BFGS stops before its tolerance (default: a ConvergenceWarning, and the iterate).
+    - `max_duration` defaults to what the models can visit, capped at what a state of the
+      observed walk can last, and the working memory is checked before anything runs (a
+      ConfigurationError names what to change beyond 2 GB).
 
     **Returns:** the estimated interp (float).
 
@@ -413,8 +495,10 @@ def estimate_interp(
     obs, mask, lab = _observations_and_labels(model_a, motion, labels, steps)
     # Default max_duration covers the durations of every model the search can visit.
     ends = [interpolate(model_a, model_b, t) for t in bounds]
-    objective = _InterpObjective(max_duration or _max_duration([model_a, model_b, *ends], lab),
-                                 _fixed(variances))
+    max_duration = max_duration or _max_duration([model_a, model_b, *ends], lab,
+                                                 int(np.sum(np.asarray(mask))))
+    _check_memory(obs, lab, model_a, max_duration, "estimate_interp")
+    objective = _InterpObjective(max_duration, _fixed(variances))
     dtype = model_a.mean.dtype
     grid = jnp.linspace(bounds[0], bounds[1], grid_points, dtype=dtype)
     one = jnp.ones((), dtype)
@@ -422,8 +506,15 @@ def estimate_interp(
     best = int(jnp.nanargmin(vals))
     t0 = grid[best]
     scale = jnp.abs(vals[best]) + 1.0
-    sol = _minimise(objective, t0, (model_a, model_b, lab, obs, mask, scale), 64)
+    tol = 1e-5 if jnp.finfo(dtype).bits <= 32 else 1e-8
+    sol = _minimise(objective, t0, (model_a, model_b, lab, obs, mask, scale), int(max_steps),
+                    tol, tol)
     t = float(sol.value)
+    ok, result = _outcome(sol)
+    ok = ok and np.isfinite(t)
+    _report(ok, f"estimate_interp: BFGS did not converge ({result}); returning "
+                f"{t if np.isfinite(t) else float(t0):.4f} (the best grid point is "
+                f"{float(t0):.4f})", throw)
     return t if np.isfinite(t) else float(t0)
 
 
@@ -435,6 +526,8 @@ def estimate_mix(
     steps=None,
     max_duration: int | None = None,
     variances: str = "fixed",
+    max_steps: int = 128,
+    throw: bool = False,
 ) -> np.ndarray:
     """The mixing weights that best explain an observed walk (maximum HSMM likelihood).
 
@@ -444,7 +537,7 @@ def estimate_mix(
     **Arguments:**
 
     - `model_bank`: a bank with one ``models`` axis.
-    - `motion`, `labels`, `steps`, `max_duration`, `variances`: as in
+    - `motion`, `labels`, `steps`, `max_duration`, `variances`, `max_steps`, `throw`: as in
       :func:`estimate_interp` (``"fixed"``: the variances of the equal-weight mix).
 
     **Returns:** `(models,)` weights summing to one.
@@ -458,11 +551,17 @@ def estimate_mix(
                          f"{model_bank.batch_shape}")
     n = model_bank.batch_shape[0]
     obs, mask, lab = _observations_and_labels(model_bank[0], motion, labels, steps)
-    objective = _MixObjective(
-        max_duration or _max_duration([model_bank[i] for i in range(n)], lab), _fixed(variances)
-    )
+    max_duration = max_duration or _max_duration([model_bank[i] for i in range(n)], lab,
+                                                 int(np.sum(np.asarray(mask))))
+    _check_memory(obs, lab, model_bank[0], max_duration, "estimate_mix")
+    objective = _MixObjective(max_duration, _fixed(variances))
     dtype = model_bank.mean.dtype
     u0 = jnp.full((n - 1,), 1.0 / n, dtype)
     scale = jnp.abs(objective(u0, (model_bank, lab, obs, mask, jnp.ones((), dtype)))) + 1.0
-    sol = _minimise(objective, u0, (model_bank, lab, obs, mask, scale), 128)
-    return np.asarray(_affine(sol.value))
+    tol = 1e-5 if jnp.finfo(dtype).bits <= 32 else 1e-8
+    sol = _minimise(objective, u0, (model_bank, lab, obs, mask, scale), int(max_steps), tol, tol)
+    w = np.asarray(_affine(sol.value))
+    ok, result = _outcome(sol)
+    _report(ok, f"estimate_mix: BFGS did not converge ({result}); returning its last "
+                f"weights {np.round(w, 4).tolist()}", throw)
+    return w

@@ -312,7 +312,8 @@ def update_durations(
     The Gaussian moment estimate is HTS's update; because durations are a discretised
     Gaussian normalised over ``1 .. max_dur``, it is not the exact maximiser, so the exact
     auxiliary function is maximised with BFGS from there, and the old parameters are kept if
-    neither improves it (a generalised EM step: the likelihood cannot decrease).
+    neither improves it (a generalised EM step: the likelihood cannot decrease). Also returns
+    whether BFGS stopped before its tolerance (its iterate then competes as it is).
     """
     max_duration = hist.shape[-1]
     dtype = duration_mean.dtype
@@ -328,7 +329,7 @@ def update_durations(
         return -_duration_q(m, v, hist, max_duration) / safe
 
     y0 = (m_mom, jnp.log(jnp.maximum(v_mom - min_duration_variance, 1e-3)))
-    sol = optx.minimise(
+    sol = optx.minimise(  # outcome returned and counted in EMProgress.unconverged_durations
         neg_q, optx.BFGS(rtol=1e-6, atol=1e-6), y0, max_steps=64, throw=False
     )
     m_opt = sol.value[0]
@@ -342,6 +343,7 @@ def update_durations(
     return (
         jnp.where(use, cands_m[best], duration_mean),
         jnp.where(use, cands_v[best], duration_variance),
+        use & (sol.result != optx.RESULTS.successful),
     )
 
 
@@ -352,8 +354,12 @@ def maximise(
     *,
     min_occupancy: float = 1.0,
     min_duration_variance: float = 1.0,
-) -> GaitModel:
+    return_unconverged: bool = False,
+):
     """Closed-form EM update of one model from its statistics (states without data unchanged).
+
+    Returns the new model, and with ``return_unconverged`` also the number of states whose
+    duration BFGS stopped before its tolerance (see :func:`update_durations`).
 
     .. math::
         \\mu_s = \\frac{\\sum_t\\gamma_t(s) o_t}{\\sum_t\\gamma_t(s)},\\quad
@@ -374,25 +380,27 @@ def maximise(
             )
         )
     )
-    dm, dv = upd(model.duration_mean, model.duration_variance, stats.duration)
-    return eqx.tree_at(
+    dm, dv, bad = upd(model.duration_mean, model.duration_variance, stats.duration)
+    new = eqx.tree_at(
         lambda x: (x.mean, x.variance, x.duration_mean, x.duration_variance),
         model,
         (mean.astype(model.mean.dtype), var.astype(model.variance.dtype), dm, dv),
     )
+    return (new, jnp.sum(bad)) if return_unconverged else new
 
 
 @eqx.filter_jit
 def _em_step(model, batch, variance_floor, max_duration, min_occupancy, min_duration_variance):
     stats = gait_statistics(model, batch, max_duration=max_duration)
-    new = maximise(
+    new, n_bad = maximise(
         model,
         stats,
         variance_floor,
         min_occupancy=min_occupancy,
         min_duration_variance=min_duration_variance,
+        return_unconverged=True,
     )
-    return new, stats
+    return new, stats, n_bad
 
 
 @eqx.filter_jit
@@ -589,6 +597,8 @@ class EMProgress:
     relative_improvement: float
     empty_states: tuple[tuple[str, int], ...]
     failed_takes: int
+    unconverged_durations: int = 0
+    """States whose duration BFGS stopped before its tolerance in this iteration's M-step."""
 
 
 def fit_average_model(
@@ -650,13 +660,13 @@ def fit_average_model(
     prev = None
     for it in range(max_iterations + 1):
         if it < max_iterations:
-            new, stats = _em_step(
+            new, stats, n_bad = _em_step(
                 model, batch, floor, int(max_duration), float(min_occupancy),
                 float(min_duration_variance),
             )
         else:  # the last model's likelihood
             ll, nf, failed = _log_likelihood(model, batch, int(max_duration))
-            stats = None
+            stats, n_bad = None, 0
         if stats is not None:
             ll, nf, failed = stats.log_likelihood, stats.n_frames, stats.n_failed
             occ = np.asarray(stats.occupancy)
@@ -668,7 +678,15 @@ def fit_average_model(
                 (model.step_names[m], int(s))
                 for m, s in zip(*np.nonzero(occ <= min_occupancy))
             )
-        rep = EMProgress(it, ll, ll / max(float(nf), 1.0), rel, empty, int(failed))
+        rep = EMProgress(it, ll, ll / max(float(nf), 1.0), rel, empty, int(failed), int(n_bad))
+        if rep.unconverged_durations:
+            from .errors import ConvergenceWarning
+
+            warnings.warn(
+                f"EM iteration {it}: the duration BFGS of {rep.unconverged_durations} states "
+                "stopped before its tolerance; each keeps the best of its old parameters, the "
+                "moment estimate and the BFGS iterate by the EM auxiliary function, so the "
+                "likelihood still cannot decrease", ConvergenceWarning, stacklevel=2)
         history.append(rep)
         if callback is not None:
             callback(rep)

@@ -72,7 +72,6 @@ __all__ = [
     "state_durations",
     "integer_durations",
     "synthesize_arrays",
-    "synthesize_walk",
     "synthesize",
     "SynthesisArrays",
     "SynthesizedWalk",
@@ -391,8 +390,14 @@ class SynthesizedWalk:
     - `boundaries`: `(steps + 1,)` step boundaries in frames (``[0, ..., frames]``).
     - `labels`: the step names.
     - `durations`: `(states,)` state durations used (frames).
-    - `speed`: steady walking speed, m/s.
+    - `speed`: steady walking speed along the path, m/s (every step but the first and last).
     - `slip`: `(steps,)` stance-foot horizontal slip per step, metres (independent FK oracle).
+
+    A walk knows its steps, so nothing downstream re-detects them: :func:`jaxgait.walking_speed`,
+    :func:`jaxgait.estimate_interp`, :func:`jaxgait.estimate_mix`, :func:`jaxgait.write_bvh` and
+    the renderers take it as it is. It also reads like its :class:`Motion` (``skeleton``,
+    ``fps``, ``rotations``, ``root_positions``, ``n_frames``, ``positions()``), and
+    :attr:`steps` is its :class:`jaxgait.StepSegmentation` (contacts: the stance foot).
     """
 
     motion: Motion
@@ -401,6 +406,57 @@ class SynthesizedWalk:
     durations: np.ndarray
     speed: float
     slip: np.ndarray
+
+    @property
+    def steps(self):
+        from ._steps import StepSegmentation
+
+        contacts = np.zeros((self.motion.n_frames, 2), bool)
+        for i, lab in enumerate(self.labels):  # a step is named after its swinging foot
+            contacts[self.boundaries[i]:self.boundaries[i + 1], 0 if lab.endswith("right")
+                     else 1] = True
+        return StepSegmentation(np.asarray(self.boundaries, np.int64), self.labels, contacts)
+
+    @property
+    def skeleton(self):
+        return self.motion.skeleton
+
+    @property
+    def fps(self) -> float:
+        return self.motion.fps
+
+    @property
+    def rotations(self) -> np.ndarray:
+        return self.motion.rotations
+
+    @property
+    def root_positions(self) -> np.ndarray:
+        return self.motion.root_positions
+
+    @property
+    def n_frames(self) -> int:
+        return self.motion.n_frames
+
+    @property
+    def duration(self) -> float:
+        return self.motion.duration
+
+    @property
+    def length_unit(self) -> str:
+        return self.motion.length_unit
+
+    @property
+    def length_scale(self):
+        return self.motion.length_scale
+
+    def positions(self) -> np.ndarray:
+        """World joint positions `(frames, joints, 3)` (see :meth:`Motion.positions`)."""
+        return self.motion.positions()
+
+    def __repr__(self) -> str:
+        return (f"SynthesizedWalk({len(self.labels)} steps {self.labels[0]} .. "
+                f"{self.labels[-1]}, {self.motion.n_frames} frames at {self.motion.fps:g} fps, "
+                f"{self.speed:.2f} m/s)")
 
 
 def _resolve_durations(model, labels, durations, total_frames, speed_factor):
@@ -412,56 +468,6 @@ def _resolve_durations(model, labels, durations, total_frames, speed_factor):
     if d.shape != (n,):
         raise ShapeError(f"explicit durations must have shape ({n},); got {d.shape}")
     return d
-
-
-def synthesize_walk(
-    model: GaitModel,
-    *,
-    n_steps: int,
-    first_foot: str = "left",
-    durations: str | Float[ArrayLike, " states"] = "mean",
-    total_frames: float | None = None,
-    speed_factor: float | None = None,
-    key: PRNGKeyArray | None = None,
-    relaxed: bool = False,
-    temperature: float = 0.25,
-    limits: JointLimits | None = None,
-    pad_to: int | None = None,
-) -> SynthesizedWalk:
-    """Synthesize a walk and return it with its step boundaries, speed and foot slip.
-
-    See :func:`synthesize` (same arguments); this variant also reports what the walk was made of.
-    """
-    if model.batch_shape:
-        raise ShapeError(f"synthesize takes one model; got a bank {model.batch_shape} "
-                         "(use jaxgait.synthesize_batch)")
-    labels = model_walk_labels(model, n_steps, first_foot)
-    d = _resolve_durations(model, labels, durations, total_frames, speed_factor)
-    traj_key = None
-    if key is not None:
-        dur_key, traj_key = jax.random.split(key)
-        std = jnp.sqrt(model.chain(labels).duration_variance)
-        d = d + std * jax.random.normal(dur_key, d.shape, d.dtype)
-    if relaxed:
-        n_frames = int(np.ceil(float(jnp.sum(_soft_durations(d)))))
-    else:
-        n_frames = int(jnp.sum(integer_durations(d)))
-    # pad to a multiple of 32 frames so that walks of similar length share one compilation
-    # (padding does not change the integer path; the relaxed walker stands after its walk)
-    padded = int(np.ceil(n_frames / 32) * 32) if pad_to is None else int(pad_to)
-    if padded < n_frames:
-        raise ConfigurationError(f"pad_to={pad_to} is shorter than the walk ({n_frames} frames)")
-    out = synthesize_arrays(model, labels, d, n_frames=padded, relaxed=relaxed,
-                            temperature=temperature, key=traj_key, limits=limits)
-    skel = model.skeleton
-    motion = Motion(skel, model.fps, np.asarray(out.root_positions)[:n_frames],
-                    np.asarray(out.rotations)[:n_frames])
-    step_ends = np.asarray(out.step_ends, dtype=np.float64)
-    boundaries = np.concatenate([[0], np.round(step_ends).astype(int)])
-    boundaries[-1] = n_frames
-    names = tuple(model.step_names[i] for i in labels)
-    slip = measure_slip(motion, boundaries, names, feet=model.feet)
-    return SynthesizedWalk(motion, boundaries, names, np.asarray(d), float(out.speed), slip)
 
 
 def _numpy_world(skel, root, rotations):
@@ -538,7 +544,7 @@ def synthesize(
     temperature: float = 0.25,
     limits: JointLimits | None = None,
     pad_to: int | None = None,
-) -> Motion:
+) -> SynthesizedWalk:
     """Synthesize a walk of ``n_steps`` steps from a gait model (paper section 4).
 
     Labels ``start_<first_foot>``, alternating cyclic steps, ``stop_<last>``; state durations
@@ -563,15 +569,45 @@ def synthesize(
       multiple of 32, so that walks of similar length share one compilation; the padding does
       not change the walk).
 
-    **Returns:** a :class:`Motion` (``frames = sum of the state durations``) on the model's
-    skeleton, walking along +Z from the origin; write it with ``jaxgait.write_bvh``.
+    **Returns:** a :class:`SynthesizedWalk`: its :class:`Motion` (``frames = sum of the state
+    durations``, on the model's skeleton, walking along +Z from the origin), step boundaries and
+    labels, durations, speed and foot slip; write it with ``jaxgait.write_bvh``.
 
     ```python
-    motion = jaxgait.synthesize(jaxgait.interpolate(slow, fast, 0.5), n_steps=8)
+    walk = jaxgait.synthesize(jaxgait.interpolate(slow, fast, 0.5), n_steps=8)
+    walk.speed, walk.labels                      # m/s along the path, the step models used
     ```
     """
-    return synthesize_walk(
-        model, n_steps=n_steps, first_foot=first_foot, durations=durations,
-        total_frames=total_frames, speed_factor=speed_factor, key=key, relaxed=relaxed,
-        temperature=temperature, limits=limits, pad_to=pad_to,
-    ).motion
+    if model.batch_shape:
+        raise ShapeError(f"synthesize takes one model; got a bank {model.batch_shape} "
+                         "(use jaxgait.synthesize_batch)")
+    labels = model_walk_labels(model, n_steps, first_foot)
+    d = _resolve_durations(model, labels, durations, total_frames, speed_factor)
+    traj_key = None
+    if key is not None:
+        dur_key, traj_key = jax.random.split(key)
+        std = jnp.sqrt(model.chain(labels).duration_variance)
+        d = d + std * jax.random.normal(dur_key, d.shape, d.dtype)
+    if relaxed:
+        n_frames = int(np.ceil(float(jnp.sum(_soft_durations(d)))))
+    else:
+        n_frames = int(jnp.sum(integer_durations(d)))
+    # pad to a multiple of 32 frames so that walks of similar length share one compilation
+    # (padding does not change the integer path; the relaxed walker stands after its walk)
+    padded = int(np.ceil(n_frames / 32) * 32) if pad_to is None else int(pad_to)
+    if padded < n_frames:
+        raise ConfigurationError(f"pad_to={pad_to} is shorter than the walk ({n_frames} frames)")
+    out = synthesize_arrays(model, labels, d, n_frames=padded, relaxed=relaxed,
+                            temperature=temperature, key=traj_key, limits=limits)
+    skel = model.skeleton
+    motion = Motion(skel, model.fps, np.asarray(out.root_positions)[:n_frames],
+                    np.asarray(out.rotations)[:n_frames])
+    step_ends = np.asarray(out.step_ends, dtype=np.float64)
+    boundaries = np.concatenate([[0], np.round(step_ends).astype(int)])
+    boundaries[-1] = n_frames
+    names = tuple(model.step_names[i] for i in labels)
+    slip = measure_slip(motion, boundaries, names, feet=model.feet)
+    return SynthesizedWalk(motion, boundaries, names, np.asarray(d), float(out.speed), slip)
+
+
+synthesize_walk = synthesize  # deprecated alias (0.2); jaxgait.synthesize_walk warns

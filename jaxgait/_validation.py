@@ -49,7 +49,8 @@ def _unpack(take, index, step_names):
     if hasattr(take, "static"):  # a TrainingTake
         static = np.asarray(take.static, dtype=np.float64)
         labels = np.asarray(take.labels)
-        joint_names = None
+        skel = getattr(take, "skeleton", None)
+        joint_names = None if skel is None else skel.names
     elif hasattr(take, "motion") and hasattr(take, "steps"):  # a database Take
         rot = np.asarray(take.motion.rotations, dtype=np.float64)
         root = np.asarray(take.motion.root_positions, dtype=np.float64)
@@ -174,12 +175,14 @@ def validate_training_takes(
         total = stats if total is None else (np.minimum(total[0], stats[0]),
                                              np.maximum(total[1], stats[1]))
     if total is not None:
-        still = (total[1] - total[0] <= 0).reshape(-1, 3)
-        for j in np.flatnonzero(still.any(axis=1)):
-            joint = joint_names[j] if joint_names else f"joint {j}"
-            comps = "".join(c for c, s in zip("xyz", still[j]) if s)
+        # a joint whose rotation is the same in every frame of every take (to 1e-8 rad); single
+        # components of a moving joint may be constant, and training floors their variance
+        still = (total[1] - total[0] <= 1e-8).reshape(-1, 3).all(axis=1)
+        frozen = [joint_names[j] if joint_names else f"joint {j}" for j in np.flatnonzero(still)]
+        if frozen:
             warnings.append(
-                f"{joint} never moves in any take (exp map components {comps}): their "
-                "variance is zero and is floored (min_variance); consider dropping the joint"
+                f"joint{'s' if len(frozen) > 1 else ''} {', '.join(frozen)} never move in any "
+                f"of the {len(takes)} takes: their variance is zero and is floored "
+                "(min_variance); leave them out with joints=[...] if that is not meant"
             )
     return warnings

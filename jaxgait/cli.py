@@ -198,9 +198,9 @@ def _walk_table(rows) -> str:
 def _synth_row(model, interp, n_steps):
     import numpy as np
 
-    from ._synthesis import synthesize_walk
+    from ._synthesis import synthesize
 
-    walk = synthesize_walk(model, n_steps=n_steps)
+    walk = synthesize(model, n_steps=n_steps)
     b = walk.boundaries
     steady = np.diff(b)[1:-1] if len(b) > 3 else np.diff(b)
     return walk, {
@@ -558,7 +558,7 @@ def cmd_synth(args) -> int:
         raise CLIError("--seed chooses the random walk of --sample; add --sample")
 
     from ._interpolation import interpolate
-    from ._synthesis import synthesize_walk
+    from ._synthesis import synthesize
     from .io.bvh import write_bvh
     from .io.model_file import load_model
 
@@ -606,7 +606,7 @@ def cmd_synth(args) -> int:
         key = jax.random.key(0 if args.seed is None else args.seed)
     how = f"sampled, seed {0 if args.seed is None else args.seed}" if args.sample else "mean"
     _stage(f"synthesizing {args.steps} steps at interp {interp:+.3f} ({how})")
-    walk = synthesize_walk(interpolate(model_a, model_b, interp), n_steps=args.steps, key=key)
+    walk = synthesize(interpolate(model_a, model_b, interp), n_steps=args.steps, key=key)
     write_bvh(out, walk.motion, length_unit=args.length_unit)
     _say(
         f"wrote {out}: {walk.motion.n_frames} frames, {len(walk.labels)} steps, "

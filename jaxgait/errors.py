@@ -9,6 +9,8 @@ Every error a user can cause with a bad file, argument or data is one of these, 
 from __future__ import annotations
 
 __all__ = [
+    "ConvergenceError",
+    "ConvergenceWarning",
     "JaxgaitError",
     "ConfigurationError",
     "ShapeError",
@@ -61,3 +63,11 @@ class SchemaVersionError(DatabaseError, ModelFileError):
 
 class TrainingDataError(JaxgaitError, ValueError):
     """Training data that cannot be used as it is (names the take)."""
+
+
+class ConvergenceError(JaxgaitError, RuntimeError):
+    """An optimiser (optimistix) did not reach its tolerance; the message says which fit."""
+
+
+class ConvergenceWarning(UserWarning):
+    """A fit whose optimiser did not converge returned its last iterate (see the message)."""

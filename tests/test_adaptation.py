@@ -68,7 +68,7 @@ def test_cmllr_bfgs_matches_row_by_row(block):
     g, k, beta = ad.cmllr_statistics(model, stats)
     g, k, beta = np.asarray(g.sum(0)[0]), np.asarray(k.sum(0)[0]), float(beta.sum())
     w_oracle = row_by_row_cmllr(g, k, beta)
-    a, bias = ad.fit_cmllr(model, stats, regression="global", prior_weight=0.0, rtol=1e-12,
+    a, bias, _ = ad.fit_cmllr(model, stats, regression="global", prior_weight=0.0, rtol=1e-12,
                            atol=1e-12, max_steps=4000)
     w = np.concatenate([np.asarray(a[0, 0]), np.asarray(bias[0, 0])[:, None]], 1)
     np.testing.assert_allclose(w, w_oracle, rtol=1e-6, atol=1e-6)
@@ -100,7 +100,7 @@ def test_cmllr_recovers_known_transform(truth):
     p = np.eye(3) + 0.25 * rng.normal(size=(J, 3, 3))
     q = 0.3 * rng.normal(size=(J, 3))
     stats = hard_statistics(_samples(truth, 40, transform=(p, q)))
-    a, bias = ad.fit_cmllr(model, stats, regression="global", prior_weight=0.0)
+    a, bias, _ = ad.fit_cmllr(model, stats, regression="global", prior_weight=0.0)
     pinv = np.linalg.inv(p)
     a = np.asarray(a[0]).reshape(3, J, 3, 3)  # windows x joints
     err = np.abs(a[0] - pinv).max() / np.abs(pinv).max()
@@ -114,7 +114,7 @@ def test_cmllr_recovers_known_transform(truth):
 def test_duration_transform_recovers_scale(truth):
     model = model_from_statistics(hard_statistics(_samples(truth, 40)), truth["skel"])
     stats = hard_statistics(_samples(truth, 40, dur_scale=1.6))
-    scale, bias = ad.fit_duration_transform(model, stats, regression="global", prior_weight=0.0)
+    scale, bias, _ = ad.fit_duration_transform(model, stats, regression="global", prior_weight=0.0)
     # durations drawn as 1.6 x (the base model's draws): alpha = 1.6, delta = 0
     assert abs(float(scale[0]) - 1.6) < 0.08, float(scale[0])
     assert abs(float(bias[0])) < 0.4, float(bias[0])
@@ -125,13 +125,13 @@ def test_csmaplr_prior_shrinks(truth):
     p = np.eye(3) + 0.25 * truth["rng"].normal(size=(J, 3, 3))
     stats = hard_statistics(_samples(truth, 4, transform=(p, np.zeros((J, 3)))))
     eye = np.broadcast_to(np.eye(3), (M, 9 * J // 3, 3, 3))
-    a_free, _ = ad.fit_cmllr(model, stats, regression="step", prior_weight=0.0,
+    a_free, _, _ = ad.fit_cmllr(model, stats, regression="step", prior_weight=0.0,
                              min_class_occupancy=0.0)
-    a_root, _ = ad.fit_cmllr(model, stats, regression="global", prior_weight=0.0)
-    a_mid, _ = ad.fit_cmllr(model, stats, regression="step", prior_weight=300.0,
+    a_root, _, _ = ad.fit_cmllr(model, stats, regression="global", prior_weight=0.0)
+    a_mid, _, _ = ad.fit_cmllr(model, stats, regression="step", prior_weight=300.0,
                             min_class_occupancy=0.0)
-    a_mid_root, _ = ad.fit_cmllr(model, stats, regression="global", prior_weight=300.0)
-    a_id, _ = ad.fit_cmllr(model, stats, regression="global", prior_weight=1e9)
+    a_mid_root, _, _ = ad.fit_cmllr(model, stats, regression="global", prior_weight=300.0)
+    a_id, _, _ = ad.fit_cmllr(model, stats, regression="global", prior_weight=1e9)
     # the prior pulls every child towards its parent (the root) and the root to the identity
     spread_free = np.abs(np.asarray(a_free) - np.asarray(a_root)).max(axis=(1, 2, 3))
     spread_mid = np.abs(np.asarray(a_mid) - np.asarray(a_mid_root)).max(axis=(1, 2, 3))
@@ -139,7 +139,7 @@ def test_csmaplr_prior_shrinks(truth):
     assert spread_free.min() > 1e-2  # the classes really differ without the prior
     np.testing.assert_allclose(np.asarray(a_id), eye, atol=1e-4)
     # a class below the occupancy threshold uses the root's transform exactly
-    a_thr, _ = ad.fit_cmllr(model, stats, regression="step", prior_weight=0.0,
+    a_thr, _, _ = ad.fit_cmllr(model, stats, regression="step", prior_weight=0.0,
                             min_class_occupancy=1e9)
     np.testing.assert_allclose(np.asarray(a_thr), np.asarray(a_root), atol=1e-12)
 

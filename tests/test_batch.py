@@ -17,7 +17,7 @@ from _synthesis_fixtures import fit_uniform_model, procedural_skeleton, procedur
 
 from jaxgait._batch import synthesize_batch
 from jaxgait._interpolation import interpolate
-from jaxgait._synthesis import state_durations, synthesize_arrays, synthesize_walk, walk_labels
+from jaxgait._synthesis import state_durations, synthesize, synthesize_arrays, walk_labels
 from jaxgait.errors import ShapeError
 
 N_STEPS = 4
@@ -53,7 +53,7 @@ def test_batch_equals_the_loop_of_single_calls(banks):
             np.testing.assert_allclose(out.speed[i, k], ref.speed, rtol=1e-10)
             assert int(out.n_valid[i, k]) == int(ref.n_valid)
     # and the trimmed rows are the walks synthesize() renders
-    walk = synthesize_walk(interpolate(a[1], b[1], INTERPS[2]), n_steps=N_STEPS)
+    walk = synthesize(interpolate(a[1], b[1], INTERPS[2]), n_steps=N_STEPS)
     n = walk.motion.n_frames
     np.testing.assert_allclose(out.rotations[1, 2, :n], walk.motion.rotations, atol=1e-9)
     np.testing.assert_allclose(out.root_positions[1, 2, :n], walk.motion.root_positions,

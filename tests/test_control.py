@@ -22,7 +22,7 @@ from jaxgait._control import (
 from jaxgait._interpolation import interpolate, mix
 from jaxgait._motion import Motion
 from jaxgait._steps import STEP_MODELS
-from jaxgait._synthesis import synthesize_walk, walk_labels
+from jaxgait._synthesis import synthesize, walk_labels
 from jaxgait.errors import ShapeError
 
 RECOVERY_GRID = (-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0)
@@ -87,7 +87,7 @@ def test_relaxed_speed_follows_the_integer_speed(data):
     lab = jnp.asarray(walk_labels(N_STEPS))
     for t in (0.0, 1.0):
         relaxed = float(relaxed_speed(a, b, t, lab, n_frames=288))
-        walk = synthesize_walk(interpolate(a, b, t), n_steps=N_STEPS, pad_to=256)
+        walk = synthesize(interpolate(a, b, t), n_steps=N_STEPS, pad_to=256)
         assert relaxed == pytest.approx(walk.speed, rel=0.03)
 
 
@@ -102,7 +102,7 @@ def test_fit_interp_to_speed_reaches_the_target(data):
         # fit.speed is relaxed_speed re-evaluated at the returned interp (not the solver's value)
         assert fit.speed == pytest.approx(target, rel=1e-5)
         # the rendered (integer-duration) walk at that interp is close to the target too
-        walk = synthesize_walk(interpolate(a, b, fit.interp), n_steps=N_STEPS, pad_to=256)
+        walk = synthesize(interpolate(a, b, fit.interp), n_steps=N_STEPS, pad_to=256)
         assert walk.speed == pytest.approx(target, rel=0.05)
     assert fit.interp > 1.0
 
@@ -144,7 +144,7 @@ def test_estimate_mix_recovers_weights(data):
     models = [data.models[(s, "slow")], data.models[(s, "fast")], data.models[(2, "fast")]]
     bank = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *models)
     truth = np.array([0.5, 0.2, 0.3])
-    walk = synthesize_walk(mix(bank, jnp.asarray(truth)), n_steps=N_STEPS, pad_to=256)
+    walk = synthesize(mix(bank, jnp.asarray(truth)), n_steps=N_STEPS, pad_to=256)
     w = estimate_mix(bank, walk.motion, labels=walk.labels)
     assert w.sum() == pytest.approx(1.0, abs=1e-9)
     assert np.max(np.abs(w - truth)) < 0.1, w

@@ -88,8 +88,13 @@ def test_still_joint_is_a_warning_and_training_floors_it(fake):
         s = t.static.copy()
         s[:, 3:5] = 0.25  # joint 1, components x and y never move
         takes.append(_with(t, static=s))
-    warnings = validate_training_takes(takes, n_states=N)
-    assert len(warnings) == 1 and "joint 1 never moves" in warnings[0] and "xy" in warnings[0]
+    # components of a moving joint may stay constant (training floors them): no warning ...
+    assert validate_training_takes(takes, n_states=N) == []
+    frozen = [_with(t, static=np.concatenate([t.static[:, :3], np.full_like(t.static[:, 3:6],
+              0.25), t.static[:, 6:]], axis=1)) for t in takes]
+    # ... a joint that never moves at all is named, once for all takes
+    warnings = validate_training_takes(frozen, n_states=N)
+    assert len(warnings) == 1 and "joint 1 never move in any of the" in warnings[0]
     model, hist = fit_average_model(takes, fake["skel"], fps=30.0, max_iterations=2,
                                     max_duration=16)
     _finite_model(model)
@@ -102,8 +107,8 @@ def test_database_takes_are_checked_too():
     motion, steps = jaxgait.synthetic_take(0, "normal", n_steps=4, key=jax.random.key(2))
     key = jaxgait.TakeKey("s0", "normal", 0)
     take = jaxgait.Take(key, motion, steps)
-    warnings = validate_training_takes([take], n_states=N)
-    assert all("never moves" in w for w in warnings)
+    # the embedded walker moves every joint: no warning about the library's own data
+    assert validate_training_takes([take], n_states=N) == []
     rot = np.array(motion.rotations)
     rot[11, 2, 0] = np.inf
     broken = jaxgait.Motion(motion.skeleton, motion.fps, motion.root_positions, rot)
@@ -158,8 +163,12 @@ def test_checkpoint_round_trip_and_damage(tmp_path, fake):
         with pytest.raises(jaxgait.ModelFileError, match="bad.h5"):
             load_checkpoint(bad)
     with h5py.File(path, "a") as f:
-        f.attrs["schema_version"] = 2
-    with pytest.raises(jaxgait.SchemaVersionError, match="schema_version 2"):
+        f.attrs["schema_version"] = 3
+    with pytest.raises(jaxgait.SchemaVersionError, match="schema_version 3.*upgrade"):
+        load_checkpoint(path)
+    with h5py.File(path, "a") as f:
+        f.attrs["schema_version"] = 1  # jaxgait 0.1: the old feature convention
+    with pytest.raises(jaxgait.SchemaVersionError, match="schema_version 1.*restart"):
         load_checkpoint(path)
     jaxgait.save_model(bad, model)
     with pytest.raises(jaxgait.ModelFileError, match="not a jaxgait checkpoint"):

@@ -27,7 +27,6 @@ from jaxgait._synthesis import (
     state_durations,
     synthesize,
     synthesize_arrays,
-    synthesize_walk,
     walk_labels,
 )
 from jaxgait.errors import ConfigurationError
@@ -83,7 +82,7 @@ def test_rate_control_hits_the_target_length(data):
     np.testing.assert_allclose(f.sum(), m.sum() / 2.0, rtol=1e-10)
     with pytest.raises(ConfigurationError):
         state_durations(model, lab, rule="rate")
-    walk = synthesize_walk(model, n_steps=N_STEPS, durations="rate", total_frames=150.0,
+    walk = synthesize(model, n_steps=N_STEPS, durations="rate", total_frames=150.0,
                            pad_to=PAD)
     assert abs(walk.motion.n_frames - 150) <= len(lab) * model.n_states / 2
 
@@ -117,7 +116,7 @@ def test_relaxed_path_tends_to_the_integer_path(data):
 
 def test_synthesize_returns_a_motion_on_the_model_skeleton(data):
     model = data.models[(2, "slow")]
-    walk = synthesize_walk(model, n_steps=N_STEPS, pad_to=PAD)
+    walk = synthesize(model, n_steps=N_STEPS, pad_to=PAD)
     motion = walk.motion
     assert isinstance(motion, Motion)
     assert motion.skeleton == data.skeleton[2]

@@ -110,6 +110,30 @@ def save_model(
     return path
 
 
+def model_from_fields(arrays: Mapping[str, Any], statics: Mapping[str, Any]) -> GaitModel:
+    """A GaitModel from its array fields and its json-decoded static fields (model files and
+    checkpoints store them alike)."""
+    return GaitModel(
+        arrays["duration_mean"],
+        arrays["duration_variance"],
+        arrays["mean"],
+        arrays["variance"],
+        fps=float(statics["fps"]),
+        step_names=tuple(statics["step_names"]),
+        windows=tuple(tuple(w) for w in statics["windows"]),
+        offsets=arrays["offsets"],
+        end_site_offsets=arrays["end_site_offsets"],
+        joint_names=tuple(statics["joint_names"]),
+        parents=tuple(statics["parents"]),
+        end_site_parents=tuple(statics["end_site_parents"]),
+        source_frames=arrays["source_frames"],
+        stride_scale=arrays["stride_scale"],
+        max_duration=statics["max_duration"],
+        trained_steps=tuple(statics["trained_steps"]),
+        feet=statics["feet"],
+    )
+
+
 def _damaged_file_errors(fn):
     """Raw h5py/json/numpy errors from a damaged file become a ModelFileError naming it."""
 
@@ -224,25 +248,7 @@ def load_model(path: str | os.PathLike) -> GaitModel:
                 f"{path}: {name} has shape {arrays[name].shape}; expected leading {batch_shape}"
             )
     try:
-        model = GaitModel(
-            arrays["duration_mean"],
-            arrays["duration_variance"],
-            arrays["mean"],
-            arrays["variance"],
-            fps=float(statics["fps"]),
-            step_names=tuple(statics["step_names"]),
-            windows=tuple(tuple(w) for w in statics["windows"]),
-            offsets=arrays["offsets"],
-            end_site_offsets=arrays["end_site_offsets"],
-            joint_names=tuple(statics["joint_names"]),
-            parents=tuple(statics["parents"]),
-            end_site_parents=tuple(statics["end_site_parents"]),
-            source_frames=arrays["source_frames"],
-            stride_scale=arrays["stride_scale"],
-            max_duration=statics["max_duration"],
-            trained_steps=tuple(statics["trained_steps"]),
-            feet=statics["feet"],
-        )
+        model = model_from_fields(arrays, statics)
         first = (0,) * len(batch_shape)  # the skeleton fields must form a Skeleton
         if 0 not in batch_shape:
             Skeleton(model.joint_names, model.parents, np.asarray(model.offsets)[first],
