@@ -16,14 +16,25 @@ stand-ins for what the evaluators judged:
   that 7.3 blames for the loss of naturalness;
 - **distance to the recorded takes** (deg): RMS difference between the mean cyclic left step of
   the synthesized walk and that of the subject's recorded takes of each anchor style (all steps
-  resampled to 32 frames): 7.1's "original vs synthesized".
+  resampled to 32 frames): 7.1's "original vs synthesized";
+- **stance foot lowest** (% frames): step ``i`` of a walk (frames ``[b_i, b_{i+1})``) is named
+  after its swinging foot, so synthesis treats the other foot as the stance foot; a frame is
+  wrong when that foot's lowest point (min world height over its ankle and toe joints,
+  :func:`jaxgait.find_feet`) is more than 1 cm above the other foot's. Measured on the recorded
+  takes too (with their detected steps), as the reference;
+- **speed against the recordings**: per subject, the median recorded speed of each anchor style
+  and the ratio synthesized / recorded at interp 0 and 1.
 
 It also measures the paper's Section 6 observation that individuality shows more in slow walks:
 the across-subject spread of the adapted models' static means per style.
 
 Runs on the embedded synthetic database and, when ``../shared/data`` holds the Bandai-Namco walks,
-on dataset-2 too (there each style was recorded by one session group, see SOURCE.md: the three
-session groups are the "subjects" and their styles are ordered by speed).
+on dataset-2 and dataset-1 too. There each style was recorded by one session group (the Hips
+``OFFSET`` of the BVH header, see SOURCE.md): the session groups are the "subjects". Dataset-2's
+three groups have their styles mapped to slow / normal / fast by hand (:data:`BANDAI_GROUPS`);
+dataset-1 documents no groups, so its files are grouped by their header's Hips OFFSET and each
+group's styles are ranked by recorded median speed (:func:`speed_styles`). Only public names of
+``jaxgait`` are used, as a user would.
 
 Usage::
 
@@ -53,7 +64,8 @@ if str(REPO) not in sys.path:  # run from a checkout without installing
 
 INTERPS = (-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0)
 COLUMNS = ("subject", "pair", "interp", "speed", "step_duration", "recovered_interp", "slip_cm",
-           "limit_violations_pct", "dist_a_deg", "dist_b_deg")
+           "limit_violations_pct", "dist_a_deg", "dist_b_deg", "stance_ok_pct")
+STANCE_TOLERANCE = 0.01  # m: a stance foot up to 1 cm above the swinging one still counts as lowest
 RESAMPLE = 32
 BOUNDS = (-1.5, 2.5)  # the range of the paper's slider in Sec. 7.2
 
@@ -77,6 +89,7 @@ class Experiment:
     settings: dict
     seconds: float
     curves: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
 
 
 # ------------------------------------------------------------------------------------ metrics
@@ -101,6 +114,67 @@ def rms_deg(x: np.ndarray | None, y: np.ndarray | None) -> float:
     if x is None or y is None:
         return float("nan")
     return float(np.degrees(np.sqrt(np.mean((x - y) ** 2))))
+
+
+def stance_ok_fraction(positions: np.ndarray, boundaries, labels, feet,
+                       tolerance: float = STANCE_TOLERANCE) -> float:
+    """Fraction of frames whose stance foot is the lowest foot (within ``tolerance`` metres).
+
+    Step ``i`` covers frames ``[boundaries[i], boundaries[i+1])`` and is named after its swinging
+    foot (``left``, ``start_left``, ``stop_left``, ...), so the stance foot is the other one. A
+    foot's height is the minimum world height (Y) over its joints; a frame is wrong only when the
+    stance foot is more than ``tolerance`` above the swinging foot.
+
+    **Arguments:** `positions`: `(frames, joints, 3)` world positions; `feet`: ``(left, right)``
+    joint index tuples; `labels`: one step name per step.
+    """
+    pos = np.asarray(positions, np.float64)
+    height = np.stack([pos[:, list(side), 1].min(axis=1) for side in feet], axis=1)  # (frames, 2)
+    ok = total = 0
+    for i, name in enumerate(labels):
+        a, b = int(boundaries[i]), min(int(boundaries[i + 1]), pos.shape[0])
+        if b <= a:
+            continue
+        stance = 1 if str(name).endswith("left") else 0  # the foot that does not swing
+        ok += int(np.sum(height[a:b, stance] <= height[a:b, 1 - stance] + tolerance))
+        total += b - a
+    return ok / total if total else float("nan")
+
+
+def in_model_frames(motion, skeleton) -> np.ndarray:
+    """A recorded motion's rotations in a model's joints and joint frames, `(frames, joints, 3)`.
+
+    A model's features are rotations relative to its reference pose (``skeleton.source_frames``
+    ``C``): ``R'_j = C_p^T R_j C_j`` with ``C_p = I`` above the root, on the principal branch
+    (angles far from pi). Recorded takes must be compared with synthesized walks there, not in
+    the source rig's frames, whose exponential maps jump between branches near 180 degrees.
+    (jaxgait converts takes this way inside training; it has no public function for it.)
+    """
+    import jaxgait
+
+    take = motion.select_joints(skeleton.names)
+    r = np.asarray(jaxgait.expmap_to_matrix(np.asarray(take.rotations, np.float64)), np.float64)
+    c = np.asarray(skeleton.source_frames, np.float64)
+    cp = np.stack([np.eye(3) if p < 0 else c[p] for p in skeleton.parents])
+    aligned = np.einsum("jba,tjbc,jcd->tjad", cp, r, c)
+    return np.asarray(jaxgait.matrix_to_expmap(aligned), np.float64)
+
+
+def feet_indices(skeleton) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """``jaxgait.find_feet`` as joint indices: ``((ankle, toe), (ankle, toe))``."""
+    import jaxgait
+
+    names = list(skeleton.names)
+    return tuple(tuple(names.index(j) for j in side) for side in jaxgait.find_feet(skeleton))
+
+
+def walk_frames(models, labels) -> int:
+    """The static frame count that holds every walk of ``models`` (rounded up to 32 frames)."""
+    import jaxgait
+
+    n = max(int(np.sum(np.asarray(jaxgait.integer_durations(jaxgait.state_durations(m, labels)))))
+            for m in models)
+    return int(np.ceil(n / 32) * 32)
 
 
 def max_duration_over(models, labels) -> int:
@@ -135,13 +209,7 @@ def run_experiments(
     """
     import jax.numpy as jnp
 
-    from jaxgait._adaptation import train_gait_models
-    from jaxgait._batch import batch_frames
-    from jaxgait._control import estimate_interp, walking_speed
-    from jaxgait._interpolation import interpolate
-    from jaxgait._limits import count_limit_violations, learn_joint_limits
-    from jaxgait._synthesis import synthesize_walk, walk_labels
-    from jaxgait.io.database import GaitDatabase
+    import jaxgait
 
     t_start = time.perf_counter()
 
@@ -151,46 +219,56 @@ def run_experiments(
 
     say("training the average model and adapting every subject x style")
     # group_chunk=1: vmapped chunks of groups crash XLA on CPU at the time of writing
-    average, bank, keys = train_gait_models(db_path, em_iterations=em_iterations,
-                                            sat_iterations=0, group_chunk=1, progress=False)
+    average, bank, keys = jaxgait.train_gait_models(db_path, em_iterations=em_iterations,
+                                                    sat_iterations=0, group_chunk=1,
+                                                    progress=False)
     model_of = {k: bank[i] for i, k in enumerate(keys)}
     fps = float(average.fps)
 
+    # the walk from the step models that saw training data (Bandai-Namco: no start / stop steps,
+    # so the walk is cyclic); the same for every model of the bank
+    labels = jnp.asarray(jaxgait.walk_labels(n_steps, "left", average.step_names,
+                                             average.trained_steps))
+    grid = [jaxgait.interpolate(model_of[(s, a)], model_of[(s, b)], t)
+            for s, a, b in pairs for t in interps]
     # one static frame count for every walk of the grid: one compilation of the synthesis
-    idx_a = np.array([keys.index((s, a)) for s, a, _ in pairs])
-    idx_b = np.array([keys.index((s, b)) for s, _, b in pairs])
-    labels = jnp.asarray(walk_labels(n_steps, "left", average.step_names))
-    pad_to = batch_frames(bank[idx_a], bank[idx_b], jnp.asarray(interps, bank.mean.dtype), labels)
+    pad_to = walk_frames(grid, labels)
     # the HSMM must allow the state durations of the walks it explains (the slowest walk's
     # exceed the anchors'); one value for all subjects: one compilation of the likelihood
-    max_dur = max_duration_over(
-        [interpolate(model_of[(s, a)], model_of[(s, b)], t) for s, a, b in pairs
-         for t in (min(interps), max(interps))], np.asarray(labels))
+    max_dur = max_duration_over(grid, np.asarray(labels))
+    feet = feet_indices(average.skeleton)
 
     rows, anchors, curves = [], [], {}
-    with GaitDatabase.open(db_path) as db:
+    with jaxgait.GaitDatabase.open(db_path) as db:
         for subject, style_a, style_b in pairs:
             a, b = model_of[(subject, style_a)], model_of[(subject, style_b)]
             takes = [db.load(k) for k in db.takes(subject=subject)]
-            limits = learn_joint_limits([t.motion.rotations for t in takes], margin=0.1)
+            aligned = [in_model_frames(t.motion, average.skeleton) for t in takes]
+            limits = jaxgait.learn_joint_limits(aligned, margin=0.1)
             recorded = {}
             for st in (style_a, style_b):
                 ts = [t for t in takes if t.key.style == st]
-                steps = [mean_left_step(t.motion.rotations, t.steps.boundaries, t.steps.labels)
-                         for t in ts]
+                steps = [mean_left_step(r, t.steps.boundaries, t.steps.labels)
+                         for t, r in zip(takes, aligned, strict=True) if t.key.style == st]
                 steps = [s for s in steps if s is not None]
                 recorded[st] = np.mean(steps, axis=0) if steps else None
-                sp = [walking_speed(t.motion, t.steps) for t in ts]
+                sp = [jaxgait.walking_speed(t.motion, t.steps) for t in ts]
                 durs = [np.diff(t.steps.boundaries)[1:-1].mean() / fps for t in ts]
+                ok = [stance_ok_fraction(t.motion.positions(), t.steps.boundaries, t.steps.labels,
+                                         feet_indices(t.motion.skeleton)) for t in ts]
                 anchors.append({"subject": subject, "style": st, "takes": len(ts),
-                                "speed": float(np.mean(sp)), "step_duration": float(np.mean(durs))})
+                                "speed": float(np.mean(sp)), "median_speed": float(np.median(sp)),
+                                "step_duration": float(np.mean(durs)),
+                                "stance_ok_pct": 100.0 * float(np.mean(ok))})
             speeds = []
             for t in interps:
-                walk = synthesize_walk(interpolate(a, b, t), n_steps=n_steps, pad_to=pad_to)
+                walk = jaxgait.synthesize(jaxgait.interpolate(a, b, t), n_steps=n_steps,
+                                           pad_to=pad_to)
                 step = mean_left_step(walk.motion.rotations, walk.boundaries, walk.labels)
-                t_hat = estimate_interp(a, b, walk.motion, labels=walk.labels, bounds=BOUNDS,
-                                        grid_points=grid_points, max_duration=max_dur)
-                n_out = int(count_limit_violations(walk.motion.rotations, limits))
+                t_hat = jaxgait.estimate_interp(a, b, walk.motion, labels=walk.labels,
+                                                bounds=BOUNDS, grid_points=grid_points,
+                                                max_duration=max_dur)
+                n_out = int(jaxgait.count_limit_violations(walk.motion.rotations, limits))
                 rows.append({
                     "subject": subject, "pair": f"{style_a}->{style_b}", "interp": float(t),
                     "speed": float(walk.speed),
@@ -200,15 +278,18 @@ def run_experiments(
                     "limit_violations_pct": 100.0 * n_out / walk.motion.rotations.shape[0],
                     "dist_a_deg": rms_deg(step, recorded[style_a]),
                     "dist_b_deg": rms_deg(step, recorded[style_b]),
+                    "stance_ok_pct": 100.0 * stance_ok_fraction(
+                        walk.motion.positions(), walk.boundaries, walk.labels, feet),
                 })
                 speeds.append(walk.speed)
-                say(f"{subject} interp {t:+.1f}: {walk.speed:.2f} m/s, est. {t_hat:+.2f}")
+                say(f"{subject} interp {t:+.1f}: {walk.speed:.2f} m/s, est. {t_hat:+.2f}, "
+                    f"stance lowest {rows[-1]['stance_ok_pct']:.0f} %")
             curves[subject] = speeds
         individuality = measure_individuality(db, model_of, average, individuality_styles)
     return Experiment(name, rows, anchors, individuality,
                       {"pairs": pairs, "n_steps": n_steps, "em_iterations": em_iterations,
                        "grid_points": grid_points, "max_duration": max_dur,
-                       "n_models": len(keys)},
+                       "n_models": len(keys), "walk": [average.step_names[i] for i in labels]},
                       time.perf_counter() - t_start, curves)
 
 
@@ -250,8 +331,9 @@ def _fmt(v, spec):
 def summary_table(rows: list[dict]) -> str:
     """Mean over subjects per interp (the table for the README)."""
     lines = ["| interp | speed (m/s) | step (s) | recovered interp | slip (cm) | "
-             "limit viol. (% frames) | dist. to rec. a (deg) | dist. to rec. b (deg) |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "limit viol. (% frames) | dist. to rec. a (deg) | dist. to rec. b (deg) | "
+             "stance foot lowest (% frames) |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for t in sorted({r["interp"] for r in rows}):
         rs = [r for r in rows if r["interp"] == t]
 
@@ -265,31 +347,66 @@ def summary_table(rows: list[dict]) -> str:
             f"| {t:+.1f} | {m('speed'):.2f} ± {sd('speed'):.2f} | {m('step_duration'):.2f} | "
             f"{m('recovered_interp'):+.2f} ± {sd('recovered_interp'):.2f} | "
             f"{m('slip_cm'):.2f} | {m('limit_violations_pct'):.0f} | "
-            f"{_fmt(m('dist_a_deg'), '.1f')} | {_fmt(m('dist_b_deg'), '.1f')} |"
+            f"{_fmt(m('dist_a_deg'), '.1f')} | {_fmt(m('dist_b_deg'), '.1f')} | "
+            f"{m('stance_ok_pct'):.1f} |"
         )
     return "\n".join(lines)
 
 
 def full_table(rows: list[dict]) -> str:
     lines = ["| subject | pair (0->1) | interp | speed (m/s) | step (s) | recovered | slip (cm) |"
-             " limit viol. (%) | dist. a (deg) | dist. b (deg) |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             " limit viol. (%) | dist. a (deg) | dist. b (deg) | stance lowest (%) |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(
             f"| {r['subject']} | {r['pair']} | {r['interp']:+.1f} | {r['speed']:.3f} | "
             f"{r['step_duration']:.3f} | {r['recovered_interp']:+.2f} | {r['slip_cm']:.2f} | "
             f"{r['limit_violations_pct']:.0f} | {_fmt(r['dist_a_deg'], '.1f')} | "
-            f"{_fmt(r['dist_b_deg'], '.1f')} |"
+            f"{_fmt(r['dist_b_deg'], '.1f')} | {r['stance_ok_pct']:.1f} |"
         )
     return "\n".join(lines)
 
 
 def anchors_table(anchors: list[dict]) -> str:
-    lines = ["| subject | style | takes | recorded speed (m/s) | recorded step (s) |",
-             "|---|---|---:|---:|---:|"]
+    lines = ["| subject | style | takes | recorded speed, mean (m/s) | median (m/s) | "
+             "recorded step (s) | stance foot lowest (% frames) |",
+             "|---|---|---:|---:|---:|---:|---:|"]
     for a in anchors:
         lines.append(f"| {a['subject']} | {a['style']} | {a['takes']} | {a['speed']:.3f} | "
-                     f"{a['step_duration']:.3f} |")
+                     f"{a['median_speed']:.3f} | {a['step_duration']:.3f} | "
+                     f"{a['stance_ok_pct']:.1f} |")
+    return "\n".join(lines)
+
+
+def speed_rows(ex: Experiment) -> list[dict]:
+    """Per subject: recorded median speeds of the anchors against the synthesized walks."""
+    out = []
+    for subject, style_a, style_b in ex.settings["pairs"]:
+        rec = {a["style"]: a["median_speed"] for a in ex.anchors if a["subject"] == subject}
+        syn = {r["interp"]: r["speed"] for r in ex.rows if r["subject"] == subject}
+        ts = sorted(syn)
+        out.append({
+            "subject": subject, "pair": f"{style_a}->{style_b}",
+            "recorded_a": rec[style_a], "recorded_b": rec[style_b],
+            "synth_0": syn.get(0.0, float("nan")), "synth_1": syn.get(1.0, float("nan")),
+            "ratio_0": syn.get(0.0, float("nan")) / rec[style_a],
+            "ratio_1": syn.get(1.0, float("nan")) / rec[style_b],
+            "monotone": bool(np.all(np.diff([syn[t] for t in ts]) > 0)),
+        })
+    return out
+
+
+def speed_table(ex: Experiment) -> str:
+    lines = ["| subject | pair (0->1) | recorded median a (m/s) | recorded median b (m/s) | "
+             "synth. at 0 (m/s) | synth. at 1 (m/s) | ratio synth./rec. at 0 | "
+             "ratio synth./rec. at 1 | speed increasing over all interps |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---|"]
+    for r in speed_rows(ex):
+        lines.append(
+            f"| {r['subject']} | {r['pair']} | {r['recorded_a']:.3f} | {r['recorded_b']:.3f} | "
+            f"{_fmt(r['synth_0'], '.3f')} | {_fmt(r['synth_1'], '.3f')} | "
+            f"{_fmt(r['ratio_0'], '.3f')} | {_fmt(r['ratio_1'], '.3f')} | "
+            f"{'yes' if r['monotone'] else 'no'} |")
     return "\n".join(lines)
 
 
@@ -319,8 +436,13 @@ def write_results(experiments: list[Experiment], out_dir: Path, *, command: str)
         parts += [
             "", f"## {ex.name}", "",
             f"{len(s['pairs'])} subjects, {s['n_models']} adapted models, {s['em_iterations']} "
-            f"EM iterations, {s['n_steps']}-step walks; {ex.seconds:.0f} s.", "",
+            f"EM iterations, {s['n_steps']}-step walks ({', '.join(s['walk'])}); "
+            f"{ex.seconds:.0f} s.", "",
+        ]
+        parts += [f"- {n}" for n in ex.notes] + ([""] if ex.notes else [])
+        parts += [
             "### Mean over subjects", "", summary_table(ex.rows), "",
+            "### Speed against the recordings", "", speed_table(ex), "",
             "### Recorded anchors", "", anchors_table(ex.anchors), "",
         ]
         if ex.individuality:
@@ -381,32 +503,131 @@ def plot_experiment(ex: Experiment, out_dir: Path) -> list[Path]:
 def synthetic_experiment(work: Path, *, n_subjects: int, takes: int, **kwargs) -> Experiment:
     import jax
 
-    from jaxgait._synthetic import synthetic_database
+    import jaxgait
 
-    db = synthetic_database(work / "synthetic.h5", n_subjects=n_subjects, takes_per_style=takes,
-                            key=jax.random.key(0), overwrite=True, progress=False)
+    db = jaxgait.synthetic_database(work / "synthetic.h5", n_subjects=n_subjects,
+                                    takes_per_style=takes, key=jax.random.key(0), overwrite=True,
+                                    progress=False)
     subjects = [f"s{i + 1:02d}" for i in range(min(4, n_subjects))]
     return run_experiments(db, [(s, "slow", "fast") for s in subjects], name="synthetic",
                            **kwargs)
 
 
 def bandai_experiment(work: Path, bandai: Path, *, takes: int, **kwargs) -> Experiment:
-    from jaxgait.io.database import build_database
+    """Dataset-2: the three session groups of :data:`BANDAI_GROUPS`, each its lowest -> fast."""
+    import jaxgait
 
     entries = []
     for group, styles in BANDAI_GROUPS.items():
         for style, as_style in styles.items():
             files = sorted((bandai / "dataset-2").glob(f"dataset-2_walk_{style}_*.bvh"))
             entries += [(f, group, as_style) for f in files[:takes]]
-    report = build_database(work / "bandai.h5", entries, overwrite=True, progress=False)
+    report = jaxgait.build_database(work / "bandai.h5", entries, overwrite=True, progress=False)
     pairs = []
     for group, styles in BANDAI_GROUPS.items():
         have = set(styles.values())
         lo = "slow" if "slow" in have else "normal"
         pairs.append((group, lo, "fast"))
-    ex = run_experiments(report.path if hasattr(report, "path") else work / "bandai.h5", pairs,
-                         name="bandai-dataset-2", individuality_styles=(), **kwargs)
+    ex = run_experiments(report.path, pairs, name="bandai-dataset-2", individuality_styles=(),
+                         **kwargs)
     ex.settings["failures"] = len(report.failures)
+    ex.notes += ["Styles per group (style -> role): " + "; ".join(
+        f"{g}: " + ", ".join(f"{st} -> {r}" for st, r in m.items())
+        for g, m in BANDAI_GROUPS.items())]
+    ex.notes += [f"`{Path(f).name}` not used: {why}" for f, why in report.failures]
+    return ex
+
+
+def hips_offset(bvh: Path) -> str:
+    """The Hips joint's ``OFFSET`` line of a BVH header (SOURCE.md's "session group")."""
+    lines = iter(bvh.read_text(errors="replace").split("MOTION", 1)[0].splitlines())
+    for line in lines:
+        words = line.split()
+        if len(words) >= 2 and words[0] in ("ROOT", "JOINT") and words[1] == "Hips":
+            for nxt in lines:
+                if nxt.split()[:1] == ["OFFSET"]:
+                    return ",".join(f"{float(v):.1f}" for v in nxt.split()[1:4])
+    raise ValueError(f"{bvh}: no Hips joint with an OFFSET in the header")
+
+
+def speed_styles(median_speed: dict[str, float]) -> dict[str, str]:
+    """Map a group's styles to slow / normal / fast by recorded median speed.
+
+    The slowest style is ``slow``, the fastest ``fast``, the style named ``normal`` is ``normal``
+    if the group has it, else the style of median speed (with 3 or more styles). Returns
+    ``{style: role}``; empty for fewer than 2 styles.
+    """
+    order = sorted(median_speed, key=lambda st: (median_speed[st], st))
+    if len(order) < 2:
+        return {}
+    roles = {order[0]: "slow", order[-1]: "fast"}
+    middle = order[1:-1]
+    if "normal" in middle:
+        roles["normal"] = "normal"
+    elif middle:
+        roles[middle[(len(middle) - 1) // 2]] = "normal"
+    return roles
+
+
+def dataset1_experiment(work: Path, bandai: Path, *, takes: int, **kwargs) -> Experiment | None:
+    """Dataset-1: files grouped by their Hips OFFSET, each group's styles ranked by speed."""
+    import jaxgait
+
+    files = sorted((bandai / "dataset-1").glob("dataset-1_walk_*.bvh"))
+    offsets = {f: hips_offset(f) for f in files}
+    group_of = {o: f"group{chr(ord('A') + i)}" for i, o in enumerate(dict.fromkeys(
+        offsets[f] for f in files))}
+    style_of = {f: f.stem.removeprefix("dataset-1_walk_").rsplit("_", 1)[0] for f in files}
+    entries = [(f, group_of[offsets[f]], style_of[f]) for f in files]
+    # read everything once to measure the recorded speeds (and to find the unusable files)
+    report = jaxgait.build_database(work / "dataset-1-all.h5", entries, overwrite=True,
+                                    progress=False)
+    notes = [f"`{Path(f).name}` not used: {why}" for f, why in report.failures]
+    failed = {Path(p) for p, _ in report.failures}
+    stored = [f for f in files if f not in failed]  # build_database keeps the entries' order
+    speeds: dict[str, dict[str, list[float]]] = {}
+    with jaxgait.GaitDatabase.open(report.path) as db:
+        for f, key in zip(stored, report.stored, strict=True):
+            take = db.load(key)
+            try:
+                v = jaxgait.walking_speed(take.motion, take.steps)
+            except jaxgait.ShapeError as e:  # too short for a steady part: report, don't crash
+                notes.append(f"`{f.name}` ({take.motion.n_frames} frames, "
+                             f"{len(take.steps.labels)} detected steps) not used: {e}")
+                failed.add(f)
+                continue
+            speeds.setdefault(key.subject, {}).setdefault(key.style, []).append(v)
+    roles: dict[str, dict[str, str]] = {}
+    for offset, group in group_of.items():
+        med = {st: float(np.median(v)) for st, v in speeds.get(group, {}).items()}
+        n_files = sum(offsets[f] == offset for f in files)
+        roles[group] = speed_styles(med)
+        ranked = ", ".join(f"{st} {med[st]:.2f}" for st in sorted(med, key=med.get))
+        if roles[group]:
+            notes.append(f"{group} (Hips OFFSET {offset}, {n_files} files; recorded median "
+                         f"m/s: {ranked}): " + ", ".join(f"{st} -> {r}" for st, r in
+                                                         roles[group].items()))
+        else:
+            notes.append(f"{group} (Hips OFFSET {offset}, {n_files} files, usable styles: "
+                         f"{ranked or 'none'}) skipped: fewer than 2 speed styles")
+    roles = {g: r for g, r in roles.items() if r}
+    if not roles:
+        print("dataset-1: no group with 2 speed styles")
+        return None
+    chosen, count = [], {}
+    for f, g, st in entries:
+        role = roles.get(g, {}).get(st)
+        if role is None or f in failed:
+            continue
+        count[(g, role)] = count.get((g, role), 0) + 1
+        if count[(g, role)] <= takes:
+            chosen.append((f, g, role))
+    db_path = jaxgait.build_database(work / "dataset-1.h5", chosen, overwrite=True,
+                                     progress=False).path
+    pairs = [(g, "slow", "fast") for g in roles]
+    ex = run_experiments(db_path, pairs, name="bandai-dataset-1", individuality_styles=(),
+                         **kwargs)
+    ex.notes = notes + ex.notes
     return ex
 
 
@@ -437,6 +658,10 @@ def main(argv: list[str] | None = None) -> int:
         if bandai.is_dir() and not args.no_bandai:
             experiments.append(bandai_experiment(work, bandai, takes=takes, n_steps=n_steps,
                                                  em_iterations=em, grid_points=grid))
+            ex1 = dataset1_experiment(work, bandai, takes=takes, n_steps=n_steps,
+                                      em_iterations=em, grid_points=grid)
+            if ex1 is not None:
+                experiments.append(ex1)
         else:
             print("Bandai-Namco walks not found (or --no-bandai): synthetic database only")
     command = "python notebooks/paper_experiments.py " + " ".join(argv or sys.argv[1:])
@@ -444,6 +669,8 @@ def main(argv: list[str] | None = None) -> int:
     for ex in experiments:
         print(f"\n## {ex.name}\n")
         print(summary_table(ex.rows))
+        print()
+        print(speed_table(ex))
     print(f"\nwritten: {path}")
     return 0
 
