@@ -92,6 +92,12 @@ if TYPE_CHECKING:
     from ._motion import normalize_heading as normalize_heading
     from ._prepare import JointMapping as JointMapping
     from ._prepare import common_joint_set as common_joint_set
+    from ._profile import SpeedProfileFit as SpeedProfileFit
+    from ._profile import estimate_interp_profile as estimate_interp_profile
+    from ._profile import fit_speed_profile as fit_speed_profile
+    from ._profile import profile_frames as profile_frames
+    from ._profile import profile_speeds as profile_speeds
+    from ._profile import synthesize_profile as synthesize_profile
     from ._root import root_trajectory as root_trajectory
     from ._root import stance_foot_slip as stance_foot_slip
     from ._rotations import euler_to_matrix as euler_to_matrix
@@ -159,6 +165,7 @@ _EXPORTS = _exports()
 __all__ = sorted([*_EXPORTS, "errors", "__version__"])
 
 
+_SUBMODULES = ("internal", "io", "render", "cli")  # loaded on first attribute access
 _DEPRECATED = {"synthesize_walk": "synthesize"}  # 0.2: synthesize returns the SynthesizedWalk
 
 
@@ -169,6 +176,8 @@ def __getattr__(name: str):
         warnings.warn(f"jaxgait.{name} is deprecated: use jaxgait.{_DEPRECATED[name]}, which "
                       "returns the same SynthesizedWalk", DeprecationWarning, stacklevel=2)
         return __getattr__(_DEPRECATED[name])
+    if name in _SUBMODULES:
+        return _importlib.import_module(f".{name}", __name__)
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'jaxgait' has no attribute {name!r}")

@@ -16,6 +16,8 @@ from ._prepare import fit_reference_frames as fit_reference_frames
 from ._prepare import heading_per_stride as heading_per_stride
 from ._prepare import prepared_matrices as prepared_matrices
 from ._prepare import select_take_joints as select_take_joints
+from ._profile import step_speeds as step_speeds
+from ._profile import walk_model as walk_model
 from ._rig import aligned_frames as aligned_frames
 from ._rig import change_frames as change_frames
 from ._rig import local_matrices as local_matrices
