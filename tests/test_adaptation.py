@@ -281,16 +281,23 @@ def test_adapt_does_not_recompile_per_subject(pipeline, monkeypatch):
     """A loop over subjects with adapt(..., pad=...) and a whole adapt_all: traced once each."""
     t, avg = pipeline["takes"], pipeline["average"]
     cfg = ad.AdaptationConfig(max_duration=48, rounds=1)
-    wrapped = eqx.debug.assert_max_traces(ad._adapt_group, max_traces=1)
-    monkeypatch.setattr(ad, "_adapt_group", wrapped)
+    original = ad._adapt_group
+    traces = []
+
+    def counted(*args, **kwargs):
+        traces.append(1)  # a Python side effect: runs once per trace
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(ad, "_adapt_group", eqx.debug.assert_max_traces(counted, max_traces=1))
     models = [ad.adapt(avg, [t[(s, "fast", k)] for k in range(2)], config=cfg,
                        pad=(512, 16, 2)) for s in SUBJECTS]
     assert not np.allclose(np.asarray(models[0].mean), np.asarray(models[1].mean))
-    wrapped = eqx.debug.assert_max_traces(ad._adapt_group.__wrapped__, max_traces=1)
-    monkeypatch.setattr(ad, "_adapt_group", wrapped)
+    assert len(traces) == 1  # traced (this config is new to the process), and only once
+    monkeypatch.setattr(ad, "_adapt_group", eqx.debug.assert_max_traces(counted, max_traces=1))
     groups = {(s,): [t[(s, "fast", k)] for k in range(2)] for s in SUBJECTS}
     bank, keys = ad.adapt_all(avg, None, groups=groups, config=cfg, group_chunk=2)  # 2 chunks
     assert bank.batch_shape == (3,) and keys == [(s,) for s in SUBJECTS]
+    assert len(traces) == 2  # the chunked adapt_all traced its group function once
 
 
 # ------------------------------------------------------------------------ real motion capture

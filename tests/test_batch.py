@@ -72,13 +72,17 @@ def test_loop_over_subjects_does_not_recompile(banks):
     a, b = banks
     lab = walk_labels(N_STEPS)
 
+    traces = []
+
     @eqx.debug.assert_max_traces(max_traces=1)
     def one(m):
+        traces.append(1)  # a Python side effect: runs once per trace
         return synthesize_arrays(m, lab, state_durations(m, lab), n_frames=160).speed
 
     fn = eqx.filter_jit(one)
     speeds = [float(fn(interpolate(a[i], b[i], 0.5))) for i in range(3)]
     assert np.all(np.isfinite(speeds))
+    assert len(traces) == 1  # traced, and only once for the three subjects
 
 
 _SHARDED = textwrap.dedent(

@@ -14,11 +14,12 @@ from scipy.spatial.transform import Rotation
 from jaxgait import BVHError, read_bvh, write_bvh
 from jaxgait.errors import ConfigurationError
 
-bvhio = pytest.importorskip("bvhio")
-
 
 def bvhio_world_positions(path) -> dict[str, np.ndarray]:
-    """World joint positions (file units) per joint name, by bvhio."""
+    """World joint positions (file units) per joint name, by bvhio (skips the calling test,
+    and only it, when bvhio is not installed: the scipy-FK tests need no bvhio)."""
+    bvhio = pytest.importorskip("bvhio", reason="bvhio (the independent BVH reader) is not "
+                                "installed; pip install -e '.[dev]'")
     root = bvhio.readAsHierarchy(str(path))
     joints = [j for j, _, _ in root.layout()]
     n_frames = root.getKeyframeRange()[1] + 1
@@ -197,7 +198,7 @@ def _scipy_fk(spec, values):
 
 
 @pytest.mark.parametrize("style", ["lf_tabs", "crlf_spaces", "cr_mixed"])
-def test_synthetic_tree_matches_scipy_and_bvhio(style, tmp_path, rng):
+def test_synthetic_tree_matches_scipy(style, tmp_path, rng):
     spec = _tree_spec(rng)
     values = _random_values(spec, 17, rng)
     newline, indent = {"lf_tabs": ("\n", "\t"), "crlf_spaces": ("\r\n", "  "),
@@ -211,10 +212,6 @@ def test_synthetic_tree_matches_scipy_and_bvhio(style, tmp_path, rng):
     assert set(ours) == set(ref)
     for n in ref:
         np.testing.assert_allclose(ours[n], ref[n] / 100.0, atol=1e-10)
-    if style == "lf_tabs":  # bvhio (float32) agrees too; it cuts names at the first space
-        theirs = bvhio_world_positions(path)
-        for n in ref:
-            np.testing.assert_allclose(theirs[n.split()[0]], ref[n], atol=1e-3)
     # End Sites are kept (with their parents) and converted to metres.
     want = sorted((s[0], tuple(np.round(np.asarray(s[4]) / 100, 12))) for s in spec if s[4])
     got = sorted(
@@ -229,6 +226,19 @@ def test_synthetic_tree_matches_scipy_and_bvhio(style, tmp_path, rng):
     pb = _positions_by_name(back)
     for n in ref:
         np.testing.assert_allclose(pb[n], ours[n], atol=1e-7)
+
+
+def test_synthetic_tree_matches_bvhio(tmp_path, rng):
+    """bvhio (float32) reads the synthetic tree as the scipy FK does (it cuts names at the
+    first space, so only the tab-indented LF file is compared)."""
+    spec = _tree_spec(rng)
+    values = _random_values(spec, 17, rng)
+    path = tmp_path / "lf_tabs.bvh"
+    path.write_bytes(_bvh_text(spec, values, newline="\n", indent="\t").encode())
+    ref = _scipy_fk(spec, values)
+    theirs = bvhio_world_positions(path)
+    for n in ref:
+        np.testing.assert_allclose(theirs[n.split()[0]], ref[n], atol=1e-3)
 
 
 def test_moving_dummy_root_is_folded_and_moving_inner_joint_rejected(tmp_path, rng):

@@ -175,4 +175,6 @@ def test_jit_once_over_iterations(fake, monkeypatch):
     takes = fake["takes"][:3]
     fit_average_model(takes, fake["skel"], fps=30.0, max_iterations=4, tolerance=0,
                       min_occupancy=0.5)  # a value no other test uses: a fresh trace
-    assert len(traces) <= 2  # one EM step trace + one final log-likelihood trace
+    # one EM step trace (fresh: a new static min_occupancy) + at most one final log-likelihood
+    # trace (it may be cached by another test); 4 iterations re-tracing would give >= 4
+    assert 1 <= len(traces) <= 2, len(traces)

@@ -169,9 +169,9 @@ def test_sampled_walks_vary_and_are_reproducible(data):
     # repeated steps of one sampled walk differ (variability), mean walks repeat exactly-ish
     s = samples[0]
     ends = np.asarray(integer_durations(d)).cumsum()[4::5]
-    len2 = ends[2] - ends[1]
-    if ends[4] - ends[3] == len2:
-        assert float(jnp.max(jnp.abs(s[ends[1]:ends[2]] - s[ends[3]:ends[4]]))) > 1e-2
+    # steps 1 and 3 are the same step model with the same (mean) durations: equal lengths
+    assert ends[4] - ends[3] == ends[2] - ends[1], ends
+    assert float(jnp.max(jnp.abs(s[ends[1]:ends[2]] - s[ends[3]:ends[4]]))) > 1e-2
 
 
 # ----------------------------------------------------------------- synthetic-database claims

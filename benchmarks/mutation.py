@@ -1,0 +1,276 @@
+"""A small mutation runner for the training maths (issue 15).
+
+mutmut and cosmic-ray do not work well with equinox's jit (they rewrite or import modules in
+ways that the tracer and the compilation caches do not follow), so this runner is plain: copy
+the repository to a temporary folder per worker, apply ONE mutant to ONE module, run that
+module's fast test files with ``pytest -x -q`` (per-mutant timeout), record killed/survived,
+restore the module, next mutant.
+
+Mutants (found with ``ast``, applied one at a time by rewriting the module with
+``ast.unparse``; comments and formatting are lost in the mutated copy, semantics are kept):
+
+- arithmetic operators of ``BinOp`` / ``AugAssign``: ``+ <-> -``, ``* <-> /``, ``** -> *``;
+- numeric constants: ``0 -> 1``, ``1 -> 0`` and ``1 -> 2``, ``2 -> 3``, ``0.5 -> 1``
+  (ints stay ints, floats stay floats);
+
+skipping what is not arithmetic of the maths: docstrings, f-strings and the arguments of
+``raise`` / ``warnings.warn`` (messages), and ``__all__``.
+
+Sampling: with ``--limit K`` a module's mutants are sampled deterministically (``--seed``,
+default 0: ``random.Random(seed).sample``), so that a run fits a time budget; the table says
+how many of how many were run. Baseline: the unmutated module, unparsed, must parse back to
+the same ``ast.dump`` (so a mutant differs from the library by its one change only);
+``--baseline`` also runs the tests on it first (a failing baseline stops that module).
+
+    python benchmarks/mutation.py --module _em --limit 20 --jobs 2
+    python benchmarks/mutation.py --list --module _duration     # mutants, no tests
+
+Output: a line per mutant as it finishes, then a table of survival rates per module, and
+(``--json PATH``) every result.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import os
+import random
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+# the fast test files that cover each module, fastest-to-fail first (pytest -x stops at the
+# first failure, so a killed mutant usually costs seconds)
+MODULES: dict[str, list[str]] = {
+    "_em": ["tests/test_training_oracles.py", "tests/test_em.py"],
+    "_adaptation": ["tests/test_training_oracles.py", "tests/test_adaptation.py"],
+    "_duration": ["tests/test_hsmm.py", "tests/test_training_oracles.py"],
+    "_interpolation": ["tests/test_interpolation.py"],
+}
+
+OPS = {ast.Add: ast.Sub, ast.Sub: ast.Add, ast.Mult: ast.Div, ast.Div: ast.Mult,
+       ast.Pow: ast.Mult}
+CONSTANTS = {0: (1,), 1: (0, 2), 2: (3,), 0.5: (1.0,)}
+
+
+@dataclass(frozen=True)
+class Mutant:
+    module: str
+    index: int  # position in the module's list of mutation sites (ast.walk order)
+    line: int
+    col: int
+    kind: str  # "op" or "const"
+    before: str
+    after: str
+
+    def label(self) -> str:
+        return f"{self.module}.py:{self.line}:{self.col} {self.before} -> {self.after}"
+
+
+@dataclass
+class Result:
+    mutant: Mutant
+    outcome: str  # killed | survived | timeout | error
+    seconds: float
+    detail: str = ""
+
+
+def _skipped_nodes(tree: ast.AST) -> set[int]:
+    """ids of nodes under docstrings, f-strings, raise / warn messages and __all__."""
+    skip: set[int] = set()
+
+    def mark(node):
+        for n in ast.walk(node):
+            skip.add(id(n))
+
+    for node in ast.walk(tree):
+        if isinstance(node, ast.JoinedStr | ast.Raise):
+            mark(node)
+        elif isinstance(node, ast.Call):
+            f = node.func
+            name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")
+            if name == "warn":
+                mark(node)
+        elif isinstance(node, ast.Assign) and any(
+                isinstance(t, ast.Name) and t.id == "__all__" for t in node.targets):
+            mark(node)
+    return skip
+
+
+def _sites(tree: ast.AST):
+    """(node, kind, replacement) for every mutation site, in ast.walk order."""
+    skip = _skipped_nodes(tree)
+    for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
+        if isinstance(node, ast.BinOp | ast.AugAssign) and type(node.op) in OPS:
+            yield node, "op", OPS[type(node.op)]
+        elif (isinstance(node, ast.Constant) and type(node.value) in (int, float)
+              and node.value in CONSTANTS):
+            for new in CONSTANTS[node.value]:
+                yield node, "const", type(node.value)(new)
+
+
+_SYMBOL = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
+
+
+def find_mutants(module: str) -> list[Mutant]:
+    tree = ast.parse((REPO / "jaxgait" / f"{module}.py").read_text())
+    out = []
+    for i, (node, kind, new) in enumerate(_sites(tree)):
+        if kind == "op":
+            before, after = _SYMBOL[type(node.op)], _SYMBOL[new]
+        else:
+            before, after = repr(node.value), repr(new)
+        out.append(Mutant(module, i, node.lineno, node.col_offset, kind, before, after))
+    return out
+
+
+def mutated_source(module: str, index: int | None) -> str:
+    """The module unparsed, with mutant ``index`` applied (None: unmutated baseline)."""
+    tree = ast.parse((REPO / "jaxgait" / f"{module}.py").read_text())
+    if index is not None:
+        node, kind, new = list(_sites(tree))[index]
+        if kind == "op":
+            node.op = new()
+        else:
+            node.value = new
+    return ast.unparse(tree) + "\n"
+
+
+def _copy_repo(dest: Path) -> None:
+    for name in ("jaxgait", "tests"):
+        shutil.copytree(REPO / name, dest / name,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    shutil.copy(REPO / "pyproject.toml", dest / "pyproject.toml")
+
+
+def _run_tests(workdir: Path, module: str, timeout: float) -> tuple[str, str]:
+    env = dict(os.environ, PYTHONPATH=str(workdir), JAX_PLATFORMS="cpu",
+               PYTHONDONTWRITEBYTECODE="1")
+    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+           "-p", "no:randomly", "-m", "not slow", "-W", "ignore", *MODULES[module]]
+    try:
+        proc = subprocess.run(cmd, cwd=workdir, env=env, capture_output=True, text=True,
+                              timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return "timeout", ""
+    tail = [ln for ln in proc.stdout.splitlines() if ln.startswith(("FAILED", "ERROR"))]
+    if proc.returncode == 0:
+        return "survived", ""
+    if proc.returncode == 1:
+        return "killed", tail[0] if tail else ""
+    return "error", (tail[0] if tail else proc.stdout[-300:] + proc.stderr[-300:])
+
+
+def run_mutant(workdir: Path, mutant: Mutant | None, module: str, timeout: float) -> Result:
+    target = workdir / "jaxgait" / f"{module}.py"
+    original = target.read_text()
+    t0 = time.perf_counter()
+    try:
+        target.write_text(mutated_source(module, None if mutant is None else mutant.index))
+        outcome, detail = _run_tests(workdir, module, timeout)
+    finally:
+        target.write_text(original)
+    return Result(mutant, outcome, time.perf_counter() - t0, detail)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--module", action="append", choices=sorted(MODULES),
+                    help="module(s) to mutate (default: all four)")
+    ap.add_argument("--limit", type=int, default=None,
+                    help="at most this many mutants per module (deterministic sample)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--index", type=int, action="append",
+                    help="run only these mutant indices (with one --module)")
+    ap.add_argument("--jobs", type=int, default=1, help="parallel workers (one copy each)")
+    ap.add_argument("--timeout", type=float, default=600.0, help="seconds per mutant")
+    ap.add_argument("--baseline", action="store_true",
+                    help="also run the tests on the unmutated, unparsed modules first")
+    ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    ap.add_argument("--json", type=Path, help="write every result here")
+    args = ap.parse_args(argv)
+    modules = args.module or list(MODULES)
+
+    plan: list[Mutant] = []
+    totals = {}
+    for m in modules:
+        tree = ast.parse((REPO / "jaxgait" / f"{m}.py").read_text())
+        if ast.dump(ast.parse(mutated_source(m, None))) != ast.dump(tree):
+            raise SystemExit(f"{m}: ast.unparse does not round-trip; cannot mutate it")
+        muts = find_mutants(m)
+        totals[m] = len(muts)
+        if args.index:
+            muts = [mu for mu in muts if mu.index in set(args.index)]
+        elif args.limit is not None and args.limit < len(muts):
+            muts = sorted(random.Random(args.seed).sample(muts, args.limit),
+                          key=lambda mu: mu.index)
+        plan.extend(muts)
+    if args.list:
+        for mu in plan:
+            print(mu.index, mu.label())
+        print({m: totals[m] for m in modules})
+        return 0
+
+    with tempfile.TemporaryDirectory(prefix="jaxgait-mutation-") as tmp:
+        workers = [Path(tmp) / f"w{i}" for i in range(max(1, args.jobs))]
+        for w in workers:
+            _copy_repo(w)
+        free = list(workers)
+        import threading
+
+        lock = threading.Lock()
+
+        def job(item):
+            mutant, module = item
+            with lock:
+                w = free.pop()
+            try:
+                r = run_mutant(w, mutant, module, args.timeout)
+            finally:
+                with lock:
+                    free.append(w)
+            what = "baseline " + module if mutant is None else mutant.label()
+            print(f"{r.outcome:9s} {r.seconds:6.1f}s  {what}  {r.detail}", flush=True)
+            return r
+
+        if args.baseline:
+            with ThreadPoolExecutor(len(workers)) as ex:
+                base = list(ex.map(job, [(None, m) for m in modules]))
+            bad = {r_m for r, r_m in zip(base, modules) if r.outcome != "survived"}
+            if bad:
+                print(f"baseline fails for {sorted(bad)}: not mutating them", flush=True)
+                plan = [mu for mu in plan if mu.module not in bad]
+        with ThreadPoolExecutor(len(workers)) as ex:
+            results = list(ex.map(job, [(mu, mu.module) for mu in plan]))
+
+    print(f"\n{'module':16s} {'mutants':>8s} {'run':>5s} {'killed':>7s} {'survived':>9s} "
+          f"{'timeout':>8s} {'error':>6s} {'survival':>9s}")
+    for m in modules:
+        rs = [r for r in results if r.mutant.module == m]
+        c = {k: sum(r.outcome == k for r in rs) for k in ("killed", "survived", "timeout",
+                                                           "error")}
+        rate = c["survived"] / len(rs) if rs else float("nan")
+        print(f"{m:16s} {totals[m]:8d} {len(rs):5d} {c['killed']:7d} {c['survived']:9d} "
+              f"{c['timeout']:8d} {c['error']:6d} {rate:9.1%}")
+    survivors = [r for r in results if r.outcome == "survived"]
+    if survivors:
+        print("\nsurvivors:")
+        for r in survivors:
+            print("  ", r.mutant.label())
+    if args.json:
+        args.json.write_text(json.dumps([asdict(r) for r in results], indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,417 @@
+"""Independent oracles for the training maths, in float64 on small problems.
+
+- CMLLR / CSMAPLR: the sufficient statistics (G, k, beta) by plain loops from posteriors
+  (Gales 1998, HTS), and the recovery of a KNOWN transform from data generated through it.
+- MAP: means, variances and duration pdfs against the closed forms at finite tau.
+- EM: the M-step against its closed form, the duration M-step against a brute-force grid, and
+  the recovery of a known HSMM (means, variances, duration pdfs) within 3-sigma bounds that
+  halve when the data quadruple.
+- SAT: the canonical model moves towards the known model behind transformed subjects.
+
+Each oracle is written from the formulas, not from the library's code; the tests of the
+CMLLR recovery also show that a wrong Jacobian weight (beta x 0.8) misses their tolerance.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxgait
+
+# the training internals these oracles check (not in jaxgait.internal yet: see the report of
+# issue 15); imported in this ONE place
+from jaxgait import _adaptation as _ad
+from jaxgait._adaptation import AdaptationConfig, cmllr_statistics, fit_cmllr, map_update
+from jaxgait._em import GaitStatistics, fit_average_model, initial_model, maximise
+from jaxgait._em import update_durations as _update_durations
+from jaxgait.internal import TrainingTake
+
+STATIC = ((1.0,),)  # one window: the observations are the static features themselves
+
+
+def _skeleton(joints: int, rng) -> jaxgait.Skeleton:
+    names = tuple(f"j{i}" for i in range(joints))
+    return jaxgait.Skeleton(names, (-1,) + tuple(range(joints - 1)), rng.normal(size=(joints, 3)))
+
+
+def _model(dm, dv, mean, var, skel, step_names, windows=STATIC) -> jaxgait.GaitModel:
+    return jaxgait.GaitModel(np.asarray(dm, np.float64), np.asarray(dv, np.float64),
+                             np.asarray(mean, np.float64), np.asarray(var, np.float64), skel,
+                             fps=30.0, step_names=step_names, windows=windows)
+
+
+def _discrete_gaussian(m, v, max_duration):
+    """p(d) for d = 1 .. max_duration, the Gaussian density at the integers, normalised."""
+    d = np.arange(1, max_duration + 1)
+    w = np.exp(-0.5 * (d - m) ** 2 / v)
+    return w / w.sum()
+
+
+# --------------------------------------------------------------- CMLLR statistics by loops
+def _reference_cmllr_statistics(gamma, obs, mean, var, block):
+    """G, k, beta by plain loops (Gales 1998 / HTS), from frame posteriors.
+
+    gamma: (T, M, N) frame posteriors; obs: (T, F); mean, var: (M, N, F).
+    For row i of block b, with xi_t = [o_t,block; 1]:
+    G_i = sum_s (sum_t gamma_t(s) xi_t xi_t^T) / sigma_si^2,
+    k_i = sum_s mu_si / sigma_si^2 sum_t gamma_t(s) xi_t,  beta = sum_t sum_s gamma_t(s).
+    """
+    n_t, n_m, n_n = gamma.shape
+    n_b = obs.shape[1] // block
+    g = np.zeros((n_m, n_b, block, block + 1, block + 1))
+    k = np.zeros((n_m, n_b, block, block + 1))
+    beta = np.zeros(n_m)
+    for m in range(n_m):
+        for s in range(n_n):
+            for t in range(n_t):
+                beta[m] += gamma[t, m, s]
+                for b in range(n_b):
+                    xi = np.append(obs[t, b * block:(b + 1) * block], 1.0)
+                    for i in range(block):
+                        f = b * block + i
+                        g[m, b, i] += gamma[t, m, s] * np.outer(xi, xi) / var[m, s, f]
+                        k[m, b, i] += mean[m, s, f] / var[m, s, f] * gamma[t, m, s] * xi
+    return g, k, beta
+
+
+def _statistics_from_posteriors(gamma, obs, durations, block):
+    """GaitStatistics (the documented sums) from frame posteriors, by numpy einsum."""
+    n_b = obs.shape[1] // block
+    xi = np.concatenate([obs.reshape(len(obs), n_b, block), np.ones((len(obs), n_b, 1))], -1)
+    return GaitStatistics(
+        occupancy=jnp.asarray(gamma.sum(0)),
+        first=jnp.asarray(np.einsum("tmn,tf->mnf", gamma, obs)),
+        second=jnp.asarray(np.einsum("tmn,tf->mnf", gamma, obs**2)),
+        blocks=jnp.asarray(np.einsum("tmn,tbi,tbj->mnbij", gamma, xi, xi)),
+        duration=jnp.asarray(durations),
+        log_likelihood=jnp.asarray(0.0), n_frames=jnp.asarray(float(len(obs))),
+        n_failed=jnp.asarray(0.0),
+    )
+
+
+@pytest.mark.parametrize("block", [3, 6])
+def test_cmllr_statistics_match_plain_loops(block):
+    rng = np.random.default_rng(0)
+    n_t, n_m, n_n, joints = 23, 2, 3, 2
+    f = 3 * joints
+    logits = rng.normal(size=(n_t, n_m * n_n))
+    gamma = (np.exp(logits) / np.exp(logits).sum(1, keepdims=True)).reshape(n_t, n_m, n_n)
+    obs = rng.normal(size=(n_t, f))
+    mean = rng.normal(size=(n_m, n_n, f))
+    var = rng.uniform(0.3, 2.0, size=(n_m, n_n, f))
+    model = _model(rng.uniform(2, 4, (n_m, n_n)), np.ones((n_m, n_n)), mean, var,
+                   _skeleton(joints, rng), ("a", "b"))
+    stats = _statistics_from_posteriors(gamma, obs, np.zeros((n_m, n_n, 8)), block)
+    g, k, beta = cmllr_statistics(model, stats)
+    g_ref, k_ref, beta_ref = _reference_cmllr_statistics(gamma, obs, mean, var, block)
+    np.testing.assert_allclose(np.asarray(g), g_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(k), k_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(beta), beta_ref, rtol=1e-12)
+
+
+# ------------------------------------------------------------- CMLLR recovery of a known W
+def _transformed_statistics(rng, *, spread, sd, frames_per_state, a_true, b_true):
+    """One step model x 4 states, one joint (one 3-block); hard alignment: x ~ N(mu_s, sd^2)
+    and o = A^-1 (x - b), so that the CMLLR transform A o + b maps the data onto the model."""
+    n_n, f = 4, 3
+    mean = spread * rng.normal(size=(1, n_n, f))
+    var = np.broadcast_to((sd * np.array([1.0, 0.6, 0.35])) ** 2, (1, n_n, f)).copy()
+    model = _model(np.full((1, n_n), 3.0), np.ones((1, n_n)), mean, var, _skeleton(1, rng),
+                   ("a",))
+    x = mean[0].repeat(frames_per_state, 0) + np.sqrt(var[0, 0]) * rng.normal(
+        size=(n_n * frames_per_state, f))
+    obs = np.linalg.solve(a_true, (x - b_true).T).T
+    gamma = np.zeros((len(obs), 1, n_n))
+    gamma[np.arange(len(obs)), 0, np.arange(len(obs)) // frames_per_state] = 1.0
+    return model, _statistics_from_posteriors(gamma, obs, np.zeros((1, n_n, 8)), 3)
+
+
+def _cmllr_error(model, stats, a_true, b_true):
+    a, bias, n_bad = fit_cmllr(model, stats, regression="global", prior_weight=0.0,
+                               rtol=1e-10, atol=1e-10, max_steps=2000)
+    assert int(n_bad) == 0
+    w = np.concatenate([np.asarray(a[0, 0]), np.asarray(bias[0, 0])[:, None]], 1)
+    w_true = np.concatenate([a_true, b_true[:, None]], 1)
+    return float(np.abs(w - w_true).max())
+
+
+# (spread of the state means, noise sd of the first dimension, tolerance on max |W - W_true|).
+# The means must break the symmetry: with no spread the auxiliary function only sees
+# diag(A Cov(o) A^T), so A is determined only up to a rotation in whitened space. In the
+# low-signal case (spread ~ noise) the Jacobian term beta log|det A| carries much of the scale
+# of A; in the high-signal case the means pin A down and beta matters less.
+# Measured (seed 1, 2000 frames per state, 4 states): correct code 0.0137 / 0.0045,
+# beta x 0.8 0.090 / 0.0175: tolerances 2.5x / 2x the correct error, and 2.6x / 1.9x below
+# the wrong one.
+RECOVERY_CASES = {"low_signal": (0.5, 0.3, 0.035), "high_signal": (3.0, 0.3, 0.009)}
+
+
+@pytest.mark.parametrize("case", list(RECOVERY_CASES))
+def test_cmllr_recovers_known_transform(case, monkeypatch):
+    spread, sd, tol = RECOVERY_CASES[case]
+    rng = np.random.default_rng(1)
+    a_true = np.eye(3) + 0.3 * rng.normal(size=(3, 3))
+    b_true = 0.5 * rng.normal(size=3)
+    model, stats = _transformed_statistics(rng, spread=spread, sd=sd, frames_per_state=2000,
+                                           a_true=a_true, b_true=b_true)
+    err = _cmllr_error(model, stats, a_true, b_true)
+    assert err < tol, (case, err)
+    # the tolerance is one that a Jacobian weight beta x 0.8 cannot meet
+    real = _ad.cmllr_statistics
+
+    def wrong_beta(*args):
+        g, k, beta = real(*args)
+        return g, k, 0.8 * beta
+
+    monkeypatch.setattr(_ad, "cmllr_statistics", wrong_beta)
+    err_wrong = _cmllr_error(model, stats, a_true, b_true)
+    assert err_wrong > tol, (case, err, err_wrong)
+
+
+# ---------------------------------------------------------------------------------- MAP
+def _map_problem(rng):
+    n_m, n_n, f, max_d = 2, 3, 3, 12
+    mean0 = rng.normal(size=(n_m, n_n, f))
+    var0 = rng.uniform(0.2, 1.0, size=(n_m, n_n, f))
+    dm0 = rng.uniform(3, 6, size=(n_m, n_n))
+    dv0 = rng.uniform(1.5, 3.0, size=(n_m, n_n))
+    model = _model(dm0, dv0, mean0, var0, _skeleton(1, rng), ("a", "b"))
+    n_t = 40
+    logits = 2 * rng.normal(size=(n_t, n_m * n_n))
+    gamma = (np.exp(logits) / np.exp(logits).sum(1, keepdims=True)).reshape(n_t, n_m, n_n)
+    obs = 1.5 * rng.normal(size=(n_t, f)) + 0.5
+    chi = rng.uniform(0, 1, size=(n_m, n_n, max_d)) * (rng.uniform(size=(n_m, n_n, 1)) * 4)
+    return model, gamma, obs, chi
+
+
+@pytest.mark.parametrize("tau", [0.5, 5.0, 50.0])
+def test_map_update_matches_closed_forms(tau):
+    rng = np.random.default_rng(2)
+    model, gamma, obs, chi = _map_problem(rng)
+    stats = _statistics_from_posteriors(gamma, obs, chi, 3)
+    dtau, floor_ratio, min_dv = 0.3 * tau, 0.01, 1.0
+    out = map_update(model, stats, tau=tau, duration_tau=dtau, variances=True,
+                     variance_floor_ratio=floor_ratio, min_duration_variance=min_dv)
+    mu0, v0 = np.asarray(model.mean), np.asarray(model.variance)
+    dm0, dv0 = np.asarray(model.duration_mean), np.asarray(model.duration_variance)
+    n_m, n_n, f = mu0.shape
+    mu = np.zeros_like(mu0)
+    var = np.zeros_like(v0)
+    dm = np.zeros_like(dm0)
+    dv = np.zeros_like(dv0)
+    for m in range(n_m):
+        for s in range(n_n):
+            occ = sum(gamma[t, m, s] for t in range(len(obs)))
+            for i in range(f):
+                s1 = sum(gamma[t, m, s] * obs[t, i] for t in range(len(obs)))
+                s2 = sum(gamma[t, m, s] * obs[t, i] ** 2 for t in range(len(obs)))
+                mu[m, s, i] = (tau * mu0[m, s, i] + s1) / (tau + occ)
+                second = (tau * (v0[m, s, i] + mu0[m, s, i] ** 2) + s2) / (tau + occ)
+                raw = second - mu[m, s, i] ** 2
+                var[m, s, i] = max(raw, floor_ratio * v0[m, s, i])
+            n0 = sum(chi[m, s, d - 1] for d in range(1, chi.shape[-1] + 1))
+            n1 = sum(chi[m, s, d - 1] * d for d in range(1, chi.shape[-1] + 1))
+            n2 = sum(chi[m, s, d - 1] * d * d for d in range(1, chi.shape[-1] + 1))
+            dmean = (dtau * dm0[m, s] + n1) / (dtau + n0)
+            dvar = (dtau * (dv0[m, s] + dm0[m, s] ** 2) + n2) / (dtau + n0) - dmean**2
+            dm[m, s] = max(dmean, 1.0)
+            dv[m, s] = max(dvar, min_dv)
+    # the floors are not what the comparison checks: most values are above them
+    assert np.mean(var > floor_ratio * v0 * 1.0001) > 0.9
+    assert np.mean(dv > min_dv * 1.0001) > 0.5
+    np.testing.assert_allclose(np.asarray(out.mean), mu, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(out.variance), var, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(out.duration_mean), dm, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(out.duration_variance), dv, rtol=1e-10)
+    # the MAP duration pdf is the discretised Gaussian of those moments
+    from jaxgait import duration_log_pmf
+
+    logp = np.asarray(duration_log_pmf(out.duration_mean, out.duration_variance, 12))
+    np.testing.assert_allclose(np.exp(logp[1, 2]), _discrete_gaussian(dm[1, 2], dv[1, 2], 12),
+                               rtol=1e-10)
+    # means-only MAP keeps the prior variances exactly
+    keep = map_update(model, stats, tau=tau, duration_tau=dtau, variances=False)
+    np.testing.assert_array_equal(np.asarray(keep.variance), v0)
+    np.testing.assert_allclose(np.asarray(keep.mean), mu, rtol=1e-12, atol=1e-12)
+
+
+# ------------------------------------------------------------------------------ EM M-step
+def test_maximise_matches_closed_form():
+    rng = np.random.default_rng(3)
+    model, gamma, obs, chi = _map_problem(rng)
+    gamma[:, 1, 2] *= 1e-3  # a state below min_occupancy keeps its parameters
+    stats = _statistics_from_posteriors(gamma, obs, chi, 3)
+    floor = np.full(3, 0.05)
+    new = maximise(model, stats, jnp.asarray(floor), min_occupancy=1.0)
+    occ = gamma.sum(0)[..., None]
+    mu = np.einsum("tmn,tf->mnf", gamma, obs) / occ
+    var = np.maximum(np.einsum("tmn,tf->mnf", gamma, obs**2) / occ - mu**2, floor)
+    have = occ > 1.0
+    assert not have[1, 2, 0] and have.sum() == have.size - 1
+    np.testing.assert_allclose(np.asarray(new.mean), np.where(have, mu, model.mean), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(new.variance), np.where(have, var, model.variance),
+                               rtol=1e-10)
+
+
+@pytest.mark.parametrize("m_true,v_true", [(4.3, 2.0), (2.2, 1.3), (8.5, 6.0)])
+def test_duration_m_step_maximises_the_exact_auxiliary_function(m_true, v_true):
+    """update_durations vs a brute-force grid over (mean, variance) of
+    sum_d chi(d) log p(d; m, v), p the Gaussian discretised and normalised on 1 .. D."""
+    max_d = 14
+    chi = 30 * _discrete_gaussian(m_true, v_true, max_d)
+    chi = chi + np.random.default_rng(4).uniform(0, 0.5, max_d)
+
+    def q(m, v):
+        return float(chi @ np.log(_discrete_gaussian(m, v, max_d)))
+
+    grid = [(m, v) for m in np.linspace(1, max_d, 131) for v in np.linspace(1.0, 20, 191)]
+    q_grid = max(q(m, v) for m, v in grid)
+    dm, dv, _ = _update_durations(jnp.asarray(3.0), jnp.asarray(4.0), jnp.asarray(chi),
+                                  min_duration_variance=1.0, min_count=1.0)
+    assert float(dv) >= 1.0
+    q_lib = q(float(dm), float(dv))
+    assert q_lib >= q_grid - 1e-6, (q_lib, q_grid)
+    # (the maximiser may lie off the grid: a noisy histogram heavy at d = 1 is best fitted by
+    # a far negative mean with a large variance, an exponential-like pmf; that is allowed)
+    # counts exactly proportional to a pmf of the family: the maximiser is that pmf (Gibbs)
+    exact = 30 * _discrete_gaussian(m_true, v_true, max_d)
+    dm, dv, _ = _update_durations(jnp.asarray(3.0), jnp.asarray(4.0), jnp.asarray(exact),
+                                  min_duration_variance=1.0, min_count=1.0)
+    np.testing.assert_allclose([float(dm), float(dv)], [m_true, v_true], rtol=2e-3)
+
+
+# --------------------------------------------------------------------- EM: a known HSMM
+EM_TRUTH = dict(
+    names=("a", "b"),
+    mean=np.array([[[3.0, -2.0, 1.0], [4.5, 0.5, -3.0], [-1.0, 3.5, 2.0], [2.0, 2.0, -4.0],
+                    [-3.5, -1.0, 0.5]],
+                   [[-2.5, 4.0, -1.5], [0.5, -3.5, 3.0], [5.0, 1.0, 1.0], [-4.0, -2.5, -2.0],
+                    [1.5, 4.5, 3.5]]]),
+    sd=np.array([0.15, 0.25, 0.2]),
+    dm=np.array([[3.0, 5.0, 4.0, 6.0, 3.5], [4.5, 3.0, 5.5, 4.0, 6.5]]),
+    dv=np.array([[1.0, 2.0, 1.5, 2.5, 1.2], [1.8, 1.0, 2.2, 1.5, 3.0]]),
+    max_d=14,
+)
+
+
+def _sample_hsmm_take(rng, steps=4):
+    """A take of ``steps`` alternating step models (a b a b ...), 5 states each; durations from
+    the discretised Gaussians on 1 .. max_d, frames iid N(mean_s, sd^2)."""
+    t = EM_TRUTH
+    frames, bounds = [], [0]
+    first = int(rng.integers(2))
+    labels = [(first + i) % 2 for i in range(steps)]
+    for lab in labels:
+        n = 0
+        for s in range(5):
+            d = 1 + int(rng.choice(t["max_d"], p=_discrete_gaussian(t["dm"][lab, s],
+                                                                   t["dv"][lab, s], t["max_d"])))
+            frames.append(t["mean"][lab, s] + t["sd"] * rng.normal(size=(d, 3)))
+            n += d
+        bounds.append(bounds[-1] + n)
+    return TrainingTake(np.concatenate(frames), np.array(labels, np.int32), np.array(bounds))
+
+
+def _fit_known_hsmm(n_takes, seed):
+    rng = np.random.default_rng(seed)
+    takes = [_sample_hsmm_take(rng) for _ in range(n_takes)]
+    skel = _skeleton(1, rng)
+    init = initial_model(takes, skel, fps=30.0, step_names=EM_TRUTH["names"], windows=STATIC,
+                         dtype=jnp.float64)
+    model, hist = fit_average_model(takes, skel, fps=30.0, init=init,
+                                    max_duration=EM_TRUTH["max_d"], max_iterations=6,
+                                    tolerance=0.0, variance_floor_fraction=1e-4,
+                                    dtype=jnp.float64)
+    return model, n_takes
+
+
+@pytest.fixture(scope="module")
+def known_hsmm_fits():
+    return {n: _fit_known_hsmm(n, seed) for n, seed in ((8, 10), (32, 11))}
+
+
+def _standard_errors(n_takes):
+    """Standard errors of the ML estimates from the expected counts: each state occurs
+    n_takes * 2 times (4 steps a b a b), lasting dm frames on average."""
+    t = EM_TRUTH
+    occurrences = 2 * n_takes
+    frames = occurrences * t["dm"][..., None]
+    v = t["sd"] ** 2
+    return dict(mean=np.sqrt(v / frames), var=v * np.sqrt(2 / frames),
+                dm=np.sqrt(t["dv"] / occurrences), dv=t["dv"] * np.sqrt(2 / occurrences))
+
+
+def _family_sigma(k: int) -> float:
+    """The z bound with the family-wise error of ONE 3-sigma bound (0.27 %) over k estimates
+    (Bonferroni): 3 sigma per estimate would fail by chance for one of 30 estimates in ~8 % of
+    seeds; this keeps "3 sigma" as the test's false-alarm rate."""
+    from scipy.stats import norm
+
+    return float(norm.isf(0.0027 / 2 / k))
+
+
+def test_em_recovers_a_known_hsmm(known_hsmm_fits):
+    """Means, variances, duration means and variances within family-wise 3-sigma bounds of
+    the truth at N = 8 and 4N = 32 takes (the bounds at 4N are half those at N: the standard
+    errors go as 1/sqrt(data)); and the errors do shrink about as fast."""
+    t = EM_TRUTH
+    rms = {}
+    for n, (model, _) in known_hsmm_fits.items():
+        se = _standard_errors(n)
+        err = dict(mean=np.asarray(model.mean) - t["mean"],
+                   var=np.asarray(model.variance) - t["sd"] ** 2,
+                   dm=np.asarray(model.duration_mean) - t["dm"],
+                   dv=np.asarray(model.duration_variance) - t["dv"])
+        for name, e in err.items():
+            z = np.abs(e / se[name])
+            assert z.max() < _family_sigma(z.size), (n, name, z.max(), _family_sigma(z.size))
+        rms[n] = {name: float(np.sqrt(np.mean(e**2))) for name, e in err.items()}
+    # expected ratio 0.5; 0.75 is ~2.5 standard deviations of the ratio of 30-value RMSs away
+    for name in ("mean", "var"):
+        assert rms[32][name] < 0.75 * rms[8][name], (name, rms)
+
+
+# -------------------------------------------------------------------------- SAT: known
+def test_adaptive_training_moves_towards_the_known_canonical_model():
+    """Subjects o = A_s^-1 (x - b_s), x from a known model: pooled EM blurs the model, SAT
+    (transforms per subject, canonical re-estimated from transformed statistics) recovers it."""
+    rng = np.random.default_rng(12)
+    skel = _skeleton(1, rng)
+    a_s = [np.diag([1.3, 0.8, 1.1]), np.diag([0.75, 1.25, 0.9]), np.eye(3)]
+    b_s = [np.array([0.6, -0.4, 0.3]), np.array([-0.5, 0.5, -0.2]), np.zeros(3)]
+    groups = {}
+    for g, (a, b) in enumerate(zip(a_s, b_s)):
+        takes = []
+        for _ in range(6):
+            tk = _sample_hsmm_take(rng)
+            o = np.linalg.solve(a, (tk.static - b).T).T
+            takes.append(TrainingTake(o, tk.labels, tk.boundaries))
+        groups[f"s{g}"] = takes
+    pooled = [tk for v in groups.values() for tk in v]
+    init = initial_model(pooled, skel, fps=30.0, step_names=EM_TRUTH["names"], windows=STATIC,
+                         dtype=jnp.float64)
+    average, _ = fit_average_model(pooled, skel, fps=30.0, init=init,
+                                   max_duration=EM_TRUTH["max_d"], max_iterations=4,
+                                   tolerance=0.0, dtype=jnp.float64)
+    cfg = AdaptationConfig(max_duration=EM_TRUTH["max_d"], regression="global", rounds=2,
+                           prior_weight=1.0, map_tau=None)
+    canonical = jaxgait.adaptive_training(average, groups, iterations=2, config=cfg)
+
+    def distance(model):
+        """(mean |log variance ratio|, mean |mean error| / sd after the best global affine map
+        of the model's means onto the truth's): the canonical model of SAT is defined up to a
+        transform common to all subjects, so its means are compared up to one."""
+        v = np.asarray(model.variance)
+        mu = np.asarray(model.mean).reshape(-1, 3)
+        xi = np.concatenate([mu, np.ones((len(mu), 1))], 1)
+        w, *_ = np.linalg.lstsq(xi, EM_TRUTH["mean"].reshape(-1, 3), rcond=None)
+        res = (xi @ w - EM_TRUTH["mean"].reshape(-1, 3)) / EM_TRUTH["sd"]
+        return np.abs(np.log(v / EM_TRUTH["sd"] ** 2)).mean(), np.abs(res).mean()
+
+    (lv_avg, mu_avg), (lv_sat, mu_sat) = distance(average), distance(canonical)
+    # measured (seed 12): log-variance error 1.91 (pooled EM) -> 0.13 (SAT), aligned mean
+    # error 0.090 -> 0.030 sd
+    assert lv_sat < 0.25 * lv_avg, (lv_avg, lv_sat)
+    assert mu_sat < 0.5 * mu_avg, (mu_avg, mu_sat)
