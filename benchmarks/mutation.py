@@ -1,10 +1,13 @@
 """A small mutation runner for the training maths (issue 15).
 
 mutmut and cosmic-ray do not work well with equinox's jit (they rewrite or import modules in
-ways that the tracer and the compilation caches do not follow), so this runner is plain: copy
-the repository to a temporary folder per worker, apply ONE mutant to ONE module, run that
-module's fast test files with ``pytest -x -q`` (per-mutant timeout), record killed/survived,
-restore the module, next mutant.
+ways that the tracer and the compilation caches do not follow), so this runner is plain: take
+ONE snapshot of the code (``git archive HEAD`` by default: others edit the working tree while
+a run lasts, and a mutant of a newer file in an older copy fails for the wrong reason;
+``--worktree`` snapshots the working tree instead), copy it to a temporary folder per worker,
+apply ONE mutant to ONE module, run that module's fast test files with ``pytest -x -q``
+(per-mutant timeout), record killed/survived, restore the module, next mutant. Line numbers
+are those of the snapshot.
 
 Mutants (found with ``ast``, applied one at a time by rewriting the module with
 ``ast.unparse``; comments and formatting are lost in the mutated copy, semantics are kept):
@@ -50,7 +53,7 @@ REPO = Path(__file__).resolve().parents[1]
 # the fast test files that cover each module, fastest-to-fail first (pytest -x stops at the
 # first failure, so a killed mutant usually costs seconds)
 MODULES: dict[str, list[str]] = {
-    "_em": ["tests/test_training_oracles.py", "tests/test_em.py"],
+    "_em": ["tests/test_em.py", "tests/test_training_oracles.py"],
     "_adaptation": ["tests/test_training_oracles.py", "tests/test_adaptation.py"],
     "_duration": ["tests/test_hsmm.py", "tests/test_training_oracles.py"],
     "_interpolation": ["tests/test_interpolation.py"],
@@ -122,8 +125,8 @@ def _sites(tree: ast.AST):
 _SYMBOL = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
 
 
-def find_mutants(module: str) -> list[Mutant]:
-    tree = ast.parse((REPO / "jaxgait" / f"{module}.py").read_text())
+def find_mutants(module: str, root: Path = REPO) -> list[Mutant]:
+    tree = ast.parse((root / "jaxgait" / f"{module}.py").read_text())
     out = []
     for i, (node, kind, new) in enumerate(_sites(tree)):
         if kind == "op":
@@ -134,9 +137,9 @@ def find_mutants(module: str) -> list[Mutant]:
     return out
 
 
-def mutated_source(module: str, index: int | None) -> str:
+def mutated_source(module: str, index: int | None, root: Path = REPO) -> str:
     """The module unparsed, with mutant ``index`` applied (None: unmutated baseline)."""
-    tree = ast.parse((REPO / "jaxgait" / f"{module}.py").read_text())
+    tree = ast.parse((root / "jaxgait" / f"{module}.py").read_text())
     if index is not None:
         node, kind, new = list(_sites(tree))[index]
         if kind == "op":
@@ -146,11 +149,22 @@ def mutated_source(module: str, index: int | None) -> str:
     return ast.unparse(tree) + "\n"
 
 
-def _copy_repo(dest: Path) -> None:
+def snapshot(dest: Path, worktree: bool = False) -> None:
+    """jaxgait/, tests/ and pyproject.toml of HEAD (or of the working tree) into ``dest``."""
+    dest.mkdir(parents=True)
+    if not worktree:
+        archive = subprocess.run(["git", "archive", "HEAD", "jaxgait", "tests", "pyproject.toml"],
+                                 cwd=REPO, capture_output=True, check=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
+        return
+    _copy_repo(dest, REPO)
+
+
+def _copy_repo(dest: Path, source: Path) -> None:
     for name in ("jaxgait", "tests"):
-        shutil.copytree(REPO / name, dest / name,
+        shutil.copytree(source / name, dest / name,
                         ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-    shutil.copy(REPO / "pyproject.toml", dest / "pyproject.toml")
+    shutil.copy(source / "pyproject.toml", dest / "pyproject.toml")
 
 
 def _run_tests(workdir: Path, module: str, timeout: float) -> tuple[str, str]:
@@ -171,12 +185,14 @@ def _run_tests(workdir: Path, module: str, timeout: float) -> tuple[str, str]:
     return "error", (tail[0] if tail else proc.stdout[-300:] + proc.stderr[-300:])
 
 
-def run_mutant(workdir: Path, mutant: Mutant | None, module: str, timeout: float) -> Result:
+def run_mutant(workdir: Path, mutant: Mutant | None, module: str, timeout: float,
+               root: Path) -> Result:
     target = workdir / "jaxgait" / f"{module}.py"
     original = target.read_text()
     t0 = time.perf_counter()
     try:
-        target.write_text(mutated_source(module, None if mutant is None else mutant.index))
+        target.write_text(mutated_source(module, None if mutant is None else mutant.index,
+                                         root))
         outcome, detail = _run_tests(workdir, module, timeout)
     finally:
         target.write_text(original)
@@ -197,17 +213,22 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline", action="store_true",
                     help="also run the tests on the unmutated, unparsed modules first")
     ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    ap.add_argument("--worktree", action="store_true",
+                    help="mutate the working tree (default: the code of git HEAD)")
     ap.add_argument("--json", type=Path, help="write every result here")
     args = ap.parse_args(argv)
     modules = args.module or list(MODULES)
 
+    tmp = tempfile.TemporaryDirectory(prefix="jaxgait-mutation-")
+    root = Path(tmp.name) / "snapshot"
+    snapshot(root, args.worktree)
     plan: list[Mutant] = []
     totals = {}
     for m in modules:
-        tree = ast.parse((REPO / "jaxgait" / f"{m}.py").read_text())
-        if ast.dump(ast.parse(mutated_source(m, None))) != ast.dump(tree):
+        tree = ast.parse((root / "jaxgait" / f"{m}.py").read_text())
+        if ast.dump(ast.parse(mutated_source(m, None, root))) != ast.dump(tree):
             raise SystemExit(f"{m}: ast.unparse does not round-trip; cannot mutate it")
-        muts = find_mutants(m)
+        muts = find_mutants(m, root)
         totals[m] = len(muts)
         if args.index:
             muts = [mu for mu in muts if mu.index in set(args.index)]
@@ -219,12 +240,13 @@ def main(argv=None) -> int:
         for mu in plan:
             print(mu.index, mu.label())
         print({m: totals[m] for m in modules})
+        tmp.cleanup()
         return 0
 
-    with tempfile.TemporaryDirectory(prefix="jaxgait-mutation-") as tmp:
-        workers = [Path(tmp) / f"w{i}" for i in range(max(1, args.jobs))]
+    with tmp:
+        workers = [Path(tmp.name) / f"w{i}" for i in range(max(1, args.jobs))]
         for w in workers:
-            _copy_repo(w)
+            _copy_repo(w, root)
         free = list(workers)
         import threading
 
@@ -235,7 +257,7 @@ def main(argv=None) -> int:
             with lock:
                 w = free.pop()
             try:
-                r = run_mutant(w, mutant, module, args.timeout)
+                r = run_mutant(w, mutant, module, args.timeout, root)
             finally:
                 with lock:
                     free.append(w)

@@ -14,6 +14,7 @@ CMLLR recovery also show that a wrong Jacobian weight (beta x 0.8) misses their 
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -21,10 +22,12 @@ import pytest
 import jaxgait
 
 # the training internals these oracles check (not in jaxgait.internal yet: see the report of
-# issue 15); imported in this ONE place
+# issue 15), imported in this ONE place; `_ad` is the module whose cmllr_statistics the
+# recovery test swaps for a wrong one (a monkeypatch needs the module fit_cmllr reads)
+from jaxgait import AdaptationConfig, fit_average_model
 from jaxgait import _adaptation as _ad
-from jaxgait._adaptation import AdaptationConfig, cmllr_statistics, fit_cmllr, map_update
-from jaxgait._em import GaitStatistics, fit_average_model, initial_model, maximise
+from jaxgait._adaptation import cmllr_statistics, fit_cmllr, map_update
+from jaxgait._em import GaitStatistics, gait_statistics, initial_model, make_batch, maximise
 from jaxgait._em import update_durations as _update_durations
 from jaxgait.internal import TrainingTake
 
@@ -190,6 +193,9 @@ def _map_problem(rng):
 def test_map_update_matches_closed_forms(tau):
     rng = np.random.default_rng(2)
     model, gamma, obs, chi = _map_problem(rng)
+    chi[0, 0] = 0.0
+    chi[0, 0, :2] = (30.0, 3.0)  # a short state: its MAP mean lies below 2 frames
+    model = model.replace(duration_mean=model.duration_mean.at[0, 0].set(1.2))
     stats = _statistics_from_posteriors(gamma, obs, chi, 3)
     dtau, floor_ratio, min_dv = 0.3 * tau, 0.01, 1.0
     out = map_update(model, stats, tau=tau, duration_tau=dtau, variances=True,
@@ -221,6 +227,7 @@ def test_map_update_matches_closed_forms(tau):
     # the floors are not what the comparison checks: most values are above them
     assert np.mean(var > floor_ratio * v0 * 1.0001) > 0.9
     assert np.mean(dv > min_dv * 1.0001) > 0.5
+    assert 1.0 < dm[0, 0] < 2.0
     np.testing.assert_allclose(np.asarray(out.mean), mu, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(np.asarray(out.variance), var, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(np.asarray(out.duration_mean), dm, rtol=1e-12)
@@ -242,6 +249,12 @@ def test_maximise_matches_closed_form():
     rng = np.random.default_rng(3)
     model, gamma, obs, chi = _map_problem(rng)
     gamma[:, 1, 2] *= 1e-3  # a state below min_occupancy keeps its parameters
+    # duration counts exactly proportional to pmfs of the family: the duration M-step's
+    # maximiser is that pmf (Gibbs' inequality), variances from 1.2 (near the floor of 1)
+    m_true = rng.uniform(2, 7, size=chi.shape[:2])
+    v_true = rng.uniform(1.2, 3.0, size=chi.shape[:2])
+    chi = np.stack([[20 * _discrete_gaussian(m, v, chi.shape[-1]) for m, v in zip(mr, vr)]
+                    for mr, vr in zip(m_true, v_true)])
     stats = _statistics_from_posteriors(gamma, obs, chi, 3)
     floor = np.full(3, 0.05)
     new = maximise(model, stats, jnp.asarray(floor), min_occupancy=1.0)
@@ -253,6 +266,8 @@ def test_maximise_matches_closed_form():
     np.testing.assert_allclose(np.asarray(new.mean), np.where(have, mu, model.mean), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(new.variance), np.where(have, var, model.variance),
                                rtol=1e-10)
+    np.testing.assert_allclose(np.asarray(new.duration_mean), m_true, rtol=2e-3)
+    np.testing.assert_allclose(np.asarray(new.duration_variance), v_true, rtol=5e-3)
 
 
 @pytest.mark.parametrize("m_true,v_true", [(4.3, 2.0), (2.2, 1.3), (8.5, 6.0)])
@@ -415,3 +430,47 @@ def test_adaptive_training_moves_towards_the_known_canonical_model():
     # error 0.090 -> 0.030 sd
     assert lv_sat < 0.25 * lv_avg, (lv_avg, lv_sat)
     assert mu_sat < 0.5 * mu_avg, (mu_avg, mu_sat)
+
+
+def test_duration_pmf_support_and_statistics_algebra():
+    """duration_log_pmf refuses an empty support; GaitStatistics add and scale leaf-wise."""
+    from jaxgait import duration_log_pmf
+
+    with pytest.raises(jaxgait.ConfigurationError, match="max_duration"):
+        duration_log_pmf(jnp.ones(2), jnp.ones(2), 0)
+    one = np.asarray(duration_log_pmf(jnp.ones(1), jnp.ones(1), 1))
+    np.testing.assert_allclose(one, 0.0, atol=1e-15)  # one duration: probability 1
+    rng = np.random.default_rng(5)
+    model, gamma, obs, chi = _map_problem(rng)
+    a = _statistics_from_posteriors(gamma, obs, chi, 3)
+    b = _statistics_from_posteriors(gamma[::-1] ** 2, obs, 2 * chi, 3)
+    for x, y, sum_, scaled in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b),
+                                  jax.tree_util.tree_leaves(a + b),
+                                  jax.tree_util.tree_leaves(a.scale(0.3))):
+        np.testing.assert_allclose(np.asarray(sum_), np.asarray(x) + np.asarray(y), rtol=1e-14)
+        np.testing.assert_allclose(np.asarray(scaled), 0.3 * np.asarray(x), rtol=1e-14)
+
+
+def test_an_impossible_take_adds_nothing_to_the_statistics():
+    """A take the model cannot explain (more frames than its states can last) is counted in
+    n_failed and contributes nothing else: the statistics equal those of the good take alone."""
+    rng = np.random.default_rng(6)
+    max_d = EM_TRUTH["max_d"]  # every sampled state lasts at most max_d frames
+    good = _sample_hsmm_take(rng, steps=2)
+    frames = 2 * 5 * max_d + 10  # 2 steps x 5 states x max_d frames cannot cover it
+    bad = TrainingTake(rng.normal(size=(frames, 3)), np.array([0, 1], np.int32),
+                       np.array([0, frames // 2, frames]))
+    model = initial_model([good], _skeleton(1, rng), fps=30.0, step_names=EM_TRUTH["names"],
+                          windows=STATIC, dtype=jnp.float64)
+    kw = dict(windows=STATIC, dtype=jnp.float64, n_frames=frames)
+    s_both = gait_statistics(model, make_batch([good, bad], **kw), max_duration=max_d,
+                             block_size=3)
+    s_alone = gait_statistics(model, make_batch([good], **kw), max_duration=max_d,
+                              block_size=3)
+    assert float(s_both.n_failed) == 1.0 and float(s_alone.n_failed) == 0.0
+    assert float(s_alone.n_frames) == good.n_frames
+    for name in ("occupancy", "first", "second", "blocks", "duration", "log_likelihood",
+                 "n_frames"):
+        np.testing.assert_allclose(np.asarray(getattr(s_both, name)),
+                                   np.asarray(getattr(s_alone, name)), rtol=1e-12, atol=1e-12,
+                                   err_msg=name)
