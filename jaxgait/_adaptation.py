@@ -861,7 +861,7 @@ def train_gait_models(
     **Returns:** ``(average_model, bank, keys)``; ``bank[i]`` is the model of ``keys[i]``.
 
     ```python
-    average, bank, keys = jaxgait.train_gait_models("gait.h5")
+    average, bank, keys = jaxgait.train_gait_models("gait.h5", em_iterations=3, sat_iterations=0)
     fast_s01 = jaxgait.select_model(bank, keys, "s01", "fast")
     ```
     """

@@ -120,7 +120,10 @@ def synthesize_batch(
     ``n_valid`` frames are the walk and the rest hold its last pose.
 
     ```python
+    slow_bank = bank[np.array([keys.index((s, "slow")) for s in ("s01", "s02", "s03")])]
+    fast_bank = bank[np.array([keys.index((s, "fast")) for s in ("s01", "s02", "s03")])]
     out = synthesize_batch(slow_bank, fast_bank, jnp.linspace(-1, 2, 7), n_steps=8)
+    out.n_valid.shape   # (3, 7): 3 subjects x 7 interps
     ```
     """
     for name, bank in (("bank_a", bank_a), ("bank_b", bank_b)):

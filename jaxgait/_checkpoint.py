@@ -89,7 +89,10 @@ def save_checkpoint(
     **Returns:** the path written.
 
     ```python
-    save_checkpoint("run.ckpt.h5", model=model, iteration=5, history=hist, extra={"seed": 0})
+    hist = []
+    model = train_average_model("gait.h5", max_iterations=2, callback=hist.append, progress=False)
+    save_checkpoint("run.ckpt.h5", model=model, iteration=len(hist), history=hist,
+                    extra={"seed": 0})
     ```
     """
     if not isinstance(model, GaitModel):
@@ -140,9 +143,12 @@ def load_checkpoint(path: str | os.PathLike) -> Checkpoint:
     the file for a missing, damaged or foreign file.
 
     ```python
+    save_checkpoint("run.ckpt.h5", model=average, iteration=3)   # e.g. written by an EM callback
     ckpt = load_checkpoint("run.ckpt.h5")
-    model, _ = fit_average_model(takes, skel, fps=30.0, init=ckpt.model,
-                                 max_iterations=20 - ckpt.iteration)
+    train, skeleton, fps = jaxgait.internal.convert_takes(takes, step_names=STEP_MODELS,
+                                                          model=ckpt.model)
+    model, _ = fit_average_model(train, skeleton, fps=fps, init=ckpt.model,
+                                 max_iterations=5 - ckpt.iteration)
     ```
     """
     path = Path(path)

@@ -231,7 +231,7 @@ def fit_interp_to_speed(
 
     ```python
     fit = fit_interp_to_speed(slow, fast, 1.4)
-    motion = synthesize(interpolate(slow, fast, fit.interp), n_steps=8)
+    walk = synthesize(interpolate(slow, fast, fit.interp), n_steps=6)
     ```
     """
     if model_a.batch_shape or model_b.batch_shape:
@@ -543,7 +543,7 @@ def estimate_mix(
     **Returns:** `(models,)` weights summing to one.
 
     ```python
-    w = estimate_mix(bank, motion, labels=walk.labels)
+    w = estimate_mix(bank, walk)   # (9,) weights of the bank's models, summing to one
     ```
     """
     if len(model_bank.batch_shape) != 1:

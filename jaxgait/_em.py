@@ -874,7 +874,7 @@ def train_average_model(
     **Returns:** a GaitModel (no leading ``models`` axes).
 
     ```python
-    average = jaxgait.train_average_model("gait.h5", style="normal")
+    average = jaxgait.train_average_model("gait.h5", style="normal", max_iterations=3)
     ```
     """
     takes, skeleton, fps = _as_training_takes(database, style=style, subjects=subjects,

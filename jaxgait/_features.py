@@ -83,7 +83,8 @@ def delta_features(
     `(frames, windows * static_feat)`, window-major: columns ``w * static_feat + k``.
 
     ```python
-    feats = jaxgait.delta_features(expmaps.reshape(frames, -1))   # (frames, 3 * 3 * joints)
+    expmaps = motion.rotations                          # (frames, joints, 3) exponential maps
+    feats = jaxgait.delta_features(expmaps.reshape(motion.n_frames, -1))   # (frames, 9 * joints)
     ```
     """
     windows = check_windows(windows)

@@ -261,7 +261,7 @@ def foot_joints(
     when a foot is not found, or what is wrong with ``feet=``.
 
     ```python
-    foot_joints(skel.names, skel.parents, skel.end_site_parents)   # ((12, 13, 2), (16, 17, 3))
+    foot_joints(skel.names, skel.parents, skel.end_site_parents)   # ((12, 13, 3), (16, 17, 4))
     ```
     """
     names = tuple(str(n) for n in joint_names)

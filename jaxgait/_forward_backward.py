@@ -124,7 +124,8 @@ def observation_log_likelihood(
     `(frames, states)`, the dtype of the inputs.
 
     ```python
-    logb = observation_log_likelihood(chain.mean, chain.variance, feats)
+    chain, feats = model.chain(labels), jaxgait.take_features(walk.motion)
+    logb = observation_log_likelihood(chain.mean, chain.variance, feats)   # (frames, 30)
     ```
     """
     mean = jnp.asarray(mean)
@@ -458,7 +459,9 @@ def hsmm_posterior(
     `duration_occupancy (states, max_dur)`, in the dtype of the model.
 
     ```python
+    feats = jaxgait.take_features(walk.motion)             # (frames, 162)
     post = hsmm_posterior(model.chain(labels), feats, max_duration=40)
+    post.state_occupancy.shape                             # (frames, 6 steps * 5 states)
     ```
     """
     obs, mask, state_mask = _check(model, observations, max_duration, mask, state_mask)
@@ -502,7 +505,9 @@ def hsmm_log_likelihood(
     `()` scalar in the dtype of the model.
 
     ```python
+    chain, feats = model.chain(labels), jaxgait.take_features(walk.motion)
     g = jax.grad(lambda m: hsmm_log_likelihood(m, feats, max_duration=40))(chain)
+    g.mean.shape   # (30, 162): the gradient is a chain, like `chain`
     ```
     """
     obs, mask, state_mask = _check(model, observations, max_duration, mask, state_mask)
@@ -542,8 +547,10 @@ def hsmm_viterbi(
     :class:`ViterbiPath` with `log_likelihood ()`, `start (states,)`, `duration (states,)`.
 
     ```python
+    feats = jaxgait.take_features(walk.motion)
     path = hsmm_viterbi(model.chain(labels), feats, max_duration=40)
-    frames_of_state_3 = slice(path.start[3], path.start[3] + path.duration[3])
+    frames_of_state_3 = slice(int(path.start[3]), int(path.start[3] + path.duration[3]))
+    feats[frames_of_state_3]
     ```
     """
     obs, mask, state_mask = _check(model, observations, max_duration, mask, state_mask)

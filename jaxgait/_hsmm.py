@@ -31,7 +31,9 @@ class LeftRightHSMM(eqx.Module):
     - `variance`: `(states, feat)` observation variances (> 0).
 
     ```python
+    means, variances = jnp.linspace(-1.0, 1.0, 5)[:, None] * jnp.ones(3), jnp.ones((5, 3))
     chain = jaxgait.LeftRightHSMM(jnp.full(5, 6.0), jnp.full(5, 2.0), means, variances)
+    chain.n_states, chain.n_features   # (5, 3)
     ```
     """
 

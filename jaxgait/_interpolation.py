@@ -147,7 +147,7 @@ def mix(
     **Returns:** a single :class:`GaitModel`.
 
     ```python
-    blend = jaxgait.mix(bank, jnp.array([0.5, 0.3, 0.2]))
+    blend = jaxgait.mix(bank[:3], jnp.array([0.5, 0.3, 0.2]))   # keys[:3]: s01 fast, normal, slow
     ```
     """
     _check_rule(variance_rule)

@@ -32,7 +32,8 @@ class JointLimits(eqx.Module):
     - `lower`, `upper`: `(joints, 3)`; ``lower <= upper``.
 
     ```python
-    limits = jaxgait.JointLimits(lower, upper)
+    limits = jaxgait.JointLimits(jnp.full((18, 3), -1.5), jnp.full((18, 3), 1.5))  # 18 joints
+    jaxgait.count_limit_violations(motion.rotations, limits)   # frames outside the box
     ```
     """
 

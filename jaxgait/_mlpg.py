@@ -245,7 +245,9 @@ def mlpg(
     `(frames, static_feat)` trajectory.
 
     ```python
-    traj = jaxgait.mlpg(model_mean[state_of_frame], model_var[state_of_frame])
+    chain = model.chain(labels)                            # 30 states, (30, 162) means, variances
+    state_of_frame = jnp.repeat(jnp.arange(chain.n_states), 8)   # 8 frames per state
+    traj = jaxgait.mlpg(chain.mean[state_of_frame], chain.variance[state_of_frame])   # (240, 54)
     ```
     """
     windows = check_windows(windows)

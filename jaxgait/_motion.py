@@ -242,7 +242,7 @@ class Motion:
         **Returns:** a new :class:`Motion` with `rotations` `(frames, len(names), 3)`.
 
         ```python
-        legs = motion.select_joints(["Hips", "UpperLeg_L", "LowerLeg_L", "Foot_L"])
+        legs = motion.select_joints(["Hips", "LeftUpLeg", "LeftLeg", "LeftFoot"])
         ```
         """
         from ._kinematics import world_transforms_numpy

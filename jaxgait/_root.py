@@ -114,7 +114,10 @@ def root_trajectory(
     **Returns:** `(frames, 3)` root positions in metres.
 
     ```python
-    root = root_trajectory(foot_points(...), stance_weights)
+    points = jnp.zeros((30, 2, 3, 3)).at[..., 1].set(-0.9)    # heel, toe, tip 0.9 m below the root
+    points = points.at[:, 1, :, 2].set(-jnp.linspace(0.0, 0.5, 30)[:, None])  # right foot recedes
+    stance = jnp.tile(jnp.array([0.0, 1.0]), (30, 1))       # the right foot carries the body
+    root = root_trajectory(points, stance)                  # (30, 3): 0.5 m forward, 0.9 m high
     ```
     """
     points = jnp.asarray(points)

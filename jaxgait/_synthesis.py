@@ -574,7 +574,7 @@ def synthesize(
     labels, durations, speed and foot slip; write it with ``jaxgait.write_bvh``.
 
     ```python
-    walk = jaxgait.synthesize(jaxgait.interpolate(slow, fast, 0.5), n_steps=8)
+    walk = jaxgait.synthesize(jaxgait.interpolate(slow, fast, 0.5), n_steps=6)
     walk.speed, walk.labels                      # m/s along the path, the step models used
     ```
     """

@@ -425,7 +425,7 @@ def build_database(
     **Returns:** a :class:`BuildReport` (``.stored`` keys, ``.failures`` (path, reason)).
 
     ```python
-    report = jaxgait.build_database("mine.h5", [("w1.bvh", "anna", "slow")])
+    report = jaxgait.build_database("mine.h5", [("walk.bvh", "anna", "slow")], progress=False)
     ```
     """
     from tqdm.auto import tqdm
