@@ -27,7 +27,14 @@ import jaxgait
 from jaxgait import AdaptationConfig, fit_average_model
 from jaxgait import _adaptation as _ad
 from jaxgait._adaptation import cmllr_statistics, fit_cmllr, map_update
-from jaxgait._em import GaitStatistics, gait_statistics, initial_model, make_batch, maximise
+from jaxgait._em import (
+    GaitStatistics,
+    gait_statistics,
+    initial_model,
+    make_batch,
+    max_duration_for,
+    maximise,
+)
 from jaxgait._em import update_durations as _update_durations
 from jaxgait.internal import TrainingTake
 
@@ -238,6 +245,15 @@ def test_map_update_matches_closed_forms(tau):
     logp = np.asarray(duration_log_pmf(out.duration_mean, out.duration_variance, 12))
     np.testing.assert_allclose(np.exp(logp[1, 2]), _discrete_gaussian(dm[1, 2], dv[1, 2], 12),
                                rtol=1e-10)
+    # the signature's defaults: duration_tau 2 (step occurrences), variance floor ratio 0.01,
+    # min_duration_variance 1
+    dflt = map_update(model, stats, tau=tau)
+    same = map_update(model, stats, tau=tau, duration_tau=2.0, variance_floor_ratio=0.01,
+                      min_duration_variance=1.0)
+    for x, y in zip((dflt.duration_mean, dflt.duration_variance, dflt.variance),
+                    (same.duration_mean, same.duration_variance, same.variance)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert not np.allclose(np.asarray(dflt.duration_mean), np.asarray(out.duration_mean))
     # means-only MAP keeps the prior variances exactly
     keep = map_update(model, stats, tau=tau, duration_tau=dtau, variances=False)
     np.testing.assert_array_equal(np.asarray(keep.variance), v0)
@@ -474,3 +490,12 @@ def test_an_impossible_take_adds_nothing_to_the_statistics():
         np.testing.assert_allclose(np.asarray(getattr(s_both, name)),
                                    np.asarray(getattr(s_alone, name)), rtol=1e-12, atol=1e-12,
                                    err_msg=name)
+
+
+def test_max_duration_for_is_the_documented_cover():
+    """factor x (longest step / states), rounded up to a multiple of 4: steps of 12 and 40
+    frames, 5 states, factor 2.5 -> ceil(2.5 * 8) = 20 -> 20; factor 3 -> 24; 6 states -> 20."""
+    take = TrainingTake(np.zeros((52, 3)), np.array([0, 1], np.int32), np.array([0, 12, 52]))
+    assert max_duration_for([take], 5) == 20
+    assert max_duration_for([take], 5, factor=3.0) == 24
+    assert max_duration_for([take], 6) == 20  # ceil(16.67) = 17 -> 20
