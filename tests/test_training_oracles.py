@@ -499,3 +499,34 @@ def test_max_duration_for_is_the_documented_cover():
     assert max_duration_for([take], 5) == 20
     assert max_duration_for([take], 5, factor=3.0) == 24
     assert max_duration_for([take], 6) == 20  # ceil(16.67) = 17 -> 20
+
+
+@pytest.mark.parametrize("tau", [0.0, 30.0, 1e4])
+def test_duration_transform_maximises_its_penalised_auxiliary_function(tau):
+    """fit_duration_transform (one global class) vs scipy's Nelder-Mead on a numpy copy of
+    sum_s sum_d chi_s(d) log N(d; alpha m_s + delta, alpha^2 v_s)
+    - tau/2 ((log alpha)^2 + delta^2), written from the docstring."""
+    from scipy.optimize import minimize
+
+    from jaxgait._adaptation import fit_duration_transform
+
+    rng = np.random.default_rng(8)
+    model, gamma, obs, _ = _map_problem(rng)
+    dm, dv = np.asarray(model.duration_mean), np.asarray(model.duration_variance)
+    d = np.arange(1, 21)
+    chi = np.stack([[15 * _discrete_gaussian(1.4 * m + 0.5, 1.4**2 * v, 20) for m, v in
+                     zip(mr, vr)] for mr, vr in zip(dm, dv)])
+    stats = _statistics_from_posteriors(gamma, obs, chi, 3)
+
+    def neg(p):
+        alpha, delta = np.exp(p[0]), p[1]
+        mu, v = alpha * dm[..., None] + delta, alpha**2 * dv[..., None]
+        q = np.sum(chi * (-0.5 * np.log(v) - (d - mu) ** 2 / (2 * v)))
+        return -(q - 0.5 * tau * (p[0] ** 2 + p[1] ** 2))
+
+    ref = minimize(neg, np.zeros(2), method="Nelder-Mead",
+                   options=dict(xatol=1e-9, fatol=1e-12, maxiter=4000)).x
+    scale, bias, n_bad = fit_duration_transform(model, stats, regression="global",
+                                                prior_weight=tau)
+    assert int(n_bad) == 0
+    np.testing.assert_allclose([np.log(float(scale[0])), float(bias[0])], ref, atol=2e-4)
