@@ -446,6 +446,12 @@ def test_adaptive_training_moves_towards_the_known_canonical_model():
     # error 0.090 -> 0.030 sd
     assert lv_sat < 0.25 * lv_avg, (lv_avg, lv_sat)
     assert mu_sat < 0.5 * mu_avg, (mu_avg, mu_sat)
+    # the subjects share the known durations: the canonical durations stay on them
+    # (36 occurrences per state: standard errors ~ 0.24 dv and 0.17 sd; measured 0.12, 0.14)
+    dv_err = np.abs(np.log(np.asarray(canonical.duration_variance) / EM_TRUTH["dv"])).mean()
+    dm_err = (np.abs(np.asarray(canonical.duration_mean) - EM_TRUTH["dm"])
+              / np.sqrt(EM_TRUTH["dv"])).mean()
+    assert dv_err < 0.35 and dm_err < 0.5, (dv_err, dm_err)
 
 
 def test_duration_pmf_support_and_statistics_algebra():
