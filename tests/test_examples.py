@@ -162,5 +162,5 @@ _README_RUNNER = textwrap.dedent("""
 @pytest.mark.slow
 def test_readme_python_blocks(tmp_path):
     done = subprocess.run([sys.executable, "-c", _README_RUNNER, str(ROOT / "README.md")],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=1200)
+                          cwd=tmp_path, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, f"README python block failed:\n{done.stderr[-4000:]}"
