@@ -40,6 +40,7 @@ from ._em import (
     TakeBatch,
     TrainingTake,
     _as_training_takes,
+    converged,
     convert_takes,
     fit_average_model,
     gait_statistics,
@@ -169,7 +170,7 @@ def solve_cmllr_block(g, k, beta, tau, w_prior, w_init, *, rtol=1e-7, atol=1e-7,
         max_steps=max_steps,
         throw=False,  # inside vmapped fits: the outcome is returned, counted and reported
     )
-    return sol.value, sol.result == optx.RESULTS.successful
+    return sol.value, converged(_cmllr_objective, sol, (g, k, beta, tau, w_prior, scale))
 
 
 def cmllr_statistics(model: GaitModel, stats: GaitStatistics):
@@ -281,18 +282,20 @@ def fit_duration_transform(
     dt = model.mean.dtype
     tau = jnp.asarray(prior_weight, dt)
     zero = jnp.zeros(2, dt)
+    tol = 1e-5 if jnp.finfo(dt).bits <= 32 else 1e-9  # reachable in the model's dtype
 
     def solve(n0_, n1_, n2_, mean, var, p_prior):
         scale = jnp.maximum(n0_.sum() + tau, 1e-6)
         sol = optx.minimise(
             _duration_objective,
-            optx.BFGS(rtol=1e-7, atol=1e-7),
+            optx.BFGS(rtol=tol, atol=tol),
             p_prior,
             args=(n0_, n1_, n2_, mean, var, tau, p_prior, scale),
             max_steps=128,
             throw=False,  # inside vmapped fits: the outcome is returned, counted and reported
         )
-        return sol.value, sol.result == optx.RESULTS.successful
+        return sol.value, converged(_duration_objective, sol,
+                                    (n0_, n1_, n2_, mean, var, tau, p_prior, scale))
 
     dm, dv = model.duration_mean, model.duration_variance
     root, ok_root = solve(n0.ravel(), n1.ravel(), n2.ravel(), dm.ravel(), dv.ravel(), zero)
@@ -405,7 +408,10 @@ class AdaptationConfig:
     - `max_duration`: longest state duration (frames).
     - `variance_floor_ratio`: adapted variances are floored per dimension at this ratio of
       the smallest variance the average model has in that dimension.
-    - `solver_tolerance`, `solver_max_steps`: of the optimistix BFGS transform fits.
+    - `solver_tolerance`, `solver_max_steps`: of the optimistix BFGS transform fits (default
+      tolerance: 1e-4 for float32 models, which BFGS reaches in float32 arithmetic, 1e-8 for
+      float64); a fit also counts as converged when its Newton decrement is at the dtype's
+      resolution (:func:`jaxgait._em.converged`), and the others are reported.
     """
 
     max_duration: int
@@ -420,8 +426,14 @@ class AdaptationConfig:
     map_variances: bool = False
     min_duration_variance: float = 1.0
     variance_floor_ratio: float = 0.1
-    solver_tolerance: float = 1e-5
+    solver_tolerance: float | None = None
     solver_max_steps: int = 100
+
+
+def _tolerance(config: AdaptationConfig, model: GaitModel) -> float:
+    if config.solver_tolerance is not None:
+        return float(config.solver_tolerance)
+    return 1e-4 if jnp.finfo(model.mean.dtype).bits <= 32 else 1e-8
 
 
 def _fit_transform(average, stats, config: AdaptationConfig, init):
@@ -432,8 +444,8 @@ def _fit_transform(average, stats, config: AdaptationConfig, init):
         prior_weight=config.prior_weight,
         min_class_occupancy=config.min_class_occupancy,
         init=init,
-        rtol=config.solver_tolerance,
-        atol=config.solver_tolerance,
+        rtol=_tolerance(config, average),
+        atol=_tolerance(config, average),
         max_steps=config.solver_max_steps,
     )
     ds, db, n_bad_d = fit_duration_transform(

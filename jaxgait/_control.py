@@ -307,7 +307,7 @@ def _root_find(fn, args, y0, bounds, rtol, atol, max_steps):
 
 
 # ------------------------------------------------------------------ estimation
-def _observations_and_labels(model: GaitModel, motion, labels, steps):
+def _observations_and_labels(model: GaitModel, motion, labels, steps, return_boundaries=False):
     """Features of an observed walk in the model's convention (see :mod:`jaxgait._prepare`)."""
     from ._prepare import convert_take
     from ._rig import nearest_rotations
@@ -330,7 +330,7 @@ def _observations_and_labels(model: GaitModel, motion, labels, steps):
     if boundaries is None:
         boundaries = np.array([0, motion.n_frames])
     frames = nearest_rotations(model.source_frames)
-    static, _, _ = convert_take(motion, boundaries, frames, model.joint_names)
+    static, rel, _ = convert_take(motion, boundaries, frames, model.joint_names)
     static = jnp.asarray(static, model.mean.dtype)
     obs = delta_features(static, windows=model.windows)
     # pad to a multiple of 128 frames (masked), so walks of similar length share one compilation
@@ -338,6 +338,9 @@ def _observations_and_labels(model: GaitModel, motion, labels, steps):
     padded = int(np.ceil(n / _PAD) * _PAD)
     obs = jnp.concatenate([obs, jnp.zeros((padded - n, obs.shape[1]), obs.dtype)], axis=0)
     mask = jnp.arange(padded) < n
+    if return_boundaries:
+        known = len(rel) == len(idx) + 1  # step boundaries of the walk (else only its ends)
+        return obs, mask, jnp.asarray(idx), (np.asarray(rel) if known else None)
     return obs, mask, jnp.asarray(idx)
 
 
@@ -404,6 +407,59 @@ class _InterpObjective(eqx.Module):
         return -_log_likelihood(m, labels, obs, mask, self.max_duration) / scale
 
 
+def _rate_durations(chain_mean, chain_var, step_frames, n_states):
+    """State durations that fill each observed step: ``d_s = m_s + rho_i v_s`` with
+    ``rho_i = (T_i - sum m) / sum v`` per step (HTS's rate control, per step), smoothly
+    kept above one frame."""
+    from ._synthesis import _soft_durations
+
+    m = chain_mean.reshape(-1, n_states)
+    v = chain_var.reshape(-1, n_states)
+    rho = (step_frames - m.sum(-1)) / v.sum(-1)
+    return _soft_durations((m + rho[:, None] * v).reshape(-1))
+
+
+class _TrajectoryObjective(eqx.Module):
+    """``-(log p(step lengths | t) + log N(c; c_bar(t), R(t)^-1)) / scale``.
+
+    The walk's step lengths ``T_i`` are observed (its boundaries); each step's state durations
+    fill it by rate control, the frame-level Gaussians follow with soft state boundaries
+    (smooth in ``t``), and the static trajectory ``c`` is scored by the trajectory HMM's
+    density (:func:`jaxgait._mlpg.trajectory_log_density`). The step lengths are scored by
+    their Gaussians ``N(T_i; sum_s m_s, sum_s v_s)`` (the step's duration pdf, states
+    independent).
+    """
+
+    fixed_variance: bool = eqx.field(static=True, default=False)
+    temperature: float = eqx.field(static=True, default=0.25)
+
+    def __call__(self, t, args):
+        from ._mlpg import trajectory_log_density
+        from ._root import boundary_responsibilities
+        from ._synthesis import duration_pmf_mean
+
+        a, b, labels, obs, mask, step_frames, scale = args
+        m = interpolate(a, b, t)
+        if self.fixed_variance:
+            m = _with_variance(m, interpolate(a, b, 0.5).variance)
+        chain = m.chain(labels)
+        dm = duration_pmf_mean(chain.duration_mean, chain.duration_variance, m.max_duration)
+        dv = chain.duration_variance
+        n_s = m.n_states
+        step_m = dm.reshape(-1, n_s).sum(-1)
+        step_v = dv.reshape(-1, n_s).sum(-1)
+        dur_ll = jnp.sum(-0.5 * (step_frames - step_m) ** 2 / step_v - 0.5 * jnp.log(step_v))
+        d = _rate_durations(dm, dv, step_frames, n_s)
+        n = obs.shape[0]
+        resp = boundary_responsibilities(jnp.cumsum(d), n, self.temperature)
+        mean = resp @ chain.mean
+        var = resp @ chain.variance
+        n_static = m.n_static
+        ll = trajectory_log_density(obs[:, :n_static], mean, var, windows=m.windows,
+                                    n_valid=jnp.sum(mask))
+        return -(ll + dur_ll) / scale
+
+
 class _MixObjective(eqx.Module):
     max_duration: int = eqx.field(static=True)
     fixed_variance: bool = eqx.field(static=True, default=True)
@@ -453,6 +509,7 @@ def estimate_interp(
     grid_points: int = 21,
     max_duration: int | None = None,
     variances: str = "fixed",
+    objective: str = "auto",
     max_steps: int = 64,
     throw: bool = False,
 ) -> float:
@@ -480,6 +537,22 @@ def estimate_interp(
       its log-determinant term and drifts towards whichever model has the tighter variances
       (measured on trained models: about 0.9 x the true interp, and the wrong basin at -1);
       with fixed variances the recovery error is below 0.05 over -1 .. 2.
+    - `objective`: ``"hsmm"``: the HSMM likelihood above, summed over every segmentation;
+      ``"trajectory"``: the trajectory HMM's likelihood (Zen, Tokuda & Kitamura 2007) of the
+      walk's static trajectory, ``log N(c; c_bar(t), R(t)^-1)`` with ``R = W^T P W`` and
+      ``c_bar`` the MLPG mean of ``interpolate(a, b, t)``, the frame-level pdfs aligned to the
+      walk's own step boundaries (per-step rate control), plus the step lengths'
+      log-likelihood, computed in O(frames) from MLPG's banded factor
+      (:func:`jaxgait._mlpg.trajectory_log_density`); ``"auto"`` (default): the trajectory
+      objective when the walk's step boundaries are known (a SynthesizedWalk, or ``steps=``
+      with boundaries), else the HSMM one. Why: the HSMM objective scores frame means, but an
+      MLPG walk is smoothed away from them, more so the further one extrapolates; the
+      trajectory objective scores exactly the smoothed trajectory. Measured on walks
+      synthesized at -1 .. 2 by the adapted slow/fast models of 3 synthetic subjects: largest
+      recovery error 0.055 (trajectory) against 0.15 (HSMM), both with the variances held at
+      interp 0.5. With ``variances="interpolated"`` the trajectory objective's log det R term
+      pulls towards the tighter extrapolated model and lands in the wrong basin (errors up to
+      2.7), so the variances stay fixed by default for both objectives.
     - `max_steps`: BFGS iterations; `throw`: raise :class:`jaxgait.errors.ConvergenceError`
       when BFGS stops before its tolerance (default: a ConvergenceWarning, and the iterate).
     - `max_duration` defaults to what the models can visit, capped at what a state of the
@@ -492,23 +565,38 @@ def estimate_interp(
     t = estimate_interp(slow, fast, synthesize(interpolate(slow, fast, 0.5), n_steps=6))
     ```
     """
-    obs, mask, lab = _observations_and_labels(model_a, motion, labels, steps)
-    # Default max_duration covers the durations of every model the search can visit.
-    ends = [interpolate(model_a, model_b, t) for t in bounds]
-    max_duration = max_duration or _max_duration([model_a, model_b, *ends], lab,
-                                                 int(np.sum(np.asarray(mask))))
-    _check_memory(obs, lab, model_a, max_duration, "estimate_interp")
-    objective = _InterpObjective(max_duration, _fixed(variances))
+    if objective not in ("auto", "hsmm", "trajectory"):
+        raise ConfigurationError(
+            f"objective must be 'auto', 'hsmm' or 'trajectory', got {objective!r}")
+    obs, mask, lab, bounds_obs = _observations_and_labels(model_a, motion, labels, steps,
+                                                          return_boundaries=True)
+    if objective == "auto":
+        objective = "hsmm" if bounds_obs is None else "trajectory"
     dtype = model_a.mean.dtype
+    if objective == "trajectory":
+        if bounds_obs is None:
+            raise ConfigurationError(
+                "objective='trajectory' needs the walk's step boundaries: pass a "
+                "SynthesizedWalk, or steps= (a segmentation with .boundaries)")
+        fn = _TrajectoryObjective(_fixed(variances))
+        extra = (jnp.asarray(np.diff(bounds_obs), dtype),)
+    else:
+        # Default max_duration covers the durations of every model the search can visit.
+        ends = [interpolate(model_a, model_b, t) for t in bounds]
+        max_duration = max_duration or _max_duration([model_a, model_b, *ends], lab,
+                                                     int(np.sum(np.asarray(mask))))
+        _check_memory(obs, lab, model_a, max_duration, "estimate_interp")
+        fn = _InterpObjective(max_duration, _fixed(variances))
+        extra = ()
     grid = jnp.linspace(bounds[0], bounds[1], grid_points, dtype=dtype)
     one = jnp.ones((), dtype)
-    vals = _interp_grid(objective, grid, (model_a, model_b, lab, obs, mask, one))
+    vals = _interp_grid(fn, grid, (model_a, model_b, lab, obs, mask, *extra, one))
     best = int(jnp.nanargmin(vals))
     t0 = grid[best]
     scale = jnp.abs(vals[best]) + 1.0
     tol = 1e-5 if jnp.finfo(dtype).bits <= 32 else 1e-8
-    sol = _minimise(objective, t0, (model_a, model_b, lab, obs, mask, scale), int(max_steps),
-                    tol, tol)
+    sol = _minimise(fn, t0, (model_a, model_b, lab, obs, mask, *extra, scale),
+                    int(max_steps), tol, tol)
     t = float(sol.value)
     ok, result = _outcome(sol)
     ok = ok and np.isfinite(t)

@@ -299,6 +299,30 @@ def _duration_q(mean, var, hist, max_duration):
     return jnp.sum(hist * logp)
 
 
+def converged(objective, sol, args):
+    """Whether a BFGS fit converged: optimistix says so, or what is left to gain is below the
+    resolution of the dtype.
+
+    What is left is measured by the Newton decrement at the last accepted iterate,
+    ``lambda^2 / 2 = g^T H^-1 g / 2`` (Boyd & Vandenberghe, sec. 9.5.1: the decrease a Newton
+    step would still make), with the gradient and the inverse-Hessian estimate BFGS holds in
+    its state, against ``sqrt(eps) (1 + |f|)``. In float32 BFGS's line search stalls near the
+    optimum (rounding makes no step a decrease) before its tolerance on the iterates is met;
+    such an iterate is as good as the dtype allows. (``objective`` and ``args`` are unused: the
+    solver state has what is needed; they keep the call self-describing.)
+    """
+    del objective, args
+    info = sol.state.f_info
+    grad = info.grad
+    step = info.hessian_inv.mv(grad)
+    decrement = 0.5 * jnp.abs(sum(jnp.sum(a * b) for a, b in zip(
+        jax.tree_util.tree_leaves(grad), jax.tree_util.tree_leaves(step))))
+    f = jnp.asarray(info.f)
+    tiny = jnp.sqrt(jnp.finfo(f.dtype).eps) * (1.0 + jnp.abs(f))
+    left = jnp.where(jnp.isfinite(decrement), decrement, jnp.inf)
+    return (sol.result == optx.RESULTS.successful) | (left <= tiny)
+
+
 def update_durations(
     duration_mean: Array,
     duration_variance: Array,
@@ -329,8 +353,9 @@ def update_durations(
         return -_duration_q(m, v, hist, max_duration) / safe
 
     y0 = (m_mom, jnp.log(jnp.maximum(v_mom - min_duration_variance, 1e-3)))
+    tol = 1e-5 if jnp.finfo(dtype).bits <= 32 else 1e-8  # reachable in the model's dtype
     sol = optx.minimise(  # outcome returned and counted in EMProgress.unconverged_durations
-        neg_q, optx.BFGS(rtol=1e-6, atol=1e-6), y0, max_steps=64, throw=False
+        neg_q, optx.BFGS(rtol=tol, atol=tol), y0, max_steps=64, throw=False
     )
     m_opt = sol.value[0]
     v_opt = min_duration_variance + jnp.exp(sol.value[1])
@@ -343,7 +368,7 @@ def update_durations(
     return (
         jnp.where(use, cands_m[best], duration_mean),
         jnp.where(use, cands_v[best], duration_variance),
-        use & (sol.result != optx.RESULTS.successful),
+        use & ~converged(neg_q, sol, None),
     )
 
 

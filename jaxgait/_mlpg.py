@@ -39,7 +39,7 @@ from ._model import HTS_WINDOWS
 from ._types import Array, ArrayLike, Float
 from .errors import ShapeError
 
-__all__ = ["mlpg"]
+__all__ = ["mlpg", "trajectory_log_density"]
 
 _UNROLL = 1  # measured: unrolling the tiny step only adds compile time on CPU
 
@@ -267,3 +267,76 @@ def mlpg(
     d = f // n_win
     to_wtd = lambda x: jnp.moveaxis(x.reshape(n, n_win, d), 1, 0)
     return _mlpg_solve(to_wtd(mean), to_wtd(variance), windows)
+
+
+def trajectory_log_density(
+    static: Float[ArrayLike, "frames static_feat"],
+    mean: Float[ArrayLike, "frames feat"],
+    variance: Float[ArrayLike, "frames feat"],
+    *,
+    windows: Sequence[Sequence[float]] = HTS_WINDOWS,
+    n_valid: Array | int | None = None,
+) -> Float[Array, ""]:
+    r"""Log density of a static trajectory under the trajectory model of frame-level Gaussians.
+
+    The trajectory HMM (Zen, Tokuda & Kitamura 2007) reads MLPG's normal equations as a
+    density of static trajectories:
+
+    .. math::
+        \log \mathcal N(c;\, \bar c, R^{-1}) = -\tfrac12 (c - \bar c)^\top R\, (c - \bar c)
+            + \tfrac12 \log\det R - \tfrac{TD}{2}\log 2\pi,
+        \qquad R = W^\top P W,\quad \bar c = R^{-1} W^\top P \mu,
+
+    computed in ``O(frames * static_feat)`` from the banded Cholesky factor MLPG uses
+    (``log det R = 2 sum log diag L``) and ``(c - c_bar)^T R (c - c_bar) = sum P (W (c -
+    c_bar))^2``. Differentiable (reverse mode through the factorisation's scan).
+
+    **Arguments:**
+
+    - `static`: `(frames, static_feat)` the trajectory ``c``.
+    - `mean`, `variance`: `(frames, feat)` window-major frame-level Gaussians (as :func:`mlpg`).
+    - `windows`: the window set.
+    - `n_valid`: frames of the trajectory when the arrays are padded beyond it: the padded
+      frames are decoupled (window rows with a tap there get precision zero, their static rows
+      a unit prior centred on ``static``), which adds nothing that depends on ``mean`` or
+      ``variance``.
+
+    **Returns:** the log density (scalar).
+
+    ```python
+    chain = model.chain(labels)
+    state_of_frame = jnp.repeat(jnp.arange(chain.n_states), 8)
+    mu, var = chain.mean[state_of_frame], chain.variance[state_of_frame]
+    c = jaxgait.mlpg(mu, var)
+    trajectory_log_density(c, mu, var)     # the density's maximum: c is its mean
+    ```
+    """
+    windows = check_windows(windows)
+    static = jnp.asarray(static)
+    mean = jnp.asarray(mean, static.dtype)
+    variance = jnp.asarray(variance, static.dtype)
+    n, f = mean.shape
+    n_win = len(windows)
+    d = f // n_win
+    if static.shape != (n, d) or variance.shape != mean.shape:
+        raise ShapeError(f"static (frames, {d}) and mean/variance (frames, {f}) must match; got "
+                         f"{static.shape}, {mean.shape}, {variance.shape}")
+    to_wtd = lambda x: jnp.moveaxis(x.reshape(n, n_win, d), 1, 0)
+    mean_w, var_w = to_wtd(mean), to_wtd(variance)
+    precision = _precision(var_w, windows)  # (windows, frames, D)
+    if n_valid is not None:
+        n_valid = jnp.asarray(n_valid)
+        rows = window_valid_mask(n, windows, n_valid=n_valid.astype(jnp.int32)).T[:, :, None]
+        pad = (jnp.arange(n) >= n_valid)[None, :, None]
+        precision = jnp.where(rows, precision, 0.0)
+        unit = jnp.zeros_like(precision).at[0].set(1.0)
+        precision = jnp.where(pad & (jnp.arange(n_win) == 0)[:, None, None], unit, precision)
+        mean_w = mean_w.at[0].set(jnp.where(pad[0], static, mean_w[0]))
+    half_band = _half_band(windows)
+    bands, b = _normal_equations(mean_w, precision, windows, half_band)
+    chol, y = _factor_and_forward(bands, b, half_band)
+    c_bar = _back_substitute(chol, y, half_band)
+    wr = _apply_windows(static - c_bar, windows)
+    quad = jnp.sum(precision * wr * wr)
+    logdet = -2.0 * jnp.sum(jnp.log(chol[0]))
+    return -0.5 * quad + 0.5 * logdet - 0.5 * n * d * jnp.log(2 * jnp.pi)

@@ -7,9 +7,23 @@ change between minor versions (the CHANGELOG says when).
 
 from __future__ import annotations
 
+from ._adaptation import cmllr_statistics as cmllr_statistics
+from ._adaptation import fit_cmllr as fit_cmllr
+from ._adaptation import fit_duration_transform as fit_duration_transform
+from ._adaptation import map_update as map_update
+from ._batch import batch_frames as batch_frames
+from ._em import GaitStatistics as GaitStatistics
 from ._em import TrainingTake as TrainingTake
+from ._em import converged as converged
 from ._em import convert_takes as convert_takes
+from ._em import gait_statistics as gait_statistics
+from ._em import initial_model as initial_model
+from ._em import make_batch as make_batch
+from ._em import max_duration_for as max_duration_for
+from ._em import maximise as maximise
 from ._em import stride_scale_of as stride_scale_of
+from ._em import update_durations as update_durations
+from ._mlpg import trajectory_log_density as trajectory_log_density
 from ._prepare import contact_path_ratio as contact_path_ratio
 from ._prepare import convert_take as convert_take
 from ._prepare import fit_reference_frames as fit_reference_frames

@@ -42,11 +42,15 @@ def test_estimate_interp_recovers_truth_on_trained_models(trained):
     slow = jaxgait.select_model(bank, keys, "s02", "slow")
     fast = jaxgait.select_model(bank, keys, "s02", "fast")
     errors = {}
+    hsmm = {}
     for t in INTERPS:
         walk = jaxgait.synthesize(jaxgait.interpolate(slow, fast, t), n_steps=8)
-        t_hat = jaxgait.estimate_interp(slow, fast, walk.motion, labels=walk.labels)
-        errors[t] = abs(t_hat - t)
-    assert max(errors.values()) < 0.1, errors
+        errors[t] = abs(jaxgait.estimate_interp(slow, fast, walk) - t)  # trajectory objective
+        hsmm[t] = abs(jaxgait.estimate_interp(slow, fast, walk.motion, labels=walk.labels) - t)
+    assert max(errors.values()) < 0.08, errors
+    # the HSMM objective (labels only: no boundaries) is biased when extrapolating
+    assert max(errors.values()) < max(hsmm.values()), (errors, hsmm)
+    assert max(v for t, v in hsmm.items() if t <= 1.5) < 0.1, hsmm
     # The full likelihood (variances interpolated too) is what drifts; keep it available and
     # check it at least orders two well-separated walks correctly.
     lo = jaxgait.synthesize(jaxgait.interpolate(slow, fast, 0.0), n_steps=8)
@@ -72,7 +76,7 @@ def test_estimate_refuses_what_would_not_fit_in_memory(trained):
     slow, fast = _pair(trained)
     walk = jaxgait.synthesize(jaxgait.interpolate(slow, fast, 0.5), n_steps=8)
     with pytest.raises(jaxgait.ConfigurationError, match=r"GB .*max_duration="):
-        jaxgait.estimate_interp(slow, fast, walk, max_duration=200_000)
+        jaxgait.estimate_interp(slow, fast, walk, objective="hsmm", max_duration=200_000)
 
 
 def test_non_converged_fits_are_reported(trained, pipeline):

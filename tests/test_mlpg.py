@@ -158,3 +158,47 @@ def test_shape_errors():
         jaxgait.mlpg(jnp.zeros((5, 7)), jnp.ones((5, 7)))
     with pytest.raises(jaxgait.ShapeError, match="filter_vmap"):
         jaxgait.mlpg(jnp.zeros((2, 5, 6)), jnp.ones((2, 5, 6)))
+
+
+def test_trajectory_log_density_matches_a_dense_gaussian_and_ignores_padding():
+    """log N(c; c_bar, R^-1) with R = W^T P W built densely (edge rows of precision zero)."""
+    from jaxgait._mlpg import trajectory_log_density
+
+    rng = np.random.default_rng(3)
+    n, d = 11, 2
+    mean = rng.normal(size=(n, 3 * d))
+    var = rng.uniform(0.3, 3.0, size=(n, 3 * d))
+    c = rng.normal(size=(n, d))
+    total = 0.0
+    for k in range(d):
+        r = np.zeros((n, n))
+        rhs = np.zeros(n)
+        for w_i, w in enumerate(jaxgait.HTS_WINDOWS):
+            h = len(w) // 2
+            m = np.zeros((n, n))
+            ok = np.ones(n, bool)
+            for t in range(n):
+                for j, cf in enumerate(w):
+                    u = t + j - h
+                    if 0 <= u < n:
+                        m[t, u] = cf
+                    elif cf != 0:
+                        ok[t] = False
+            p = np.where(ok, 1.0 / var[:, w_i * d + k], 0.0)
+            r += m.T @ np.diag(p) @ m
+            rhs += m.T @ (p * mean[:, w_i * d + k])
+        e = c[:, k] - np.linalg.solve(r, rhs)
+        total += -0.5 * e @ r @ e + 0.5 * np.linalg.slogdet(r)[1] - 0.5 * n * np.log(2 * np.pi)
+    with jax.enable_x64(True):
+        got = float(trajectory_log_density(jnp.asarray(c), jnp.asarray(mean), jnp.asarray(var)))
+        assert got == pytest.approx(total, rel=1e-12)
+        # the MLPG mean is the density's mode
+        mu_c = jaxgait.mlpg(jnp.asarray(mean), jnp.asarray(var))
+        assert float(trajectory_log_density(mu_c, mean, var)) > got
+        # padding beyond n_valid changes nothing but the constant of the padded frames
+        pad = 4
+        cp = np.concatenate([c, rng.normal(size=(pad, d))])
+        mp = np.concatenate([mean, rng.normal(size=(pad, 3 * d))])
+        vp = np.concatenate([var, rng.uniform(0.3, 3.0, size=(pad, 3 * d))])
+        padded = float(trajectory_log_density(cp, mp, vp, n_valid=n))
+        assert padded + 0.5 * pad * d * np.log(2 * np.pi) == pytest.approx(total, rel=1e-12)

@@ -1,4 +1,4 @@
-"""Walks that change speed (issue 14): synthesize_profile, fit_speed_profile, estimate_interp_profile.
+"""Walks that change speed (issue 14): synthesize_profile, fit_speed_profile and friends.
 
 Oracles: the walk's own step boundaries and root (speed of every step as the chord of the root
 between boundaries over the step time), the constant-interp walks of the same models (seams),
