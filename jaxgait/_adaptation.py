@@ -678,10 +678,24 @@ def adapt_all(
         average_model, batches, config, max(1, min(group_chunk, len(keys)))
     )
     bank = _with_group_offsets(bank, average_model, glist)
+    bank = bank.replace(training=_settings(average_model, adaptation=config.__dict__,
+                                           groups=len(keys)))
     _report_unconverged(transforms.n_unconverged, keys, "adapt_all")
     if return_details:
         return bank, keys, transforms, lls
     return bank, keys
+
+
+def _settings(model: GaitModel, **stage) -> str:
+    """The model's training record (json) with one more stage's settings."""
+    import json
+
+    from ._version import __version__
+
+    record = json.loads(model.training) if model.training else {}
+    record["jaxgait"] = __version__
+    record.update(stage)
+    return json.dumps(record, default=str)
 
 
 def _with_group_offsets(bank: GaitModel, average: GaitModel, groups) -> GaitModel:
@@ -837,7 +851,8 @@ def adaptive_training(
         _report_unconverged(n_bad, keys, f"adaptive training, iteration {it}")
         if callback is not None:
             callback(it, float(ll))
-    return model
+    return model.replace(training=_settings(model, adaptive_training={
+        "iterations": iterations, "groups": len(keys), **config.__dict__}))
 
 
 # -------------------------------------------------------------------------------- pipeline

@@ -10,6 +10,7 @@ left-to-right chain (:meth:`GaitModel.chain`), its posteriors come from
 
 from __future__ import annotations
 
+import json
 import math
 import warnings
 from collections.abc import Callable, Sequence
@@ -27,6 +28,7 @@ from ._forward_backward import hsmm_posterior
 from ._model import HTS_WINDOWS, GaitModel
 from ._motion import Motion, Skeleton
 from ._types import Array, Float, Int
+from ._version import __version__
 from .errors import ConfigurationError, TrainingDataError
 
 __all__ = [
@@ -671,9 +673,15 @@ def fit_average_model(
         if any(int(lab) == i for t in takes for lab in np.asarray(t.labels))
     )
     if init is None:
+        settings = {"jaxgait": __version__, "average": {
+            "takes": len(takes), "max_iterations": max_iterations, "tolerance": tolerance,
+            "variance_floor_fraction": variance_floor_fraction, "min_variance": min_variance,
+            "min_duration_variance": min_duration_variance, "n_states": n_states,
+            "max_duration": int(max_duration), "joints": len(skeleton.names)}}
         model = model.replace(max_duration=int(max_duration), trained_steps=trained,
                               feet=resolve_feet(skeleton, feet),
-                              stride_scale=stride_scale_of(takes))
+                              stride_scale=stride_scale_of(takes),
+                              training=json.dumps(settings))
     batch = make_batch(takes, windows=model.windows, dtype=model.mean.dtype)
     floor = global_variance_floor(batch, variance_floor_fraction, min_variance)
     history: list[EMProgress] = []

@@ -46,7 +46,8 @@ class GaitModel(eqx.Module):
       `max_duration` (the support ``1 .. max_duration`` the duration pdfs were trained on, or
       ``None``), `trained_steps` (the step models that saw training data; synthesis uses only
       those), `feet` (``(left, right)`` foot joint names chosen at training, or ``None`` to find
-      them by name).
+      them by name), `training` (json: how the model was trained, the jaxgait version and the
+      settings of each stage; written to model files and shown by ``jaxgait info``).
     """
 
     duration_mean: Float[Array, "*models step_models states"]
@@ -66,6 +67,7 @@ class GaitModel(eqx.Module):
     max_duration: int | None = eqx.field(static=True)
     trained_steps: tuple[str, ...] = eqx.field(static=True)
     feet: tuple[tuple[str, ...], tuple[str, ...]] | None = eqx.field(static=True)
+    training: str = eqx.field(static=True)
 
     def __init__(
         self,
@@ -88,6 +90,7 @@ class GaitModel(eqx.Module):
         max_duration: int | None = None,
         trained_steps: Sequence[str] | None = None,
         feet=None,
+        training: str = "",
     ):
         self.duration_mean = jnp.asarray(duration_mean)
         self.duration_variance = jnp.asarray(duration_variance)
@@ -128,6 +131,7 @@ class GaitModel(eqx.Module):
                               else tuple(str(s) for s in trained_steps))
         self.feet = None if feet is None else (
             tuple(str(n) for n in feet[0]), tuple(str(n) for n in feet[1]))
+        self.training = str(training)
 
     def __check_init__(self):
         m, n = len(self.step_names), self.duration_mean.shape[-1]
@@ -164,7 +168,7 @@ class GaitModel(eqx.Module):
             fps=self.fps, step_names=self.step_names, windows=self.windows,
             joint_names=self.joint_names, parents=self.parents,
             end_site_parents=self.end_site_parents, max_duration=self.max_duration,
-            trained_steps=self.trained_steps, feet=self.feet,
+            trained_steps=self.trained_steps, feet=self.feet, training=self.training,
         )
         unknown = set(changes) - set(fields)
         if unknown:

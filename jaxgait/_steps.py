@@ -229,15 +229,27 @@ def heel_strikes(contacts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def walk_span(motion, *, max_pose_frames: int = 10) -> tuple[int, int]:
     """The frames ``[lo, hi)`` of a take without pose frames glued to its ends.
 
-    Converters often prepend a T-pose (or append a reference pose) to a walk: the skeleton
-    jumps between that frame and the walk. A jump is a frame-to-frame displacement of some
-    joint larger than both 0.2 m and 20 times the take's median largest displacement; frames
-    before a jump among the first ``max_pose_frames`` (after one among the last) are not part
-    of the walk.
+    Converters often prepend a T-pose (or append a reference pose) to a walk. Such a frame is
+    the rig's rest pose exactly (every joint below the root unrotated, which no recorded frame
+    is), or the skeleton jumps between it and the walk: a frame-to-frame displacement of some
+    joint larger than both 0.2 m and 20 times the take's median largest displacement. Frames
+    before one of these among the first ``max_pose_frames`` (after one among the last) are not
+    part of the walk.
     """
     n = motion.n_frames
     if n < 4:
         return 0, n
+    # the rig's rest pose exactly (every joint below the root unrotated): a converter's frame
+    rot = np.asarray(motion.rotations)[:, 1:]
+    rest = np.all(np.linalg.norm(rot, axis=-1) < 1e-6, axis=1) if rot.shape[1] else \
+        np.zeros(n, bool)
+    k = min(max_pose_frames, n // 4)
+    lead = int(np.argmin(rest)) if not rest.all() else 0
+    trail = int(np.argmin(rest[::-1])) if not rest.all() else 0
+    if 0 < lead <= k or 0 < trail <= k:
+        lo, hi = (lead if lead <= k else 0), n - (trail if trail <= k else 0)
+        inner_lo, inner_hi = walk_span(motion.slice(lo, hi), max_pose_frames=max_pose_frames)
+        return lo + inner_lo, lo + inner_hi
     pos = motion.positions()
     jump = np.max(np.linalg.norm(np.diff(pos, axis=0), axis=-1), axis=-1)  # (frames - 1,)
     big = jump > max(0.2, 20.0 * float(np.median(jump)))

@@ -188,7 +188,11 @@ def test_map_update_oracle(truth):
     np.testing.assert_allclose(np.asarray(out.mean), expect, rtol=1e-10)
     # tau -> 0: the ML estimate; tau -> inf: the prior
     ml = ad.map_update(model, stats, tau=1e-9)
-    np.testing.assert_allclose(np.asarray(ml.mean), np.asarray(stats.first) / occ, rtol=1e-6)
+    seen = occ[..., 0] > 0  # the ML limit exists where a state saw data; others keep the prior
+    assert seen.sum() >= seen.size // 2
+    np.testing.assert_allclose(np.asarray(ml.mean)[seen], (np.asarray(stats.first) / np.where(
+        occ > 0, occ, 1))[seen], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(ml.mean)[~seen], mu[~seen], rtol=1e-6)
     pr = ad.map_update(model, stats, tau=1e12, duration_tau=1e12)
     np.testing.assert_allclose(np.asarray(pr.mean), mu, rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(np.asarray(pr.duration_mean), np.asarray(model.duration_mean),

@@ -99,14 +99,7 @@ def baseline(tmp_path_factory):
     return _pipeline(tmp_path_factory.mktemp("walker"), lambda m, s: m)
 
 
-TPOSE_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "measured 2026-12-15, reported to the lead: a rest-pose first frame on the walker's own rig "
-    "stays in the first step (its first boundary is frame 0) and shifts s01/fast's speed by "
-    "-3.3 % (1.4013 vs 1.4495 m/s); on the X-bones rig the rest frame is cut off"))
-
-
-@pytest.mark.parametrize("case", [pytest.param(c, marks=TPOSE_XFAIL)
-                                  if c == "tpose_walker_rig" else c for c in CASES])
+@pytest.mark.parametrize("case", list(CASES))  # a rest-pose first frame: jaxgait.walk_span
 def test_variant_walks_at_baseline_speed(baseline, tmp_path, case):
     _, base_speeds, _ = baseline
     options = dict(CASES[case])

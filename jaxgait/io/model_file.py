@@ -83,8 +83,11 @@ def save_model(
     path = Path(path)
     arrays = {name: np.asarray(getattr(model, name)) for name in _array_fields()}
     statics = {name: getattr(model, name) for name in _static_fields()}
+    metadata = dict(metadata or {})
+    if model.training and "training" not in metadata:  # how it was trained, for jaxgait info
+        metadata["training"] = json.loads(model.training)
     try:
-        meta_json = {k: json.dumps(v) for k, v in (metadata or {}).items()}
+        meta_json = {k: json.dumps(v) for k, v in metadata.items()}
     except TypeError as e:
         raise ModelFileError(f"save_model metadata must be json-serialisable: {e}") from None
 
@@ -131,6 +134,7 @@ def model_from_fields(arrays: Mapping[str, Any], statics: Mapping[str, Any]) -> 
         max_duration=statics["max_duration"],
         trained_steps=tuple(statics["trained_steps"]),
         feet=statics["feet"],
+        training=statics.get("training", ""),
     )
 
 
