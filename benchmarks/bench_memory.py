@@ -129,6 +129,33 @@ def _adaptation_worker(subjects: int, chunk: int) -> dict:
                 seconds=seconds)
 
 
+def _estimate_worker(bound: int, objective_index: int) -> dict:
+    """Peak memory of estimate_interp on an 8-step walk, interp searched in [-bound, bound+1]
+    (issue 12: under 2 GB whatever the bounds)."""
+    import tempfile
+
+    import jax
+
+    import jaxgait
+
+    objective = ("hsmm", "trajectory")[objective_index]
+    with tempfile.TemporaryDirectory() as tmp:
+        db = jaxgait.synthetic_database(f"{tmp}/db.h5", n_subjects=2, takes_per_style=1,
+                                        key=jax.random.key(0), progress=False)
+        _, bank, keys = jaxgait.train_gait_models(db, em_iterations=2, sat_iterations=0,
+                                                  progress=False)
+    slow = jaxgait.select_model(bank, keys, "s01", "slow")
+    fast = jaxgait.select_model(bank, keys, "s01", "fast")
+    walk = jaxgait.synthesize(jaxgait.interpolate(slow, fast, -1.0), n_steps=8)
+    before = _rss_mb()
+    t0 = time.perf_counter()
+    t = jaxgait.estimate_interp(slow, fast, walk, bounds=(-float(bound), float(bound) + 1.0),
+                                objective=objective)
+    seconds = time.perf_counter() - t0
+    return dict(before_mb=before, peak_mb=_peak_mb(), live_jax_mb=_live_jax_mb(),
+                seconds=seconds, interp=t)
+
+
 # ------------------------------------------------------------------------------------- main
 def _run(job: str, size: int, chunk: int) -> dict:
     cmd = [sys.executable, __file__, "--worker", job, str(size), str(chunk)]
@@ -140,17 +167,28 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--walks", type=int, default=1000)
     p.add_argument("--subjects", type=int, default=200)
+    p.add_argument("--estimate-only", action="store_true", help="only the estimate_interp rows")
     p.add_argument("--worker", nargs=3, help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.worker:
         job, size, chunk = a.worker[0], int(a.worker[1]), int(a.worker[2])
-        worker = _synthesis_worker if job == "synthesis" else _adaptation_worker
+        worker = {"synthesis": _synthesis_worker, "adaptation": _adaptation_worker,
+                  "estimate": _estimate_worker}[job]
         print(json.dumps(worker(size, chunk)))
         return
     import jax
 
     print(f"{platform.processor() or platform.machine()}, {jax.devices()[0].device_kind}, "
           f"jax {jax.__version__}")
+    print("\nestimate_interp of an 8-step walk at interp -1, bounds (-b, b + 1)")
+    print(f"{'objective':>10} {'b':>4} {'job peak MB':>12} {'seconds':>8} {'interp':>7}")
+    for objective_index, name in enumerate(("hsmm", "trajectory")):
+        for bound in (2, 5, 20):
+            r = _run("estimate", bound, objective_index)
+            print(f"{name:>10} {bound:>4} {max(r['peak_mb'] - r['before_mb'], 0.0):>12.1f} "
+                  f"{r['seconds']:>8.1f} {r['interp']:>7.3f}", flush=True)
+    if a.estimate_only:
+        return
     for job, size, chunks in (("synthesis", a.walks, (a.walks, 250, 50, 10)),
                               ("adaptation", a.subjects, (a.subjects, 50, 8))):
         print(f"\n{job}: {size} {'walks' if job == 'synthesis' else 'subjects'}")

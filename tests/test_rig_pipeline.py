@@ -31,7 +31,7 @@ import jaxgait
 SUBJECTS = 2
 STYLES = ("normal", "fast")
 TAKES = 2
-EM_ITERATIONS = 3
+EM_ITERATIONS = 6  # 3 left the 60 fps models 3.9 % apart (EM not yet converged there)
 N_STEPS = 8
 SPEED_TOLERANCE = 0.03
 
