@@ -230,8 +230,9 @@ def test_bandai_static_features_small_and_on_one_branch(bandai):
 
 
 def test_bandai_static_features_never_switch_branch(bandai):
-    # principal logs of norm < 1.7 rad (above) jump by > 2.8 rad when they switch branch
-    assert bandai["max_jump"] < 0.5
+    # principal logs of norm < 1.7 rad (above) jump by > 2.8 rad when they switch branch; the
+    # largest real frame-to-frame change at 30 fps is 0.57 rad (measured 2026-12-15)
+    assert bandai["max_jump"] < 1.5
 
 
 # ------------------------------------------------------------------------------ CMU (iClone)
