@@ -180,3 +180,15 @@ def test_incompatible_models_are_refused(rng):
     b = GaitModel(a.duration_mean, a.duration_variance, a.mean, a.variance, _skeleton(), fps=60.0)
     with pytest.raises(ShapeError, match="fps"):
         interpolate(a, b, 0.5)
+
+
+def test_mix_and_interpolate_keep_the_first_models_convention(rng):
+    """Fields that are not mixed (the joint frames) come from the first model: a one-hot mix
+    is that model exactly (kills the mutant that takes bank[1] as the template)."""
+    a, b = _random_model(rng), _random_model(rng)
+    turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    b = b.replace(source_frames=np.broadcast_to(turn, (N_JOINTS, 3, 3)))
+    bank = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), a, b)
+    for got in (mix(bank, np.array([1.0, 0.0])), interpolate(a, b, 0.0)):
+        for x, y in zip(_arrays(got), _arrays(a)):
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
