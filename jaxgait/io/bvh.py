@@ -62,12 +62,8 @@ from typing import Literal
 
 import numpy as np
 
-from .._motion import Motion, Skeleton, matrices_to_continuous_expmaps, on_frames
+from .._motion import Motion, Skeleton, matrices_to_continuous_expmaps
 from .._rig import to_source
-from .._rotations import (
-    expmap_to_matrix,
-    matrix_to_euler,
-)
 from ..errors import BVHError, ConfigurationError
 from ._atomic import atomic_path
 
@@ -646,8 +642,34 @@ def _unit_of(motion: Motion, length_unit) -> float:
     return x if math.isfinite(x) and x > 0 else 1.0
 
 
-def _expmap_to_zxy(r):
-    return matrix_to_euler(expmap_to_matrix(r), "ZXY")
+def _expmap_to_zxy(r: np.ndarray) -> np.ndarray:
+    """Exponential maps ``(..., 3)`` to BVH ``Zrotation Xrotation Yrotation`` angles (radians),
+    ``R = R_Z(a0) R_X(a1) R_Y(a2)``, in float64 numpy on the host.
+
+    The same formulas as :func:`jaxgait.expmap_to_matrix` (Rodrigues, series below 1e-6 rad)
+    and :func:`jaxgait.matrix_to_euler` (the middle angle in ``[-pi/2, pi/2]``, gimbal lock
+    resolved with the last angle 0), written in numpy: writing a file compiles nothing (XLA:CPU
+    in jax 0.10 was seen to crash, rarely, compiling the jitted conversion for a large rig).
+    """
+    r = np.asarray(r, np.float64)
+    theta2 = np.sum(r * r, axis=-1)[..., None, None]
+    small = theta2 < 1e-12
+    safe = np.where(small, 1.0, theta2)
+    theta = np.sqrt(safe)
+    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(theta) / theta)
+    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(theta)) / safe)
+    x, y, z = r[..., 0], r[..., 1], r[..., 2]
+    k = np.zeros(r.shape + (3,))
+    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -z, y, -x
+    k[..., 1, 0], k[..., 2, 0], k[..., 2, 1] = z, -y, x
+    m = np.eye(3) + a * k + b * (k @ k)
+    c_mid = np.sqrt(m[..., 2, 2] ** 2 + m[..., 2, 0] ** 2)
+    mid = np.arctan2(m[..., 2, 1], c_mid)
+    locked = c_mid < 1e-6
+    first = np.where(locked, np.arctan2(m[..., 1, 0], m[..., 0, 0]),
+                     np.arctan2(-m[..., 0, 1], m[..., 1, 1]))
+    last = np.where(locked, 0.0, np.arctan2(-m[..., 2, 0], m[..., 2, 2]))
+    return np.stack([first, mid, last], axis=-1)
 
 
 def write_bvh(
@@ -740,7 +762,7 @@ def write_bvh(
             todo.append((c, depth + 1, False))
 
     n_frames = motion.n_frames
-    euler = np.degrees(on_frames(_expmap_to_zxy, motion.rotations))
+    euler = np.degrees(_expmap_to_zxy(motion.rotations))
     columns = [motion.root_positions * scale] + [euler[:, j] for j in order]
     values = np.concatenate(columns, axis=1) if n_frames else np.zeros((0, 3 + 3 * len(order)))
     out.write("MOTION\n")
