@@ -578,9 +578,16 @@ def cmd_synth(args) -> int:
             if not args.subject:
                 raise CLIError(f"{path} holds a bank: choose --subject (and --style-a/--style-b); "
                                f"subjects: {_listing(sorted({k[0] for k in keys}))}")
-            model_a = _pick(bank, keys, args.subject, args.style_a, path)
-            model_b = _pick(bank, keys, args.subject, args.style_b, path)
-            what = f"{args.subject}: {args.style_a} (interp 0) and {args.style_b} (interp 1)"
+            own = sorted({k[-1] for k in keys if k[0] == args.subject})
+            style_a, style_b = args.style_a, args.style_b
+            if len(own) == 1 and (args.subject, style_a) not in keys \
+                    and (args.subject, style_b) not in keys:
+                style_a = style_b = own[0]  # one style recorded: its model is the walk
+                _say(f"{args.subject} has one style, {own[0]!r}: synthesizing its model "
+                     "(give --style-a/--style-b for banks with several)")
+            model_a = _pick(bank, keys, args.subject, style_a, path)
+            model_b = _pick(bank, keys, args.subject, style_b, path)
+            what = f"{args.subject}: {style_a} (interp 0) and {style_b} (interp 1)"
     interp = args.interp
     if args.speed is not None:
         from ._control import fit_interp_to_speed
