@@ -32,7 +32,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._motion import Motion, Skeleton
-from ._rig import aligned_frames, change_frames, local_matrices, mean_rotations, to_source
+from ._rig import (
+    aligned_frames,
+    axis_matrices,
+    change_frames,
+    local_matrices,
+    mean_rotations,
+    to_source,
+)
 from ._types import UP_AXIS
 from .errors import TrainingDataError
 
@@ -200,18 +207,6 @@ def heading_per_stride(root_positions: np.ndarray, boundaries: np.ndarray) -> np
     return out
 
 
-def _yaw_matrices(psi: np.ndarray) -> np.ndarray:
-    c, s = np.cos(psi), np.sin(psi)
-    m = np.zeros(psi.shape + (3, 3))
-    a, b = [(1, 2), (2, 0), (0, 1)][UP_AXIS]
-    m[..., UP_AXIS, UP_AXIS] = 1.0
-    m[..., a, a] = c
-    m[..., b, b] = c
-    m[..., a, b] = -s
-    m[..., b, a] = s
-    return m
-
-
 def prepared_matrices(
     motion: Motion, boundaries: np.ndarray, *, heading: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -226,7 +221,7 @@ def prepared_matrices(
     if heading:
         psi = heading_per_stride(motion.root_positions, b)[lo:hi]
         roots = [j for j, p in enumerate(motion.skeleton.parents) if p < 0]
-        yaw_t = np.swapaxes(_yaw_matrices(psi), -1, -2)  # R_Y(-psi)
+        yaw_t = np.swapaxes(axis_matrices(UP_AXIS, psi), -1, -2)  # R_Y(-psi)
         m[:, roots] = np.einsum("tab,tjbc->tjac", yaw_t, m[:, roots])
     return m, b - lo
 

@@ -41,6 +41,7 @@ __all__ = [
     "aligned_frames",
     "principal_expmaps",
     "nearest_rotations",
+    "axis_matrices",
 ]
 
 
@@ -54,6 +55,21 @@ def _matrix_to_expmap(m):
     from ._rotations import matrix_to_expmap
 
     return matrix_to_expmap(m)
+
+
+def axis_matrices(axis: int, angle: np.ndarray) -> np.ndarray:
+    """Rotations by ``angle`` (radians, any shape) about coordinate axis ``axis`` (0 = X,
+    1 = Y, 2 = Z), float64 numpy: the host-side twin of ``_rotations.axis_angle_matrix``."""
+    angle = np.asarray(angle, np.float64)
+    c, s = np.cos(angle), np.sin(angle)
+    m = np.zeros(angle.shape + (3, 3))
+    a, b = [(1, 2), (2, 0), (0, 1)][axis]
+    m[..., axis, axis] = 1.0
+    m[..., a, a] = c
+    m[..., b, b] = c
+    m[..., a, b] = -s
+    m[..., b, a] = s
+    return m
 
 
 def nearest_rotations(m) -> np.ndarray:

@@ -63,7 +63,7 @@ from typing import Literal
 import numpy as np
 
 from .._motion import Motion, Skeleton, matrices_to_continuous_expmaps
-from .._rig import to_source
+from .._rig import axis_matrices, to_source
 from ..errors import BVHError, ConfigurationError
 from ._atomic import atomic_path
 
@@ -376,18 +376,6 @@ def _parse_motion(lines: list[str], start: int, n_channels: int, path):
     return values, frame_time
 
 
-def _axis_matrices(axis: int, angle: np.ndarray) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    m = np.zeros(angle.shape + (3, 3))
-    a, b = [(1, 2), (2, 0), (0, 1)][axis]
-    m[..., axis, axis] = 1.0
-    m[..., a, a] = c
-    m[..., b, b] = c
-    m[..., a, b] = -s
-    m[..., b, a] = s
-    return m
-
-
 def _body_size(parents, offsets, local, es_parents, es_offsets) -> float:
     """Median over <= 64 evenly spaced frames of the largest axis extent of all joints and End
     Sites (file units), by forward kinematics of the local rotations `local` (frames, J, 3, 3)
@@ -525,7 +513,7 @@ def read_bvh(path: str | os.PathLike, *, length_unit: str | float | None = None)
             if kind == "p":
                 trans[:, k, axis] = values[:, col]
             else:
-                m = m @ _axis_matrices(axis, np.deg2rad(values[:, col]))
+                m = m @ axis_matrices(axis, np.deg2rad(values[:, col]))
             col += 1
         local[:, k] = m
 
