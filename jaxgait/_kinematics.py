@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import functools
 from typing import TYPE_CHECKING
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -47,8 +45,14 @@ def world_transforms(
     """
     local = expmap_to_matrix(jnp.asarray(rotations))  # (T, J, 3, 3)
     # The rotations' dtype wins (a float64 numpy skeleton must not promote float32 motion).
-    offsets = jnp.asarray(offsets, local.dtype)
-    root_positions = jnp.asarray(root_positions, local.dtype)
+    return _compose(parents, local, offsets, root_positions, jnp)
+
+
+def _compose(parents, local, offsets, root_positions, xp):
+    """World transforms from local rotation matrices ``local`` (T, J, 3, 3), with the array
+    module ``xp`` (``jax.numpy`` under jit, ``numpy`` for host-side float64 work)."""
+    offsets = xp.asarray(offsets, local.dtype)
+    root_positions = xp.asarray(root_positions, local.dtype)
     n_frames = local.shape[0]
     parents_np = np.asarray(parents)
     levels = depth_levels(tuple(parents))
@@ -61,15 +65,15 @@ def world_transforms(
             where[int(j)] = i
         if d == 0:
             rots.append(local[:, level])
-            poss.append(jnp.broadcast_to(root_positions[:, None, :], (n_frames, len(level), 3)))
+            poss.append(xp.broadcast_to(root_positions[:, None, :], (n_frames, len(level), 3)))
             continue
         idx = np.array([where[int(p)] for p in parents_np[level]])
         prot = rots[-1][:, idx]
-        rots.append(jnp.sum(prot[..., :, :, None] * local[:, level][..., None, :, :], axis=-2))
-        poss.append(poss[-1][:, idx] + jnp.sum(prot * offsets[level][None, :, None, :], axis=-1))
+        rots.append(xp.sum(prot[..., :, :, None] * local[:, level][..., None, :, :], axis=-2))
+        poss.append(poss[-1][:, idx] + xp.sum(prot * offsets[level][None, :, None, :], axis=-1))
     order = np.argsort(np.concatenate(levels))
-    rot_w = jnp.concatenate(rots, axis=1)[:, order]
-    pos_w = jnp.concatenate(poss, axis=1)[:, order]
+    rot_w = xp.concatenate(rots, axis=1)[:, order]
+    pos_w = xp.concatenate(poss, axis=1)[:, order]
     return rot_w, pos_w
 
 
@@ -114,30 +118,20 @@ def end_site_positions(
     )
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _world_transforms_jit(parents, offsets, root_positions, rotations):
-    return world_transforms(parents, offsets, root_positions, rotations)
-
-
 def world_transforms_numpy(
     skeleton: Skeleton, root_positions: np.ndarray, rotations: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Host-side float64 :func:`world_transforms` (numpy in, numpy out), compiled once per
-    skeleton and power-of-two frame bucket (frames are padded), so that reading many takes of
-    different lengths does not recompile for each length."""
+    """Host-side float64 :func:`world_transforms` (numpy in, numpy out): the same composition
+    evaluated by numpy, so that reading and writing takes of any rig and length compiles
+    nothing (XLA:CPU was seen to crash, rarely, compiling the jitted version for a 60-joint
+    rig in a long test session)."""
+    from ._rotations import expmap_to_matrix_numpy
+
     root_positions = np.asarray(root_positions, np.float64)
     rotations = np.asarray(rotations, np.float64)
-    n_frames = rotations.shape[0]
-    if n_frames == 0:
+    if rotations.shape[0] == 0:
         j = skeleton.n_joints
         return np.zeros((0, j, 3, 3)), np.zeros((0, j, 3))
-    padded = max(32, 1 << (n_frames - 1).bit_length())
-    pad = padded - n_frames
-    root_p = np.concatenate([root_positions, np.repeat(root_positions[-1:], pad, axis=0)])
-    rot_p = np.concatenate([rotations, np.repeat(rotations[-1:], pad, axis=0)])
-    with jax.enable_x64(True):
-        rot_w, pos_w = _world_transforms_jit(
-            tuple(skeleton.parents), jnp.asarray(skeleton.offsets), jnp.asarray(root_p),
-            jnp.asarray(rot_p),
-        )
-        return np.array(rot_w[:n_frames]), np.array(pos_w[:n_frames])
+    local = expmap_to_matrix_numpy(rotations)
+    return _compose(skeleton.parents, local, np.asarray(skeleton.offsets, np.float64),
+                    root_positions, np)

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._rotations import expmap_to_matrix_numpy
 from .errors import ShapeError
 
 __all__ = ["Skeleton", "Motion", "normalize_heading"]
@@ -50,12 +51,6 @@ def _matrices_to_continuous_expmaps(matrices):
 def matrices_to_continuous_expmaps(matrices: np.ndarray) -> np.ndarray:
     """Rotation matrices `(frames, ..., 3, 3)` to exp maps `(frames, ..., 3)`, continuous."""
     return on_frames(_matrices_to_continuous_expmaps, np.asarray(matrices, np.float64))
-
-
-def _expmap_to_matrix(r):
-    from ._rotations import expmap_to_matrix
-
-    return expmap_to_matrix(r)
 
 
 @dataclass(frozen=True, eq=False)
@@ -350,7 +345,7 @@ def normalize_heading(motion: Motion) -> Motion:
     new_root = (root - start) @ rot.T
     root_joints = [j for j, p in enumerate(motion.skeleton.parents) if p < 0]
     rotations = motion.rotations.copy()
-    m = on_frames(_expmap_to_matrix, rotations[:, root_joints])
+    m = expmap_to_matrix_numpy(rotations[:, root_joints])
     rotations[:, root_joints] = matrices_to_continuous_expmaps(rot @ m)
     return Motion(motion.skeleton, motion.fps, new_root, rotations, motion.length_unit,
                   motion.length_scale)

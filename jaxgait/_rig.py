@@ -31,6 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._motion import Motion, Skeleton, matrices_to_continuous_expmaps, on_frames
+from ._rotations import expmap_to_matrix_numpy
 from .errors import ShapeError
 
 __all__ = [
@@ -43,12 +44,6 @@ __all__ = [
     "nearest_rotations",
     "axis_matrices",
 ]
-
-
-def _expmap_to_matrix(r):
-    from ._rotations import expmap_to_matrix
-
-    return expmap_to_matrix(r)
 
 
 def _matrix_to_expmap(m):
@@ -81,7 +76,7 @@ def nearest_rotations(m) -> np.ndarray:
 
 def local_matrices(motion: Motion) -> np.ndarray:
     """Local rotation matrices `(frames, joints, 3, 3)` of a motion (float64, numpy)."""
-    return on_frames(_expmap_to_matrix, motion.rotations)
+    return expmap_to_matrix_numpy(motion.rotations)
 
 
 def principal_expmaps(matrices: np.ndarray) -> np.ndarray:

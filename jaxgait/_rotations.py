@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 from ._types import Array, ArrayLike, Float
@@ -26,6 +27,7 @@ __all__ = [
     "quaternion_to_matrix",
     "matrix_to_quaternion",
     "expmap_to_matrix",
+    "expmap_to_matrix_numpy",
     "matrix_to_expmap",
     "euler_to_matrix",
     "matrix_to_euler",
@@ -174,20 +176,29 @@ def matrix_to_quaternion(m: Float[ArrayLike, "... 3 3"]) -> Float[Array, "... 4"
 
 def expmap_to_matrix(r: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3 3"]:
     """Exponential map to rotation matrix (Rodrigues' formula, series near angle 0)."""
-    r = jnp.asarray(r)
-    theta2 = jnp.sum(r * r, axis=-1)[..., None, None]
+    return _rodrigues(jnp.asarray(r), jnp)
+
+
+def expmap_to_matrix_numpy(r) -> np.ndarray:
+    """:func:`expmap_to_matrix` evaluated by numpy in float64 on the host (the same formula,
+    nothing compiled): for host-side conversions of whole takes."""
+    return _rodrigues(np.asarray(r, np.float64), np)
+
+
+def _rodrigues(r, xp):
+    theta2 = xp.sum(r * r, axis=-1)[..., None, None]
     small = theta2 < _SMALL**2
-    safe2 = jnp.where(small, 1.0, theta2)
-    theta = jnp.sqrt(safe2)
-    a = jnp.where(small, 1.0 - theta2 / 6.0, jnp.sin(theta) / theta)
-    b = jnp.where(small, 0.5 - theta2 / 24.0, (1.0 - jnp.cos(theta)) / safe2)
+    safe2 = xp.where(small, 1.0, theta2)
+    theta = xp.sqrt(safe2)
+    a = xp.where(small, 1.0 - theta2 / 6.0, xp.sin(theta) / theta)
+    b = xp.where(small, 0.5 - theta2 / 24.0, (1.0 - xp.cos(theta)) / safe2)
     x, y, z = r[..., 0], r[..., 1], r[..., 2]
-    zero = jnp.zeros_like(x)
-    k = jnp.stack(
-        [jnp.stack([zero, -z, y], -1), jnp.stack([z, zero, -x], -1), jnp.stack([-y, x, zero], -1)],
+    zero = xp.zeros_like(x)
+    k = xp.stack(
+        [xp.stack([zero, -z, y], -1), xp.stack([z, zero, -x], -1), xp.stack([-y, x, zero], -1)],
         axis=-2,
     )
-    eye = jnp.eye(3, dtype=k.dtype)
+    eye = xp.eye(3, dtype=k.dtype)
     return eye + a * k + b * (k @ k)
 
 

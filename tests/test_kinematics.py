@@ -200,3 +200,18 @@ def test_normalize_heading_walks_along_plus_z_from_origin(heading, rng):
     start = np.array([root[0, 0], 0, root[0, 2]])
     want = ref.apply((a - start).reshape(-1, 3)).reshape(a.shape)
     np.testing.assert_allclose(b, want, atol=1e-10)
+
+
+@pytest.mark.parametrize("n_joints", [9, 64])
+def test_host_positions_match_the_scipy_loop(rng, n_joints):
+    """Motion.positions (numpy, nothing compiled) is the same FK as the scipy loop, for small
+    and near-zero angles too (the series branch of Rodrigues' formula)."""
+    skel = _random_skeleton(rng, n=n_joints)
+    root = rng.normal(size=(7, 3))
+    rotvecs = rng.normal(scale=0.8, size=(7, skel.n_joints, 3))
+    rotvecs[0] = 1e-9 * rng.normal(size=(skel.n_joints, 3))
+    rotvecs[1, : skel.n_joints // 2] = 0.0
+    motion = Motion(skel, 30.0, root, rotvecs)
+    got = motion.positions()
+    assert isinstance(got, np.ndarray) and got.dtype == np.float64
+    np.testing.assert_allclose(got, _numpy_fk(skel, root, rotvecs)[0], atol=1e-12)
