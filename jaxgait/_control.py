@@ -420,7 +420,7 @@ def _rate_durations(chain_mean, chain_var, step_frames, n_states):
 
 
 class _TrajectoryObjective(eqx.Module):
-    """``-(log p(step lengths | t) + log N(c; c_bar(t), R(t)^-1)) / scale``.
+    """``-(log p(step lengths | t) + log N(c; c_bar(t), R^-1)) / scale``.
 
     The walk's step lengths ``T_i`` are observed (its boundaries); each step's state durations
     fill it by rate control, the frame-level Gaussians follow with soft state boundaries
@@ -428,20 +428,28 @@ class _TrajectoryObjective(eqx.Module):
     density (:func:`jaxgait._mlpg.trajectory_log_density`). The step lengths are scored by
     their Gaussians ``N(T_i; sum_s m_s, sum_s v_s)`` (the step's duration pdf, states
     independent).
+
+    ``c_bar(t)`` is always the MLPG mean of ``interpolate(a, b, t)`` with that model's own
+    variances: the trajectory synthesis makes at ``t``. With ``fixed_variance`` only the
+    density's precision ``R = W^T P W`` is held at interp 0.5 (its log-determinant would
+    otherwise pull towards the tighter extrapolated model). Holding the variances inside
+    ``c_bar`` too (before 2026-12-15) scored a walk against a trajectory synthesis never makes
+    (the MLPG mean depends on the static / delta variance ratios), and the estimate made up
+    for it by over-extrapolating: errors -0.14 at interp -1 and +0.15 at 2 on the 3-subject
+    database of tests/test_estimate_trained.py, 0.043 at most with this ``c_bar``.
     """
 
     fixed_variance: bool = eqx.field(static=True, default=False)
     temperature: float = eqx.field(static=True, default=0.25)
 
     def __call__(self, t, args):
-        from ._mlpg import trajectory_log_density
+        from ._features import window_valid_mask
+        from ._mlpg import mlpg, trajectory_log_density
         from ._root import boundary_responsibilities
         from ._synthesis import duration_pmf_mean
 
         a, b, labels, obs, mask, step_frames, scale = args
         m = interpolate(a, b, t)
-        if self.fixed_variance:
-            m = _with_variance(m, interpolate(a, b, 0.5).variance)
         chain = m.chain(labels)
         dm = duration_pmf_mean(chain.duration_mean, chain.duration_variance, m.max_duration)
         dv = chain.duration_variance
@@ -454,9 +462,22 @@ class _TrajectoryObjective(eqx.Module):
         resp = boundary_responsibilities(jnp.cumsum(d), n, self.temperature)
         mean = resp @ chain.mean
         var = resp @ chain.variance
+        score_var = (resp @ interpolate(a, b, 0.5).chain(labels).variance
+                     if self.fixed_variance else var)
+        # c_bar(t): MLPG of the walk's frames as synthesis solves it, the padding beyond the
+        # walk decoupled (window rows with a tap there carry nothing, padded static rows a unit
+        # prior at 0), the same decoupling trajectory_log_density applies with n_valid
+        n_valid = jnp.sum(mask)
         n_static = m.n_static
-        ll = trajectory_log_density(obs[:, :n_static], mean, var, windows=m.windows,
-                                    n_valid=jnp.sum(mask))
+        rows = jnp.repeat(window_valid_mask(n, m.windows, n_valid=n_valid.astype(jnp.int32)),
+                          n_static, axis=1)
+        pad = (jnp.arange(n) >= n_valid)[:, None] & (jnp.arange(mean.shape[1]) < n_static)
+        c_bar = mlpg(jnp.where(pad | ~rows, 0.0, mean),
+                     jnp.where(pad, 1.0, jnp.where(rows, var, jnp.inf)), windows=m.windows)
+        # log N(c; c_bar, R^-1) = log N(c - c_bar; 0, R^-1): the density of the residual with
+        # zero frame means has its own mean at 0 (R from score_var)
+        ll = trajectory_log_density(obs[:, :n_static] - c_bar, jnp.zeros_like(mean), score_var,
+                                    windows=m.windows, n_valid=n_valid)
         return -(ll + dur_ll) / scale
 
 
@@ -547,12 +568,18 @@ def estimate_interp(
       objective when the walk's step boundaries are known (a SynthesizedWalk, or ``steps=``
       with boundaries), else the HSMM one. Why: the HSMM objective scores frame means, but an
       MLPG walk is smoothed away from them, more so the further one extrapolates; the
-      trajectory objective scores exactly the smoothed trajectory. Measured on walks
-      synthesized at -1 .. 2 by the adapted slow/fast models of 3 synthetic subjects: largest
-      recovery error 0.055 (trajectory) against 0.15 (HSMM), both with the variances held at
-      interp 0.5. With ``variances="interpolated"`` the trajectory objective's log det R term
-      pulls towards the tighter extrapolated model and lands in the wrong basin (errors up to
-      2.7), so the variances stay fixed by default for both objectives.
+      trajectory objective scores exactly the smoothed trajectory. With ``"fixed"`` variances
+      the trajectory objective holds only the density's precision ``R`` at interp 0.5; its
+      mean ``c_bar(t)`` is the MLPG mean of ``interpolate(a, b, t)`` with that model's own
+      variances, the trajectory synthesis makes. Measured on walks synthesized at -1 .. 2 by
+      the adapted slow/fast models of every subject of a 3-subject synthetic database
+      (tests/test_estimate_trained.py's): largest recovery error 0.043 (trajectory) against
+      0.081 (HSMM); until 2026-12-15 ``c_bar`` was solved with the held variances too,
+      and the trajectory objective over-extrapolated to make up for it (0.149 there).
+      With ``variances="interpolated"`` the trajectory objective's log det R term pulls
+      towards the tighter extrapolated model and lands in the wrong basin (errors up to 2.7,
+      measured before that change), so the variances stay fixed by default for both
+      objectives.
     - `max_steps`: BFGS iterations; `throw`: raise :class:`jaxgait.errors.ConvergenceError`
       when BFGS stops before its tolerance (default: a ConvergenceWarning, and the iterate).
     - `max_duration` defaults to what the models can visit, capped at what a state of the

@@ -17,12 +17,18 @@ from jaxgait.internal import step_speeds
 
 
 @pytest.fixture(scope="module")
-def models(tmp_path_factory):
+def trained(tmp_path_factory):
     path = tmp_path_factory.mktemp("profile") / "db.h5"
     jaxgait.synthetic_database(path, n_subjects=3, takes_per_style=2, key=jax.random.key(11),
                                progress=False)
     _, bank, keys = jaxgait.train_gait_models(path, progress=False, em_iterations=5,
                                               sat_iterations=0)
+    return bank, keys
+
+
+@pytest.fixture(scope="module")
+def models(trained):
+    bank, keys = trained
     return (jaxgait.select_model(bank, keys, "s02", "slow"),
             jaxgait.select_model(bank, keys, "s02", "fast"))
 
@@ -104,3 +110,20 @@ def test_unreachable_and_malformed_profiles_say_why(models):
         jaxgait.fit_speed_profile(slow, fast, np.full(6, 30.0))
     with pytest.raises(jaxgait.ShapeError, match="at least 2 steps"):
         jaxgait.synthesize_profile(slow, fast, [0.5])
+
+
+@pytest.mark.slow
+def test_trajectory_objective_recovers_the_interp_of_every_subject(trained):
+    """objective="trajectory" gives back the interp a walk was synthesized at, within 0.05 over
+    -1 .. 2, for every subject of the database (the oracle: the interp the walk was made with)."""
+    bank, keys = trained
+    errors = {}
+    for subject in sorted({k[0] for k in keys}):
+        slow = jaxgait.select_model(bank, keys, subject, "slow")
+        fast = jaxgait.select_model(bank, keys, subject, "fast")
+        for t in (-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0):
+            walk = jaxgait.synthesize(jaxgait.interpolate(slow, fast, t), n_steps=8)
+            errors[(subject, t)] = jaxgait.estimate_interp(slow, fast, walk,
+                                                           objective="trajectory") - t
+    worst = max(errors, key=lambda k: abs(errors[k]))
+    assert abs(errors[worst]) < 0.05, (worst, errors)
