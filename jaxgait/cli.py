@@ -122,6 +122,34 @@ def _names(value: str) -> tuple[str, ...]:
     return names
 
 
+def _speed_profile(value: str):
+    """``LO:HI`` (a ramp over the walk's steps) or ``V1,V2,...`` (one target per step), m/s.
+
+    Returns ``("ramp", lo, hi)`` or ``("list", v1, v2, ...)``."""
+    text = value.strip()
+    ramp = ":" in text
+    parts = [p.strip() for p in text.split(":" if ramp else ",")]
+    if ramp and len(parts) != 2:
+        raise argparse.ArgumentTypeError(
+            f"{value!r}: a ramp is FROM:TO in m/s, e.g. 0.8:1.6 (or a list 0.9,1.2,1.5,1.2)")
+    speeds = []
+    for p in parts:
+        try:
+            v = float(p)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{value!r}: {p!r} is not a speed in m/s (give FROM:TO, e.g. 0.8:1.6, or a "
+                "list, e.g. 0.9,1.2,1.5,1.2)") from None
+        if not (math.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"{value!r}: speeds must be positive m/s, got {p}")
+        speeds.append(v)
+    if not ramp and len(speeds) < 3:
+        raise argparse.ArgumentTypeError(
+            f"{value!r}: a list needs one speed per step, at least 3 steps (start, steady, "
+            "stop), e.g. 0.9,1.2,1.5,1.2")
+    return ("ramp" if ramp else "list", *speeds)
+
+
 def _at_least(lo: int):
     def parse(value: str) -> int:
         try:
@@ -556,6 +584,20 @@ def cmd_synth(args) -> int:
     gif = _free(_check_animation(args.gif), args.overwrite) if args.gif else None
     if args.seed is not None and not args.sample:
         raise CLIError("--seed chooses the random walk of --sample; add --sample")
+    profile = args.speed_profile
+    if profile is not None:
+        given = [f for f, v in (("--interp", args.interp), ("--speed", args.speed),
+                                ("--sample", args.sample or None)) if v is not None]
+        if given:
+            raise CLIError(f"--speed-profile sets every step's speed itself; drop {given[0]}")
+        if profile[0] == "list" and args.steps is not None and args.steps != len(profile) - 1:
+            raise CLIError(f"--speed-profile lists {len(profile) - 1} speeds (one per step) but "
+                           f"--steps is {args.steps}; drop --steps or give {args.steps} speeds")
+    n_steps = args.steps if args.steps is not None else (
+        len(profile) - 1 if profile is not None and profile[0] == "list" else 8)
+    if profile is not None and n_steps < 3:
+        raise CLIError(f"--speed-profile needs at least 3 steps (start, steady, stop); "
+                       f"--steps is {n_steps}")
 
     from ._interpolation import interpolate
     from ._synthesis import synthesize
@@ -588,7 +630,12 @@ def cmd_synth(args) -> int:
             model_a = _pick(bank, keys, args.subject, style_a, path)
             model_b = _pick(bank, keys, args.subject, style_b, path)
             what = f"{args.subject}: {style_a} (interp 0) and {style_b} (interp 1)"
-    interp = args.interp
+    if profile is not None:
+        if model_a is model_b:
+            raise CLIError("--speed-profile interpolates two models: give a bank with "
+                           "--subject, or --model-b")
+        return _synth_profile(args, model_a, model_b, profile, n_steps, what, out, gif)
+    interp = 0.5 if args.interp is None else args.interp
     if args.speed is not None:
         from ._control import fit_interp_to_speed
 
@@ -596,13 +643,13 @@ def cmd_synth(args) -> int:
             raise CLIError("--speed interpolates two models: give a bank with --subject, or "
                            "--model-b")
         _stage(f"fitting the interp of {what} to {args.speed:g} m/s")
-        lo, hi = sorted(_speed_range(model_a, model_b, args.steps))
+        lo, hi = sorted(_speed_range(model_a, model_b, n_steps))
         if not lo <= args.speed <= hi:
             raise CLIError(
                 f"--speed {args.speed:g} m/s cannot be reached with {what}: the reachable range "
                 f"is {lo:.2f} to {hi:.2f} m/s (interp {SPEED_BOUNDS[0]:g} to "
                 f"{SPEED_BOUNDS[1]:g})")
-        fit = fit_interp_to_speed(model_a, model_b, args.speed, n_steps=args.steps,
+        fit = fit_interp_to_speed(model_a, model_b, args.speed, n_steps=n_steps,
                                   bounds=SPEED_BOUNDS)
         interp = fit.interp
         _say(f"interp {interp:+.3f} reaches {args.speed:.2f} m/s")
@@ -612,13 +659,62 @@ def cmd_synth(args) -> int:
 
         key = jax.random.key(0 if args.seed is None else args.seed)
     how = f"sampled, seed {0 if args.seed is None else args.seed}" if args.sample else "mean"
-    _stage(f"synthesizing {args.steps} steps at interp {interp:+.3f} ({how})")
-    walk = synthesize(interpolate(model_a, model_b, interp), n_steps=args.steps, key=key)
+    _stage(f"synthesizing {n_steps} steps at interp {interp:+.3f} ({how})")
+    walk = synthesize(interpolate(model_a, model_b, interp), n_steps=n_steps, key=key)
     write_bvh(out, walk.motion, length_unit=args.length_unit)
     _say(
         f"wrote {out}: {walk.motion.n_frames} frames, {len(walk.labels)} steps, "
         f"speed {walk.speed:.2f} m/s, interp {interp:+.3f}"
     )
+    if gif is not None:
+        from . import render
+
+        _stage(f"rendering {gif} ({walk.motion.n_frames} frames)")
+        render.save_animation(gif, walk.motion)
+        _say(f"wrote {gif}")
+    return 0
+
+
+def _synth_profile(args, model_a, model_b, profile, n_steps, what, out, gif) -> int:
+    """``synth --speed-profile``: per-step interps fitted to per-step target speeds
+    (:func:`jaxgait.fit_speed_profile`), one walk through them (its ``synthesize_profile``)."""
+    import warnings
+
+    import numpy as np
+
+    from ._profile import fit_speed_profile
+    from .errors import ConfigurationError, ConvergenceWarning
+    from .io.bvh import write_bvh
+
+    spec = (":" if profile[0] == "ramp" else ",").join(f"{v:g}" for v in profile[1:])
+    if profile[0] == "ramp":
+        targets = np.linspace(profile[1], profile[2], n_steps)
+    else:
+        targets = np.asarray(profile[1:], np.float64)
+    _stage(f"fitting {n_steps} per-step interps of {what} to the speeds "
+           + ", ".join(f"{v:.2f}" for v in targets) + " m/s")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        try:
+            fit = fit_speed_profile(model_a, model_b, targets)
+        except ConfigurationError as e:
+            if "outside what these models walk at" not in str(e):
+                raise
+            raise CLIError(f"--speed-profile {spec}: {_one_line(e)}") from None
+    if not fit.converged:
+        why = "; ".join(str(w.message) for w in caught) or fit.result
+        _stage(f"warning: {why}")
+    inner = slice(1, -1)  # the start and stop steps follow their neighbours, not a target
+    rel = np.abs(fit.speeds[inner] - targets[inner]) / targets[inner]
+    _say("step | target (m/s) | speed (m/s) | interp")
+    for i, (v, t) in enumerate(zip(fit.speeds, fit.interps, strict=True)):
+        speed = "start" if i == 0 else "stop" if i == n_steps - 1 else f"{v:.3f}"
+        _say(f"{i:4d} | {targets[i]:12.3f} | {speed:>11} | {t:+.3f}")
+    walk = fit.walk
+    write_bvh(out, walk.motion, length_unit=args.length_unit)
+    _say(f"wrote {out}: {walk.motion.n_frames} frames, {len(walk.labels)} steps, speeds "
+         f"{np.nanmin(fit.speeds):.2f} to {np.nanmax(fit.speeds):.2f} m/s, largest error "
+         f"{100 * rel.max():.1f} % of the target (steady steps)")
     if gif is not None:
         from . import render
 
@@ -872,9 +968,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--subject", help="subject in the bank")
     s.add_argument("--style-a", default="slow", help="style at interp 0 (slow)")
     s.add_argument("--style-b", default="fast", help="style at interp 1 (fast)")
-    s.add_argument("--interp", type=float, default=0.5, help="interpolation factor (0.5)")
+    s.add_argument("--interp", type=float, default=None, help="interpolation factor (0.5)")
     s.add_argument("--speed", type=float, help="target speed in m/s (fits interp)")
-    s.add_argument("--steps", type=_at_least(2), default=8, help="number of steps (8)")
+    s.add_argument("--speed-profile", type=_speed_profile, metavar="FROM:TO|V1,V2,...",
+                   help="a walk that changes speed: a ramp of target speeds in m/s over the "
+                   "steps (0.8:1.6) or one target per step (0.9,1.2,1.5,1.2); fits one interp "
+                   "per step")
+    s.add_argument("--steps", type=_at_least(2), default=None,
+                   help="number of steps (8; with a --speed-profile list, its length)")
     s.add_argument("--sample", action="store_true",
                    help="sample durations and trajectory noise instead of the mean walk")
     s.add_argument("--seed", type=int, help="random seed of --sample (0)")

@@ -14,6 +14,7 @@ import importlib.util
 import io
 import json
 import os
+import shlex
 import statistics
 import subprocess
 import sys
@@ -448,3 +449,90 @@ def test_synth_speed_and_gif(models, tmp_path, capsys):
     assert gif.read_bytes()[:6] in (b"GIF89a", b"GIF87a")
     m = jaxgait.read_bvh(walk)
     assert abs(jaxgait.walking_speed(m, jaxgait.detect_steps(m)) - target) < 0.1 * target
+
+
+def _bvh_step_speeds(path) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Per-step speeds of a written walk, from the file alone: read back, steps detected on
+    it, root chord between the detected boundaries over the step time (m/s)."""
+    m = jaxgait.read_bvh(path)
+    steps = jaxgait.detect_steps(m)
+    b = np.asarray(steps.boundaries)
+    d = np.diff(m.root_positions[np.minimum(b, m.n_frames - 1)], axis=0)
+    return np.hypot(d[:, 0], d[:, 2]) * m.fps / np.diff(b), tuple(steps.labels)
+
+
+def _readme_profile_line() -> list[str]:
+    """The README's ``jaxgait synth ... --speed-profile`` command line, as written."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    block = text.split("## Command line", 1)[1].split("```text\n", 1)[1].split("```", 1)[0]
+    lines = [line for line in block.splitlines()
+             if line.startswith("jaxgait synth") and "--speed-profile" in line]
+    assert len(lines) == 1, lines
+    return shlex.split(lines[0].split("   ")[0])  # the command, before the column of comments
+
+
+def test_synth_speed_profile_follows_its_targets(models, tmp_path, capsys, monkeypatch):
+    """--speed-profile FROM:TO (a ramp over --steps) and V1,V2,... (one per step): every steady
+    step of the written BVH walks within 5 % of its target (the bar fit_speed_profile meets,
+    tests/test_profile.py), measured on the file with its own detected steps. The ramp is the
+    README's command line, run as written (in a folder where bank.h5 is the test bank)."""
+    _, _, bank, _ = models
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bank.h5").symlink_to(bank)
+    argv = _readme_profile_line()
+    assert argv[:2] == ["jaxgait", "synth"]
+    spec = argv[argv.index("--speed-profile") + 1]
+    ramp = tmp_path / argv[argv.index("--out") + 1]
+    rc, out, err = run(capsys, *argv[1:])
+    assert rc == 0, err
+    assert_plain(err)
+    assert "fitting 8 per-step interps" in err and f"wrote {ramp.name}" in out
+    targets = np.linspace(*map(float, spec.split(":")), 8)
+    speeds, labels = _bvh_step_speeds(ramp)
+    assert len(labels) == 8 and labels[0].startswith("start_") and labels[-1].startswith("stop_")
+    np.testing.assert_allclose(speeds[1:-1], targets[1:-1], rtol=0.05)
+    # the printed table's interps rise with the ramp
+    interps = [float(line.rsplit("|", 1)[1]) for line in out.splitlines()
+               if line.strip()[:1].isdigit()]
+    assert len(interps) == 8 and np.all(np.diff(interps[1:-1]) > 0)
+
+    # a walk that speeds up and slows down again, one target per step (its length: the steps)
+    there_and_back = [0.9, 1.1, 1.3, 1.5, 1.5, 1.3, 1.1, 0.9]
+    walk = tmp_path / "there_and_back.bvh"
+    rc, out, err = run(capsys, "-q", "synth", bank, "--subject", "s01", "--speed-profile",
+                       ",".join(map(str, there_and_back)), "--out", walk)
+    assert rc == 0 and err == "", err
+    speeds, labels = _bvh_step_speeds(walk)
+    assert len(labels) == 8
+    np.testing.assert_allclose(speeds[1:-1], there_and_back[1:-1], rtol=0.05)
+    assert np.argmax(speeds[1:-1]) in (2, 3)  # fastest in the middle
+
+    # out of reach: one line naming the flag and the reachable range, nothing written
+    far = tmp_path / "far.bvh"
+    rc, _, err = run(capsys, "synth", bank, "--subject", "s01", "--speed-profile", "30:40",
+                     "--out", far)
+    assert_one_line_error(rc, err, "--speed-profile 30:40", "outside what these models walk at",
+                          "m/s")
+    assert rc == 1 and not far.exists()
+    # nothing replaced without --overwrite (refused before any work)
+    rc, _, err = run(capsys, *argv[1:])
+    assert_one_line_error(rc, err, "exists already", "--overwrite")
+
+
+@pytest.mark.parametrize("argv, needles, status", [
+    (["--speed-profile", "0.8:x"], ["'x' is not a speed"], 2),
+    (["--speed-profile", "0.8:1.2:1.6"], ["FROM:TO"], 2),
+    (["--speed-profile", "1.0,-1.2,1.4"], ["positive"], 2),
+    (["--speed-profile", "1.0,1.2"], ["at least 3 steps"], 2),
+    (["--speed-profile", "1,1.2,1.4", "--steps", "5"], ["lists 3 speeds", "--steps is 5"], 1),
+    (["--speed-profile", "0.9:1.5", "--steps", "2"], ["at least 3 steps"], 1),
+    (["--speed-profile", "0.9:1.5", "--interp", "1"], ["drop --interp"], 1),
+    (["--speed-profile", "0.9:1.5", "--speed", "1.2"], ["drop --speed"], 1),
+    (["--speed-profile", "0.9:1.5", "--sample"], ["drop --sample"], 1),
+])
+def test_synth_speed_profile_argument_errors(argv, needles, status, tiny_db, tmp_path, capsys):
+    """Malformed or conflicting --speed-profile: one line naming the bad value, before any
+    model is read (tiny_db is a database, not a model file: these fail earlier)."""
+    rc, _, err = run(capsys, "synth", tiny_db, "--out", tmp_path / "w.bvh", *argv)
+    assert rc == status, err
+    assert_one_line_error(rc, err, *needles)
