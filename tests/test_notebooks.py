@@ -1,7 +1,7 @@
 """The research notebooks run top to bottom and are committed with the outputs they produce.
 
 Every notebook in notebooks/ is executed in a fresh kernel (nbclient, the "python3" ipykernel
-of this env) with a per-cell timeout, in one scratch folder (03-05 reuse the models 02 trains);
+of this env) with a per-cell timeout, in one scratch folder (03-06 reuse the models 02 trains);
 a cell that raises, an ``assert`` cell included, fails the test with the cell's traceback. The
 committed file must hold the outputs of every cell that shows something when run, and teach
 the public API only (``jaxgait.X``, ``jaxgait.internal``, ``jaxgait.render``).
@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 NOTEBOOK_DIR = REPO / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("[0-9][0-9]_*.ipynb"))
 EXPECTED = ["01_data.ipynb", "02_training_adaptation.ipynb", "03_interpolation.ipynb",
-            "04_style_fitting.ipynb", "05_batch_synthesis.ipynb"]
+            "04_style_fitting.ipynb", "05_batch_synthesis.ipynb", "06_speed_profiles.ipynb"]
 CELL_TIMEOUT_S = 400
 MAX_BYTES = 1_500_000  # a notebook with its pictures must stay readable on a code host
 PRIVATE_IMPORT = re.compile(r"^\s*(from|import)\s+jaxgait(\.\w+)*\._", re.MULTILINE)
@@ -106,7 +106,7 @@ def _run(name: str, work: Path, monkeypatch) -> None:
 
 @pytest.fixture(scope="module")
 def work(tmp_path_factory) -> Path:
-    """One scratch folder for all notebooks: 03-05 reuse the models notebook 02 trains there."""
+    """One scratch folder for all notebooks: 03-06 reuse the models notebook 02 trains there."""
     return tmp_path_factory.mktemp("notebooks")
 
 
