@@ -71,6 +71,19 @@ def numpy_posterior(dm, dv, mean, var, obs, max_duration):
     return ll, reached - ended_before, dur
 
 
+def exp_floor(n_states, max_duration, n_frames, dtype):
+    """Seconds for the recursion's irreducible arithmetic: 2 x states steps of a
+    ``(max_duration, frames)`` exp-and-sum, in one jitted loop (no windows, no bookkeeping)."""
+    x = jnp.asarray(np.random.default_rng(1).normal(size=(max_duration, n_frames)), dtype)
+
+    def body(_, c):
+        return c + 1e-9 * jnp.sum(jnp.exp(c - 3), axis=0)
+
+    fn = jax.jit(lambda x: jax.lax.fori_loop(0, 2 * n_states, body, x))
+    jax.block_until_ready(fn(x))
+    return timeit(lambda: fn(x), 20)[1]
+
+
 # ------------------------------------------------------------------------------ data
 def make_problem(rng, t_len, n_states, n_feat, max_duration, dtype):
     dm = np.full(n_states, t_len / n_states) + rng.uniform(-3, 3, n_states)
@@ -113,6 +126,11 @@ def main():
           f"{abs(float(got.log_likelihood) - ref_out[0]) / abs(ref_out[0]):.1e}, "
           f"max |d state_occupancy| {err:.1e}")
     report("hsmm_posterior", ours, ref, "numpy reference")
+    floor = exp_floor(S, DMAX, T, dtype)
+    print(f"  floor: {2 * S * DMAX * T / 1e6:.1f}M exponentials (one per state, duration, frame, "
+          f"each way) at this machine's exp throughput in one XLA loop: {floor * 1e3:.2f} ms "
+          f"(single-threaded, as XLA:CPU runs the recursion); jaxgait / floor "
+          f"{ours[0] / floor:.1f}")
 
     # (c) gradient vs forward
     ll_fn = eqx.filter_jit(lambda c: jaxgait.hsmm_log_likelihood(c, obs, max_duration=DMAX))

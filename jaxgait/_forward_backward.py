@@ -15,10 +15,16 @@ vectorised over all frames and durations:
     \alpha_s(t) = \log \sum_{d} \exp\big(\alpha_{s-1}(t - d) + \log p_s(d) + E_s(t - d + 1, t)\big)
 
 with :math:`\alpha_s(t)` = log p(o_{0..t}, state s ends at t), :math:`\alpha_{-1}(-1) = 0`, and
-the segment sums :math:`E_s(a, b) = \sum_{u=a}^{b} (\log b_s(o_u) - c_u)` accumulated tap by tap
-inside the ``max_duration`` window (never as a difference of a global cumulative sum, which
-loses all float32 precision on long sequences). The backward variable
-:math:`\beta_s(t)` = log p(o_{t+1..}| state s ends at t) runs the same way over reversed states.
+the segment sums :math:`E_s(a, b) = \sum_{u=a}^{b} (\log b_s(o_u) - c_u)` taken from prefix sums
+*within blocks* of ``max_duration`` frames (a segment spans at most two blocks, so every term
+is a sum of at most ``max_duration`` frames, as a tap-by-tap window sum would be; never a
+difference of a global cumulative sum, which loses all float32 precision on long sequences).
+The block prefix of the end frame leaves the log-sum-exp, so a step only needs one window of
+one per-start vector. The backward variable :math:`\beta_s(t)` = log p(o_{t+1..}| state s ends
+at t) runs the same way over reversed states, and each state's segment posteriors come out of
+that step's log-sum-exp (its ``exp(x - max)`` times a per-start factor, both <= 1), so the whole
+posterior costs one exponential per (state, duration, frame) each way and nothing of size
+``(states, max_dur, frames)`` is stored.
 
 **Precision.** Every frame's log-likelihoods are shifted by :math:`c_t = \max_s \log b_s(o_t)`,
 so the scan's numbers stay near zero instead of growing like the total log-likelihood
@@ -33,9 +39,10 @@ best state among those that can occupy that frame, so a chain whose best segment
 much worse than that state for many frames lets the shifted numbers drift (by that misfit);
 float64 is exact regardless.
 
-**Layout.** Segments are indexed by (duration, start frame); the forward pass turns them into
-(duration, end frame) and the backward pass the other way by pad-and-reshape skews, so no step
-gathers.
+**Layout.** Everything is ``(states, frames)`` or, inside a step, ``(max_dur, frames)``, frames
+on the vector lanes; the windows are built by doubling (no gathers) and carried from one step to
+the next so that XLA:CPU materialises each once. Measured cost and the machine's floor: the
+bench_hsmm section of ``benchmarks/README.md``.
 
 **Gradients.** The log-likelihood has a custom VJP: its gradient with respect to the frame
 log-likelihoods is the state occupancy and with respect to the log duration pmf the duration
@@ -131,16 +138,28 @@ def observation_log_likelihood(
     mean = jnp.asarray(mean)
     variance = jnp.asarray(variance, dtype=mean.dtype)
     obs = jnp.asarray(observations, dtype=mean.dtype)
-    return _gaussian_log_density(mean, variance, obs)
+    return _gaussian_log_density(mean, variance, obs).T
 
 
 @jax.custom_vjp
 def _gaussian_log_density(mean, variance, obs):
-    diff = obs[:, None, :] - mean[None, :, :]
-    quad = jnp.sum(jnp.square(diff) / variance[None], axis=-1)
+    """``(states, frames)``: the layout of the recursions (frames on the vector lanes)."""
+    # the (frames, states, feat) differences are never stored: a loop over features adds one
+    # (states, frames) plane of squared scaled differences per feature. XLA:CPU ran the
+    # broadcast-and-reduce form 5x slower (a reduction over a minor axis of 162); the expanded
+    # square as two matmuls is faster still but cancels in float32 when the state means lie
+    # many standard deviations apart (measured 2026-12, jax 0.10.2).
+    inv_t, mean_t, obs_t = (1 / variance).T, mean.T, obs.T
+
+    def add_feature(f, quad):
+        return quad + jnp.square(obs_t[f][None, :] - mean_t[f][:, None]) * inv_t[f][:, None]
+
+    zero = jnp.zeros((mean.shape[0], obs.shape[0]), mean.dtype)
+    quad = lax.fori_loop(0, mean.shape[1], add_feature, zero, unroll=9)
     log_det = jnp.sum(jnp.log(variance), axis=-1)
     n = mean.shape[-1]
-    return -0.5 * (quad + log_det[None, :] + n * jnp.log(jnp.asarray(2 * jnp.pi, mean.dtype)))
+    const = log_det + n * jnp.log(jnp.asarray(2 * jnp.pi, mean.dtype))
+    return -0.5 * (quad + const[:, None])
 
 
 def _gaussian_log_density_fwd(mean, variance, obs):
@@ -151,6 +170,7 @@ def _gaussian_log_density_bwd(res, g):
     # sufficient statistics by matmuls instead of (frames, states, feat) intermediates; centred
     # on the mean over states so that the expanded squares do not cancel in float32
     mean, variance, obs = res
+    g = g.T  # (frames, states)
     ref = jnp.mean(mean, axis=0)
     m, o = mean - ref, obs - ref
     inv = 1 / variance
@@ -203,7 +223,7 @@ def _check(model, observations, max_duration, mask, state_mask):
 
 
 def _frame_and_duration_terms(model, obs, max_duration, mask, state_mask):
-    """Sanitised ``logb (frames, states)`` and ``logp (states, max_dur)``.
+    """Sanitised ``logb (states, frames)`` and ``logp (states, max_dur)``.
 
     Padded frames and states get harmless parameters *before* any log or division, so that
     whatever was padded in (zeros, NaN) reaches neither values nor gradients.
@@ -217,106 +237,175 @@ def _frame_and_duration_terms(model, obs, max_duration, mask, state_mask):
     obs = jnp.where(mask[:, None], obs, 0).astype(dtype)
     d_mean = jnp.where(state_mask, model.duration_mean, 1).astype(dtype)
     d_var = jnp.where(state_mask, model.duration_variance, 1).astype(dtype)
-    logb = observation_log_likelihood(mean, variance, obs)
+    logb = _gaussian_log_density(mean, variance, obs)
     logp = duration_log_pmf(d_mean, d_var, max_duration)
     return logb, logp
 
 
 # -------------------------------------------------------------------------- the recursions
 def _shifted(logb, mask, state_mask, max_duration):
-    """Per-frame shifted log-likelihoods ``e = logb - c`` (zero where padded) and ``c``.
+    """Per-frame shifted log-likelihoods ``e = logb - c`` (``(states, frames)``, zero where
+    padded) and ``c (frames,)``.
 
     ``c_t`` is the best log-likelihood at frame t among the states that can occupy frame t in
     some segmentation (state s needs s frames before it and the later states frames after it).
     """
-    valid = mask[:, None] & state_mask[None, :]
-    n_frames, n_states = logb.shape
+    valid = state_mask[:, None] & mask[None, :]
+    n_states, n_frames = logb.shape
     tv, sv = jnp.sum(mask), jnp.sum(state_mask)
-    t = jnp.arange(n_frames)[:, None]
-    s = jnp.arange(n_states)[None, :]
+    t = jnp.arange(n_frames)[None, :]
+    s = jnp.arange(n_states)[:, None]
     after_t, after_s = tv - 1 - t, sv - 1 - s
     reachable = (
         (s <= t) & (t < (s + 1) * max_duration) & (after_s <= after_t)
         & (after_t < (after_s + 1) * max_duration)
     )
     neg_inf = jnp.array(-jnp.inf, logb.dtype)
-    c_reach = jnp.max(jnp.where(valid & reachable, logb, neg_inf), axis=1)
-    c_any = jnp.max(jnp.where(valid, logb, neg_inf), axis=1)
+    c_reach = jnp.max(jnp.where(valid & reachable, logb, neg_inf), axis=0)
+    c_any = jnp.max(jnp.where(valid, logb, neg_inf), axis=0)
     c = jnp.where(jnp.isfinite(c_reach), c_reach, c_any)
     c = lax.stop_gradient(jnp.where(jnp.isfinite(c), c, 0))
-    e = jnp.where(valid, logb - c[:, None], 0)
+    e = jnp.where(valid, logb - c[None, :], 0)
     return e, c
 
 
-def _segment_sums(e, max_duration):
-    """``W[s, k, a] = sum_{u=a}^{a+k} e[u, s]``: segment of state s starting at a, k + 1 frames.
+def _block_sums(e, block):
+    r"""Segment sums of ``e (states, frames)`` from prefix sums *within blocks* of frames.
 
-    Accumulated tap by tap (a scan over the ``max_duration`` durations), so each entry is a sum
-    of at most ``max_duration`` shifted terms: no global cumulative sum, no cancellation.
-    Frames past the end count as zero (such segments are never used).
+    Frames are cut into blocks of ``block = max_duration`` frames, so a segment (at most
+    ``max_duration`` frames) lies in one block or in two neighbouring ones, and
+
+    .. math::
+        \sum_{u=a}^{b} e_u = \text{head}(b) + \begin{cases}
+            \text{before}(a) & \text{same block} \\ \text{tail}(a) & \text{next block}
+        \end{cases}
+
+    with head(b) = sum from b's block start to b, before(a) = minus the sum from a's block
+    start to a - 1, tail(a) = before(a) + total(a), total(a) = the sum over a's whole block;
+    returns ``(head, before, total, total_prev)``, each ``(states, frames)``, ``total_prev(t)``
+    the total of the block before t's. Every term is a sum of at most ``max_duration`` frames,
+    as a tap-by-tap window sum would be: no global cumulative sum (which loses all float32
+    precision over a long sequence), and nothing of size ``(states, max_dur, frames)``.
     """
-    n_frames, n_states = e.shape
-    x = e.T  # (states, frames)
+    n_states, n_frames = e.shape
+    n_blocks = -(-n_frames // block)
+    x = jnp.pad(e, ((0, 0), (0, n_blocks * block - n_frames)))
+    x = x.reshape(n_states * n_blocks, block)
+    # inclusive prefix within each block as a matmul with a triangle of ones (a cumsum lowers
+    # to a slow reduce-window on XLA:CPU; the matmul sums at most `block` terms, like it)
+    upper = jnp.triu(jnp.ones((block, block), e.dtype))
+    head = jnp.matmul(x, upper, precision=lax.Precision.HIGHEST)
+    before = x - head
+    total = jnp.broadcast_to(head[:, -1:], head.shape).reshape(n_states, n_blocks, block)
+    total_prev = jnp.pad(total, ((0, 0), (1, 0), (0, 0)))[:, :-1]
 
-    def step(carry, _):
-        acc, shifted = carry
-        acc = acc + shifted
-        shifted = jnp.concatenate([shifted[:, 1:], jnp.zeros((n_states, 1), e.dtype)], axis=1)
-        return (acc, shifted), acc
+    def back(y):
+        return y.reshape(n_states, n_blocks * block)[:, :n_frames]
 
-    _, w = lax.scan(step, (jnp.zeros_like(x), x), None, length=max_duration)
-    return jnp.moveaxis(w, 0, 1)  # (states, max_dur, frames)
-
-
-def _deskew(m, fill):
-    """``out[k, t] = m[k, t - k]`` (``fill`` where ``t < k``), by a pad-and-reshape (no gather)."""
-    k, n = m.shape
-    padded = jnp.concatenate([m, jnp.full((k, k), fill, m.dtype)], axis=1)  # (k, n + k)
-    flat = padded.reshape(-1)[: k * (n + k - 1)]
-    return flat.reshape(k, n + k - 1)[:, :n]
+    return back(head), back(before), back(total), back(total_prev)
 
 
-def _skew(v, k, fill):
-    """``out[j, a] = v[a + j]`` for ``j < k`` (``fill`` past the end), pad-and-reshape."""
-    n = v.shape[0]
-    row = jnp.concatenate([v, jnp.full(k, fill, v.dtype)])  # (n + k,)
-    flat = jnp.concatenate([jnp.broadcast_to(row, (k, n + k)).reshape(-1),
-                            jnp.full(k, fill, v.dtype)])
-    return flat.reshape(k, n + k + 1)[:, :n]
+def _cumsum_frames(x, block=32):
+    """Cumulative sum over the last axis (frames) by two small triangular matmuls (within
+    blocks, then over block totals): ``jnp.cumsum`` lowers to a reduce-window on XLA:CPU,
+    quadratic in the number of frames."""
+    n_rows, n_frames = x.shape
+    n_blocks = -(-n_frames // block)
+    xb = jnp.pad(x, ((0, 0), (0, n_blocks * block - n_frames))).reshape(n_rows, n_blocks, block)
+    hi = lax.Precision.HIGHEST
+    within = jnp.matmul(xb, jnp.triu(jnp.ones((block, block), x.dtype)), precision=hi)
+    before = jnp.matmul(within[..., -1], jnp.triu(jnp.ones((n_blocks, n_blocks), x.dtype), 1),
+                        precision=hi)
+    return (within + before[..., None]).reshape(n_rows, n_blocks * block)[:, :n_frames]
+
+
+def _window(v, n, *, ahead: bool, fill):
+    """``out[..., k, t] = v[..., t + k]`` (``ahead``) or ``v[..., t - k]``, ``fill`` outside.
+
+    Built by doubling (log2(n) shifted concatenations of static slices): XLA:CPU fuses each into
+    one small loop, where a pad-and-reshape skew becomes an index-arithmetic copy and a gather
+    was slower (measured 2026-12, jax 0.10.2).
+    """
+    # materialise the input: otherwise XLA fuses its producers into every level and recomputes
+    w = lax.optimization_barrier(v)[..., None, :]
+    while w.shape[-2] < n:
+        m = w.shape[-2]
+        rows = w[..., : min(m, n - m), :]  # rows m.. of the result are rows 0.. shifted by m
+        shift = min(m, v.shape[-1])
+        pad = jnp.full(rows.shape[:-1] + (shift,), fill, v.dtype)
+        keep = v.shape[-1] - shift
+        shifted = (jnp.concatenate([rows[..., shift:], pad], -1) if ahead
+                   else jnp.concatenate([pad, rows[..., :keep]], -1))
+        w = jnp.concatenate([w, shifted], -2)
+    return w
 
 
 def _shift_right(v, fill):
-    """``out[a] = v[a - 1]``, ``out[0] = fill``."""
-    return jnp.concatenate([jnp.full(1, fill, v.dtype), v[:-1]])
+    """``out[..., a] = v[..., a - 1]``, ``out[..., 0] = fill``."""
+    return jnp.concatenate([jnp.full(v.shape[:-1] + (1,), fill, v.dtype), v[..., :-1]], -1)
+
+
+def _reduce0(x, op):
+    """``op``-reduce over axis 0 as a pairwise tree of elementwise ops.
+
+    XLA:CPU fuses the tree with the ops that produce ``x`` into one loop over frames, where
+    ``jnp.max`` / ``jnp.sum`` over the short leading axis became separate library reductions
+    (one more pass over the ``(max_dur, frames)`` array each; measured 2026-12, jax 0.10.2).
+    """
+    while x.shape[0] > 1:
+        half = x.shape[0] // 2
+        y = op(x[:half], x[half : 2 * half])
+        x = jnp.concatenate([y, x[2 * half :]], axis=0) if x.shape[0] % 2 else y
+    return x[0]
+
+
+def _logsumexp0(x):
+    """Log-sum-exp over axis 0, also returning the (finite) shift ``m`` and ``u = exp(x - m)``."""
+    m = _reduce0(x, jnp.maximum)
+    m = jnp.where(jnp.isfinite(m), m, 0)
+    u = jnp.exp(x - m)
+    return m + jnp.log(_reduce0(u, jnp.add)), m, u
 
 
 def _forward(e, logp, *, use_max: bool):
-    """Shifted forward variables ``alpha (states, frames)``; with ``use_max`` also the argmax
-    duration index ``(states, frames)`` (Viterbi).
+    """Shifted forward variables ``alpha (states, frames)``; with ``use_max`` the max-product
+    version and the argmax duration index ``(states, frames)`` (Viterbi).
 
-    ``alpha[s, t]`` = log p(o_0..t, state s ends at t) - sum_{u<=t} c_u.
+    ``alpha[s, t]`` = log p(o_0..t, state s ends at t) - sum_{u<=t} c_u. Per state, the segment
+    of duration k + 1 ending at t scores ``head(t) + logp[k] + prev(t - k) + before(t - k)``
+    (+ ``total_prev(t)`` if it starts in the previous block), so ``head(t)`` leaves the
+    log-sum-exp and the step needs one window of one per-start vector.
     """
-    n_frames, _ = e.shape
-    dtype = e.dtype
-    w = _segment_sums(e, logp.shape[1])
+    n_states, n_frames = e.shape
+    n_dur = logp.shape[1]
+    sums = _block_sums(e, n_dur)
+    t = jnp.arange(n_frames)
+    k = jnp.arange(n_dur)[:, None]
+    crosses = (t % n_dur)[None, :] < k  # (max_dur, frames): segment [t - k, t] spans 2 blocks
     # prev[a] = log p(previous state ends at a - 1); the virtual state -1 ends at frame -1
-    prev0 = jnp.full(n_frames, -jnp.inf, dtype).at[0].set(0)
+    prev0 = jnp.where(t == 0, 0, -jnp.inf).astype(e.dtype)
 
-    def step(prev, xs):
-        w_s, logp_s = xs
-        by_start = prev[None, :] + logp_s[:, None] + w_s  # (max_dur, frames): start a, dur k+1
-        by_end = _deskew(by_start, -jnp.inf)  # (max_dur, frames): end t
+    def window(v):
+        return _window(v, n_dur, ahead=False, fill=-jnp.inf)
+
+    def step(prev_window, xs):
+        head, total_prev, logp_s, before_next = xs
+        # a segment crossing into t's block also sums the whole previous block: a term of t
+        by_end = logp_s[:, None] + prev_window + jnp.where(crosses, total_prev[None, :], 0)
         if use_max:
-            best = jnp.argmax(by_end, axis=0)
-            alpha = jnp.max(by_end, axis=0)
-            out = (alpha, best.astype(jnp.int32))
+            alpha = head + jnp.max(by_end, axis=0)
+            out = (alpha, jnp.argmax(by_end, axis=0).astype(jnp.int32))
         else:
-            alpha = logsumexp(by_end, axis=0)
+            alpha = head + _logsumexp0(by_end)[0]
             out = alpha
-        return _shift_right(alpha, -jnp.inf), out
+        # the next state's window is built here and carried, so that XLA materialises it
+        # once instead of fusing the window's concatenations into the log-sum-exp passes
+        return window(_shift_right(alpha, -jnp.inf) + before_next), out
 
-    _, out = lax.scan(step, prev0, (w, logp))
-    return out, w
+    head, before, _, total_prev = sums
+    before_next = jnp.concatenate([before[1:], jnp.zeros_like(before[:1])], axis=0)
+    _, out = lax.scan(step, window(prev0 + before[0]), (head, total_prev, logp, before_next))
+    return out, sums
 
 
 def _read_end(alpha, n_frames, n_states):
@@ -334,47 +423,62 @@ def _forward_loglik(logb, logp, mask, state_mask):
 
 
 def _posterior(logb, logp, mask, state_mask):
-    n_frames, n_states = logb.shape
-    max_duration = logp.shape[1]
+    """Log-likelihood, state occupancy ``(states, frames)`` and duration occupancy."""
+    n_states, n_frames = logb.shape
+    n_dur = logp.shape[1]
     dtype = logb.dtype
     tv, sv = jnp.sum(mask), jnp.sum(state_mask)
-    e, c = _shifted(logb, mask, state_mask, logp.shape[1])
-    alpha, w = _forward(e, logp, use_max=False)
+    e, c = _shifted(logb, mask, state_mask, n_dur)
+    alpha, sums = _forward(e, logp, use_max=False)
     end = _read_end(alpha, tv, sv)
     possible = jnp.isfinite(end)
     log_likelihood = end + jnp.sum(jnp.where(mask, c, 0))
 
-    prev_first = jnp.full(n_frames, -jnp.inf, dtype).at[0].set(0)
-    prevs = jnp.concatenate(
-        [prev_first[None], jax.vmap(_shift_right, (0, None))(alpha[:-1], -jnp.inf)], axis=0
-    )
     t = jnp.arange(n_frames)
+    prev_first = jnp.where(t == 0, 0, -jnp.inf).astype(dtype)
+    prevs = jnp.concatenate([prev_first[None], _shift_right(alpha[:-1], -jnp.inf)], axis=0)
     terminal = jnp.where(t == tv - 1, 0, -jnp.inf).astype(dtype)
+    crosses = (t % n_dur)[None, :] + jnp.arange(n_dur)[:, None] >= n_dur  # [a, a + k]
 
-    def step(h_next, xs):
-        # h_next[a] = log p(o_a.. | next state starts at a) (shifted)
-        s, w_s, logp_s, prev = xs
-        rec = jnp.concatenate([h_next[1:], jnp.full(1, -jnp.inf, dtype)])  # beta[t] = h[t+1]
+    head, before, total, _ = sums
+
+    def window(s, h_next, head_s):
+        """Window of ``head + beta`` of state s: ``beta[t] = h_next[t + 1]``, or the end."""
+        rec = jnp.concatenate([h_next[1:], jnp.full(1, -jnp.inf, dtype)])
         beta = jnp.where(s == sv - 1, terminal, jnp.where(s < sv - 1, rec, -jnp.inf))
-        seg_open = logp_s[:, None] + w_s + _skew(beta, max_duration, -jnp.inf)  # (dur, start)
-        h = logsumexp(seg_open, axis=0)
-        log_seg = prev[None, :] + seg_open
+        return _window(head_s + beta, n_dur, ahead=True, fill=-jnp.inf)
+
+    def step(ends, xs):
+        # ends[k, a] = head[a + k] + log p(o_{a+k+1}.. | state s ends at a + k) (shifted)
+        s, before_s, total_s, logp_s, prev, head_before = xs
+        # segment of duration k + 1 starting at a: logp[k] + sum e[a..a+k] + beta[a+k]
+        by_start = (logp_s[:, None] + ends
+                    + (before_s + jnp.where(crosses, total_s[None, :], 0)))  # (max_dur, frames)
+        h, m, u = _logsumexp0(by_start)
+        log_start = prev + h
         # each valid state occurs exactly once, so its segment posteriors sum to one: normalise
         # by their own total rather than by exp(end), which removes the float32 rounding that
         # the forward and backward recursions accumulate independently over many frames
-        norm = logsumexp(log_seg)
+        norm = logsumexp(log_start)
         ok = possible & (s < sv) & jnp.isfinite(norm)
-        seg = jnp.where(ok, jnp.exp(log_seg - jnp.where(ok, norm, 0)), 0)
-        return h, (jnp.sum(seg, axis=0), jnp.sum(seg, axis=1))
+        norm = jnp.where(ok, norm, 0)
+        start_prob = jnp.where(ok, jnp.exp(log_start - norm), 0)
+        # p(segment k, a) = u[k, a] * exp(prev[a] + m[a] - norm), both factors <= 1
+        weight = jnp.where(ok & jnp.isfinite(h), jnp.exp(prev + m - norm), 0)
+        # the previous state's window is built here and carried (materialised once; see
+        # _forward)
+        return window(s - 1, h, head_before), (start_prob, u @ weight)
 
-    xs = (jnp.arange(n_states), w, logp, prevs)
+    head_before = jnp.concatenate([jnp.zeros_like(head[:1]), head[:-1]], axis=0)
+    xs = (jnp.arange(n_states), before, total, logp, prevs, head_before)
     h_last = jnp.full(n_frames, -jnp.inf, dtype)
-    _, (start_prob, duration_occupancy) = lax.scan(step, h_last, xs, reverse=True)
+    ends_last = window(n_states - 1, h_last, head[-1])
+    _, (start_prob, duration_occupancy) = lax.scan(step, ends_last, xs, reverse=True)
     # p(state s at t) = p(start_s <= t) - p(start_{s+1} <= t)
-    started = jnp.cumsum(start_prob, axis=1)  # (states, frames)
+    started = _cumsum_frames(start_prob)  # (states, frames)
     started_next = jnp.concatenate([started[1:], jnp.zeros((1, n_frames), dtype)], axis=0)
-    occ = jnp.clip(started - started_next, 0, 1).T
-    valid = mask[:, None] & state_mask[None, :] & possible
+    occ = jnp.clip(started - started_next, 0, 1)
+    valid = state_mask[:, None] & mask[None, :] & possible
     state_occupancy = jnp.where(valid, occ, 0)
     return log_likelihood, state_occupancy, duration_occupancy
 
@@ -398,7 +502,7 @@ _log_likelihood.defvjp(_log_likelihood_fwd, _log_likelihood_bwd)
 
 
 def _viterbi(logb, logp, mask, state_mask):
-    n_frames, n_states = logb.shape
+    n_states, n_frames = logb.shape
     tv, sv = jnp.sum(mask), jnp.sum(state_mask)
     e, c = _shifted(logb, mask, state_mask, logp.shape[1])
     (alpha, best), _ = _forward(e, logp, use_max=True)
@@ -467,7 +571,7 @@ def hsmm_posterior(
     obs, mask, state_mask = _check(model, observations, max_duration, mask, state_mask)
     logb, logp = _frame_and_duration_terms(model, obs, max_duration, mask, state_mask)
     ll, occ, dur = _posterior(logb, logp, mask, state_mask)
-    return HSMMPosterior(ll, occ, dur)
+    return HSMMPosterior(ll, occ.T, dur)
 
 
 @eqx.filter_jit

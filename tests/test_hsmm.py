@@ -257,3 +257,32 @@ def test_float32_matches_float64_on_realistic_size(rng):
     np.testing.assert_allclose(f32.duration_occupancy, f64.duration_occupancy, atol=1e-3)
     # the posterior is far from a hard alignment, otherwise the check above says little
     assert np.mean(np.max(f64.state_occupancy, axis=1) < 0.9) > 0.1
+
+
+def test_internal_windows_sums_and_cumsum_against_numpy(rng):
+    """The recursions' building blocks (windows, block segment sums, cumulative sums over
+    frames) against direct numpy, at sizes spanning several blocks and not multiples of them."""
+    from jaxgait._forward_backward import _block_sums, _cumsum_frames, _window
+
+    v = rng.normal(size=(2, 23))
+    for n in (1, 5, 8, 30):
+        ahead = np.asarray(_window(jnp.asarray(v), n, ahead=True, fill=-np.inf))
+        behind = np.asarray(_window(jnp.asarray(v), n, ahead=False, fill=-np.inf))
+        for k in range(n):
+            for t in range(23):
+                assert ahead[:, k, t].tolist() == (v[:, t + k] if t + k < 23
+                                                   else np.full(2, -np.inf)).tolist()
+                assert behind[:, k, t].tolist() == (v[:, t - k] if t >= k
+                                                    else np.full(2, -np.inf)).tolist()
+    e = rng.normal(size=(3, 107))
+    for block in (1, 4, 7, 40):
+        sums = _block_sums(jnp.asarray(e), block)
+        head, before, _, total_prev = (np.asarray(x) for x in sums)
+        for a in range(107):
+            b = np.arange(a, min(a + block, 107))
+            got = head[:, b] + before[:, a, None] + np.where(b // block != a // block,
+                                                             total_prev[:, b], 0)
+            want = np.cumsum(e[:, a:], axis=1)[:, : len(b)]
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    x = rng.uniform(size=(4, 101))
+    np.testing.assert_allclose(_cumsum_frames(jnp.asarray(x)), np.cumsum(x, 1), rtol=1e-12)
