@@ -15,10 +15,8 @@ import io
 import json
 import os
 import shlex
-import statistics
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import h5py
@@ -146,20 +144,21 @@ def test_cli_module_is_light():
     assert out.returncode == 0, out.stderr
 
 
-def test_help_is_fast():
-    """``jaxgait --help`` answers in under 0.5 s (median of 3, console script)."""
-    probe = subprocess.run(
-        [sys.executable, "-c", "import sys, jaxgait; print('jax' in sys.modules)"],
-        capture_output=True, text=True, timeout=120)
-    if probe.stdout.strip() == "True":
-        pytest.xfail("jaxgait/__init__.py imports jax eagerly (the lazy __init__ is pending)")
-    times = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        out = subprocess.run([str(SCRIPT), "--help"], capture_output=True, text=True, timeout=60)
-        times.append(time.perf_counter() - t0)
-        assert out.returncode == 0 and "usage: jaxgait" in out.stdout
-    assert statistics.median(times) < 0.5, times
+def test_help_imports_no_jax():
+    """``jaxgait --help`` (and a usage error) answers without importing JAX, which is what keeps
+    it fast; the time itself (under 0.5 s) is measured by benchmarks/bench_cli.py against
+    ``python -c pass``, not asserted here (timings in tests flake under load)."""
+    code = ("import sys\nfrom jaxgait.cli import main\n"
+            "for argv in (['--help'], ['synth', '--help'], ['synth']):\n"
+            "    try:\n        main(argv)\n    except SystemExit:\n        pass\n"
+            "print('JAX', 'jax' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert "usage: jaxgait" in out.stdout, out.stdout + out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "JAX False", out.stdout[-500:]
+    # the console script answers too
+    res = subprocess.run([str(SCRIPT), "--help"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0 and "usage: jaxgait" in res.stdout
 
 
 @pytest.mark.parametrize("argv, needles", [
