@@ -5,6 +5,11 @@ values, 162 features): ``jaxgait.mlpg`` against (1) ``scipy.linalg.solveh_banded
 static dimension on a band built in numpy, (2) a dense ``numpy.linalg.solve`` of the same normal
 equations (timed on a few dimensions and scaled to D), and (3) the gradient (value_and_grad of a
 scalar loss, w.r.t. means and variances) against the forward. Compile times separately.
+Beside the measured time it prints the physical floor: the arithmetic (hand count of the
+O(frames * static_feat) algorithm, and XLA's cost analysis of the compiled program) over this
+machine's measured float32 matmul rate, and the compulsory memory traffic (read means and
+variances, write the trajectory) over its measured copy bandwidth. The load average is printed
+at the start and the end (the machine is shared).
 Run: ``python benchmarks/bench_mlpg.py [--quick] [--dtype float64]``.
 """
 
@@ -12,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import time
 
 import equinox as eqx
 import jax
@@ -68,6 +74,44 @@ def dense_mlpg(mean, variance, windows, dims):
     return np.stack(out, axis=1)
 
 
+def machine_rates(dtype):
+    """(matmul flop/s, copy bytes/s) of this machine, best of a few numpy runs."""
+    a = np.ones((1024, 1024), dtype)
+    t_mm = min(_seconds(lambda: a @ a) for _ in range(5))
+    src = np.ones(64 * 2**20 // 8)
+    dst = np.empty_like(src)
+    t_cp = min(_seconds(lambda: np.copyto(dst, src)) for _ in range(5))
+    return 2 * 1024**3 / t_mm, 2 * src.nbytes / t_cp
+
+
+def _seconds(fn):
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def floor_report(compiled, t_len, d, itemsize, measured_s, dtype):
+    """Print the arithmetic and memory floors of one mlpg call next to the measured time."""
+    flop_rate, byte_rate = machine_rates(dtype)
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    # per frame and static dimension, HTS windows: 3 precisions (divides), 10 band and 6 rhs
+    # multiply-adds, banded Cholesky row (2 multipliers, 2 squares, rsqrt) ~10, forward and back
+    # substitution 2 x 5: ~60 flops
+    hand = 60 * t_len * d
+    traffic = (2 * 3 * d + d) * t_len * itemsize  # read means + variances, write trajectory
+    print(f"  floor: arithmetic {hand / 1e6:.1f} Mflop (hand count; XLA cost analysis "
+          f"{cost.get('flops', float('nan')) / 1e6:.1f} Mflop, "
+          f"{cost.get('bytes accessed', float('nan')) / 1e6:.1f} MB accessed) at "
+          f"{flop_rate / 1e9:.0f} Gflop/s (numpy matmul here) = {hand / flop_rate * 1e6:.0f} us; "
+          f"memory {traffic / 1e6:.2f} MB at {byte_rate / 1e9:.1f} GB/s (numpy copy here) = "
+          f"{traffic / byte_rate * 1e6:.0f} us; measured {measured_s * 1e6:.0f} us "
+          f"= {measured_s / max(hand / flop_rate, traffic / byte_rate):.0f}x the floor")
+    # the sequential algorithm: 2 * frames dependent scan steps (factor + forward, back)
+    print(f"  sequential steps: {2 * t_len} (two lax.scan over frames); measured "
+          f"{measured_s / (2 * t_len) * 1e6:.2f} us per step")
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true")
@@ -92,6 +136,9 @@ def main():
     print(f"  agreement with scipy: max relative error {err:.1e}")
     ours, sc = timeit_pair(fwd, lambda: scipy_mlpg(mean, variance, windows), max(5, reps // 4))
     report("mlpg vs scipy solveh_banded per dim (band built in numpy)", ours, sc, "scipy", 3)
+    print(f"  ratio of mins {sc[1] / ours[1]:.1f}")
+    compiled = jax.jit(lambda m, v: jaxgait.mlpg(m, v)).lower(m_j, v_j).compile()
+    floor_report(compiled, T, D, m_j.dtype.itemsize, ours[1], args.dtype)
     ab, rhs = numpy_band(mean, variance, windows)
     so = timeit(lambda: [scipy.linalg.solveh_banded(ab[:, :, k], rhs[:, k]) for k in range(D)],
                 max(5, reps // 4))
@@ -123,6 +170,7 @@ def main():
     mb_np, vb_np = np.asarray(mb, np.float64), np.asarray(vb, np.float64)
     sb = timeit(lambda: [scipy_mlpg(mb_np[i], vb_np[i], windows) for i in range(B)], 2)
     report(f"batch of {B}", ob, sb, "scipy", 3)
+    print(f"\nload average at the end {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":
