@@ -1,11 +1,13 @@
 """Batch synthesis: a bank of model pairs x a grid of interp values in one compiled call.
 
-:func:`synthesize_batch` vmaps the synthesis core (:func:`jaxgait.synthesize_arrays`) over a
+:func:`synthesize_batch` runs the synthesis core (:func:`jaxgait.synthesize_arrays`) over a
 bank of model pairs ``(a_i, b_i)`` (e.g. slow and fast of 41 subjects, or 123 subject x style
 models against a reference) and over a grid of interp values, so that ``models x interps``
-walks cost one compilation and one dispatch. Walks have different lengths; all are padded to one
-static ``n_frames`` (the longest walk of the grid, rounded up), and padding never changes a walk
-(see :mod:`jaxgait._synthesis`), so every row equals the single call.
+walks cost one compilation and one dispatch: its stages vmapped per walk, with one MLPG over
+all walks (walks folded into MLPG's ``static_feat`` axis) in between. Walks have different
+lengths; all are padded to one static ``n_frames`` (the longest walk of the grid, rounded up),
+and padding never changes a walk (see :mod:`jaxgait._synthesis`), so every row equals the
+single call.
 
 **Several devices.** Pass ``mesh=jax.sharding.Mesh(jax.devices(), ("models",))``: the bank is
 padded to a multiple of the device count, laid out with ``NamedSharding(mesh,
@@ -31,9 +33,12 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._interpolation import interpolate
+from ._mlpg import mlpg
 from ._model import GaitModel
 from ._synthesis import (
     SynthesisArrays,
+    finish_walk,
+    frame_gaussians,
     integer_durations,
     state_durations,
     synthesize_arrays,
@@ -55,11 +60,59 @@ def _one(model_a, model_b, interp, labels, n_frames, relaxed, temperature):
                              temperature=temperature)
 
 
+def _grid(fn, out_axes=0):
+    """``fn(a, b, t)`` over the ``models x interps`` grid (``a, b`` vmapped together)."""
+    over_interps = jax.vmap(fn, in_axes=(None, None, 0), out_axes=out_axes)
+    return jax.vmap(over_interps, in_axes=(0, 0, None), out_axes=out_axes)
+
+
 @eqx.filter_jit
 def _batch_core(bank_a, bank_b, interps, labels, n_frames, relaxed, temperature):
-    over_interps = jax.vmap(_one, in_axes=(None, None, 0, None, None, None, None))
-    over_models = jax.vmap(over_interps, in_axes=(0, 0, None, None, None, None, None))
-    return over_models(bank_a, bank_b, interps, labels, n_frames, relaxed, temperature)
+    # Measured (benchmarks/README.md, bench_synthesis): the per-walk stages run vmapped (the
+    # frame-level Gaussians, then the poses, root and speed), and in between ONE mlpg solves
+    # every walk, the walks folded into its static_feat axis (its solve is independent per
+    # column, so each walk is solved exactly as on its own): one frame scan of
+    # models * interps * D lanes instead of a batch axis on a scan of D lanes per walk.
+    n_w = len(bank_a.windows)
+
+    def gaussians(a, b, t):
+        m = interpolate(a, b, t)
+        mean, var, ends, _ = frame_gaussians(m, labels, state_durations(m, labels),
+                                             n_frames=n_frames, relaxed=relaxed,
+                                             temperature=temperature)
+        # (windows, frames, D): the layout mlpg solves in (its own transpose then cancels)
+        split = lambda x: jnp.moveaxis(x.reshape(n_frames, n_w, -1), 1, 0)  # noqa: E731
+        return split(mean), split(var), ends
+
+    def build(operands):
+        # (windows, frames, models, interps, D): every walk's frame-level Gaussians, the walks
+        # next to static_feat
+        return _grid(gaussians, out_axes=(2, 2, 0))(*operands)
+
+    operands = (bank_a, bank_b, interps)
+    if relaxed:  # (under autodiff a conditional would save and transpose every residual)
+        mean, var, ends = build(operands)
+    else:
+        # Built once, inside a conditional: left to itself XLA:CPU fuses their construction
+        # (the interpolation's exp per variance, the frame gather, the transpose) into each of
+        # MLPG's first passes, i.e. once per frame and window tap (measured: 75 of 130 ms for
+        # 56 walks). optimization_barrier does not stop it (XLA:CPU expands barriers before
+        # fusion); the outputs of a conditional's branch are materialised. Both branches are
+        # the same computation: the predicate changes nothing but where it runs.
+        mean, var, ends = jax.lax.cond(jnp.all(jnp.isfinite(interps)), build, build, operands)
+    n_models, n_interps, dim = mean.shape[2:]
+    tau = float(temperature) if relaxed else None
+    mean, var = (jnp.moveaxis(x, 0, 1) for x in (mean, var))
+    fold = lambda x: x.reshape(n_frames, -1)  # noqa: E731
+    static = mlpg(fold(mean), fold(var), windows=bank_a.windows)
+    static = static.reshape(n_frames, n_models, n_interps, dim)
+
+    def finish(a, b, t, static, ends):
+        return finish_walk(interpolate(a, b, t), labels, static, ends, tau=tau)
+
+    over_interps = jax.vmap(finish, in_axes=(None, None, 0, 1, 0))
+    over_models = jax.vmap(over_interps, in_axes=(0, 0, None, 1, 0))
+    return over_models(bank_a, bank_b, interps, static, ends)
 
 
 @eqx.filter_jit
@@ -101,7 +154,7 @@ def synthesize_batch(
 ) -> SynthesisArrays:
     """Synthesize ``interpolate(bank_a[i], bank_b[i], interps[k])`` for every ``i, k`` at once.
 
-    One ``eqx.filter_jit``-compiled, doubly vmapped call of the synthesis core (mean
+    One ``eqx.filter_jit``-compiled call of the synthesis core over the grid (mean
     durations, integer path by default). Row ``[i, k]`` equals
     ``synthesize_arrays(interpolate(a_i, b_i, t_k), labels, durations, n_frames=n_frames)``.
 

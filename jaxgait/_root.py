@@ -27,9 +27,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from ._feet import FootJoints, foot_joints
-from ._kinematics import world_transforms
+from ._rotations import _SMALL
 from ._types import Array, ArrayLike, Bool, Float, Int
 from .errors import ShapeError
 
@@ -38,14 +39,85 @@ __all__ = ["foot_joints", "foot_points", "root_trajectory", "stance_foot_slip", 
 _CONTACT_SOFTNESS = 0.001  # metres: temperature of the soft minimum over foot points
 
 
-def _world_transforms(parents, offsets, rotations):
-    """World rotations and positions with the root at the origin (scatter-free FK)."""
-    zeros = jnp.zeros((rotations.shape[0], 3), rotations.dtype)
-    return world_transforms(tuple(parents), offsets, zeros, rotations)
+def _rodrigues_entries(x, y, z):
+    """Rotation matrix entries ``R[i][k]`` of exponential maps with components ``x, y, z``
+    (arrays of one shape): the formula of :func:`jaxgait._rotations.expmap_to_matrix`,
+    ``I + a K + b K^2``, written out entry by entry."""
+    theta2 = x * x + y * y + z * z
+    small = theta2 < _SMALL**2
+    safe2 = jnp.where(small, 1.0, theta2)
+    theta = jnp.sqrt(safe2)
+    a = jnp.where(small, 1.0 - theta2 / 6.0, jnp.sin(theta) / theta)
+    b = jnp.where(small, 0.5 - theta2 / 24.0, (1.0 - jnp.cos(theta)) / safe2)
+    k = ((None, -z, y), (z, None, -x), (-y, x, None))  # the cross-product matrix, None = 0
+    kk = ((-(z * z) - y * y, y * x, z * x),
+          (x * y, -(z * z) - x * x, z * y),
+          (x * z, y * z, -(y * y) - x * x))
+    return tuple(
+        tuple((1.0 if i == j else 0.0) + (0.0 if k[i][j] is None else a * k[i][j])
+              + b * kk[i][j] for j in range(3))
+        for i in range(3)
+    )
 
 
-def _apply(rot, v):
-    return jnp.sum(rot * v[..., None, :], axis=-1)
+def _mat_vec(rot, v):
+    return tuple(rot[i][0] * v[0] + rot[i][1] * v[1] + rot[i][2] * v[2] for i in range(3))
+
+
+def _chain_transforms(parents, offsets, rotations, joints):
+    """World rotations and positions (root at the origin) of ``joints`` and their ancestors.
+
+    The composition of :func:`jaxgait._kinematics.world_transforms` restricted to the chains
+    that lead to ``joints`` and written per entry: a rotation is a 3 x 3 tuple of `(frames,)`
+    arrays, a position a 3-tuple, so every operation is elementwise over frames (and over the
+    walks of a batch under vmap). Measured (benchmarks/README.md, bench_synthesis): the
+    matrix-shaped FK, with its 3 x 3 minor axes, cost more than MLPG in a vmapped batch.
+    Returns ``{joint: (rot, pos)}``.
+    """
+    out = {}
+
+    def visit(j):
+        if j in out:
+            return out[j]
+        r = rotations[:, j]
+        local = _rodrigues_entries(r[:, 0], r[:, 1], r[:, 2])
+        p = parents[j]
+        if p < 0:
+            zero = jnp.zeros_like(r[:, 0])
+            out[j] = _materialise(local, (zero, zero, zero))
+            return out[j]
+        p_rot, p_pos = visit(p)
+        rot = tuple(
+            tuple(p_rot[i][0] * local[0][c] + p_rot[i][1] * local[1][c]
+                  + p_rot[i][2] * local[2][c] for c in range(3))
+            for i in range(3)
+        )
+        step = _mat_vec(p_rot, (offsets[j, 0], offsets[j, 1], offsets[j, 2]))
+        out[j] = _materialise(rot, tuple(p_pos[i] + step[i] for i in range(3)))
+        return out[j]
+
+    for j in joints:
+        visit(j)
+    return out
+
+
+def _materialise(rot, pos):
+    """``(rot, pos)`` of one joint computed once, as one stacked array: left as separate
+    entries, XLA fuses every joint's entries into its descendants' fusions and recomputes each
+    ancestor once per use (measured for the feet of 56 walks: 45 ms, 6.5 ms stacked; measured
+    with the barrier in place, which XLA:CPU expands before fusion, so the stack is what
+    counts there)."""
+    flat = lax.optimization_barrier(jnp.stack([e for row in rot for e in row] + list(pos)))
+    return (tuple(tuple(flat[3 * i + k] for k in range(3)) for i in range(3)),
+            tuple(flat[9 + i] for i in range(3)))
+
+
+def _rest_positions(parents, offsets):
+    """Rest-pose positions (root at the origin, every rotation the identity) of all joints."""
+    pos = [None] * len(parents)
+    for j, p in enumerate(parents):  # parents come before their children
+        pos[j] = jnp.zeros_like(offsets[j]) if p < 0 else pos[p] + offsets[j]
+    return pos
 
 
 def foot_points(
@@ -60,30 +132,39 @@ def foot_points(
 
     The virtual heel lies under the ankle, ``heel = p_ankle + R_ankle @ (0, -h, 0)``, with ``h``
     the ankle's rest height above the lowest rest point of that foot (the rest pose stands on
-    flat feet). A missing toe or tip repeats the last available point.
+    flat feet). A missing toe or tip repeats the last available point. Forward kinematics runs
+    over the feet's chains only (:func:`_chain_transforms`).
 
     **Returns:** `(frames, 2, 3, 3)`: [left, right] x [heel, toe, tip] x xyz, root at the origin.
     """
-    offsets = jnp.asarray(offsets)
     rotations = jnp.asarray(rotations)
+    offsets = jnp.asarray(offsets).astype(rotations.dtype)
     es_off = jnp.asarray(end_site_offsets, dtype=rotations.dtype).reshape(-1, 3)
-    offsets = offsets.astype(rotations.dtype)
-    rot_w, pos_w = _world_transforms(parents, offsets, rotations)
-    rest_rot, rest_pos = _world_transforms(parents, offsets, jnp.zeros_like(rotations[:1]))
+    parents = tuple(int(p) for p in parents)
+    needed = []
+    for ankle, toe, tip in feet:
+        needed += [ankle] + ([toe] if toe is not None else [])
+        needed += [end_site_parents[tip]] if tip is not None else []
+    world = _chain_transforms(parents, offsets, rotations, needed)
+    rest_pos = _rest_positions(parents, offsets)
+    stack = lambda v: jnp.stack(v, axis=-1)  # noqa: E731  (frames,) x 3 -> (frames, 3)
     sides = []
     for ankle, toe, tip in feet:
         pts, rest = [], []
         if toe is not None:
-            pts.append(pos_w[:, toe])
-            rest.append(rest_pos[0, toe])
+            pts.append(stack(world[toe][1]))
+            rest.append(rest_pos[toe])
         if tip is not None:
             par = end_site_parents[tip]
-            pts.append(pos_w[:, par] + _apply(rot_w[:, par], es_off[tip]))
-            rest.append(rest_pos[0, par] + _apply(rest_rot[0, par], es_off[tip]))
-        lowest = jnp.min(jnp.stack([r[1] for r in rest])) if rest else rest_pos[0, ankle, 1]
-        h = rest_pos[0, ankle, 1] - lowest
-        heel_local = jnp.stack([jnp.zeros_like(h), -h, jnp.zeros_like(h)])
-        heel = pos_w[:, ankle] + _apply(rot_w[:, ankle], heel_local)
+            rot, pos = world[par]
+            step = _mat_vec(rot, (es_off[tip, 0], es_off[tip, 1], es_off[tip, 2]))
+            pts.append(stack([pos[i] + step[i] for i in range(3)]))
+            rest.append(rest_pos[par] + es_off[tip])
+        lowest = jnp.min(jnp.stack([r[1] for r in rest])) if rest else rest_pos[ankle][1]
+        h = rest_pos[ankle][1] - lowest
+        rot, pos = world[ankle]
+        step = _mat_vec(rot, (jnp.zeros_like(h), -h, jnp.zeros_like(h)))
+        heel = stack([pos[i] + step[i] for i in range(3)])
         pts = [heel] + pts
         while len(pts) < 3:
             pts.append(pts[-1])

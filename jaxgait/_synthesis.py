@@ -64,7 +64,7 @@ from ._root import (
     stance_foot_slip,
     stance_from_boundaries,
 )
-from ._types import Array, ArrayLike, Float, Int, PRNGKeyArray
+from ._types import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
 from .errors import ConfigurationError, ShapeError
 
 __all__ = [
@@ -315,11 +315,68 @@ def synthesize_arrays(
     out = synthesize_arrays(model, labels, state_durations(model, labels), n_frames=256)
     ```
     """
+    mean, var, ends, tau = frame_gaussians(model, labels, durations, n_frames=n_frames,
+                                           relaxed=relaxed, temperature=temperature, key=key)
+    static = mlpg(mean, var, windows=model.windows)  # (T, D): one banded solve over the walk
+    return finish_walk(model, labels, static, ends, tau=tau, limits=limits)
+
+
+def frame_gaussians(
+    model: GaitModel,
+    labels: Int[ArrayLike, " steps"],
+    durations: Float[ArrayLike, " states"],
+    *,
+    n_frames: int,
+    relaxed: bool = False,
+    temperature: float = 0.25,
+    key: PRNGKeyArray | None = None,
+) -> tuple[Float[Array, "frames feat"], Float[Array, "frames feat"], Float[Array, " states"],
+           float | None]:
+    """The first stage of :func:`synthesize_arrays`: MLPG's frame-level means and variances.
+
+    Returns ``(mean, variance, ends, tau)``: the `(frames, feat)` Gaussians (padding decoupled on
+    the integer path), the `(states,)` cumulative state end times and the boundary temperature
+    (None on the integer path). :func:`jaxgait.synthesize_batch` runs this stage per walk, one
+    MLPG over all walks at once, then :func:`finish_walk` per walk.
+    """
     labels = jnp.asarray(labels)
     chain = model.chain(labels)
     dtype = chain.mean.dtype
-    n_states = chain.n_states
-    d = jnp.asarray(durations, dtype=dtype)
+    ends, tau = walk_ends(model, labels, durations, n_frames=n_frames, relaxed=relaxed,
+                          temperature=temperature)
+    if relaxed:
+        resp = boundary_responsibilities(ends, n_frames, tau)  # (T, S)
+        mean = resp @ chain.mean
+        var = resp @ chain.variance
+    else:
+        # one-hot responsibilities: the product is a row gather (the same numbers; measured 5x
+        # cheaper than the (frames, states) matmul, benchmarks/README.md bench_synthesis)
+        state = state_of_frame(ends, n_frames)
+        mean, var = chain.mean[state], chain.variance[state]
+    if key is not None:
+        mean = mean + jnp.sqrt(var) * jax.random.normal(key, mean.shape, dtype)
+    if not relaxed:
+        n_w = len(model.windows)
+        split = lambda x: x.reshape(n_frames, n_w, -1)  # noqa: E731
+        mean, var = decouple_padding(split(mean), split(var),
+                                     *padding_masks(n_frames, model.windows, ends[-1]))
+        mean, var = mean.reshape(n_frames, -1), var.reshape(n_frames, -1)
+    return mean, var, ends, tau
+
+
+def walk_ends(
+    model: GaitModel,
+    labels: Int[ArrayLike, " steps"],
+    durations: Float[ArrayLike, " states"],
+    *,
+    n_frames: int,
+    relaxed: bool = False,
+    temperature: float = 0.25,
+) -> tuple[Float[Array, " states"], float | None]:
+    """Cumulative state end times of a walk (whole frames, or the soft durations when
+    ``relaxed``) and the boundary temperature (None on the integer path)."""
+    n_states = len(labels) * model.n_states
+    d = jnp.asarray(durations, dtype=model.mean.dtype)
     if d.shape != (n_states,):
         raise ShapeError(
             f"durations must have shape ({n_states},) (steps x states of the walk); got {d.shape}"
@@ -328,39 +385,65 @@ def synthesize_arrays(
         d = _soft_durations(d)
         tau: float | None = float(temperature)
     else:
-        d = integer_durations(d).astype(dtype)
+        d = integer_durations(d).astype(d.dtype)
         tau = None
     ends = jnp.cumsum(d)
-    n_valid = ends[-1]
     if not relaxed:
         ends = eqx.error_if(
-            ends, n_valid > n_frames, "synthesize_arrays: n_frames is shorter than the walk"
+            ends, ends[-1] > n_frames, "synthesize_arrays: n_frames is shorter than the walk"
         )
-    resp = boundary_responsibilities(ends, n_frames, tau)  # (T, S)
-    mean = resp @ chain.mean
-    var = resp @ chain.variance
-    windows = model.windows
-    n_w = len(windows)
-    dim = mean.shape[1] // n_w
-    if key is not None:
-        mean = mean + jnp.sqrt(var) * jax.random.normal(key, mean.shape, dtype)
-    if not relaxed:
-        # decouple the padding: rows with a tap past the walk's end carry no information,
-        # padded frames get a unit static prior (solved to 0, then replaced by the last pose).
-        valid = window_valid_mask(n_frames, windows, n_valid=n_valid.astype(jnp.int32))
-        full = window_valid_mask(n_frames, windows)
-        valid_cols = jnp.repeat(valid, dim, axis=1)
-        pad_frame = jnp.arange(n_frames) >= n_valid
-        static_pad = jnp.concatenate(
-            [jnp.repeat(pad_frame[:, None], dim, axis=1),
-             jnp.zeros((n_frames, (n_w - 1) * dim), bool)], axis=1)
-        # rows invalid for the walk but valid for the full length would couple: make them inert
-        inert = (~valid_cols) & jnp.repeat(full, dim, axis=1) & (~static_pad)
-        var = jnp.where(static_pad, 1.0, jnp.where(inert, jnp.inf, var))
-        mean = jnp.where(static_pad | inert, 0.0, mean)
-    static = mlpg(mean, var, windows=windows)  # (T, D): one banded solve over the whole walk
+    return ends, tau
+
+
+def padding_masks(
+    n_frames: int, windows, n_valid: Float[Array, ""]
+) -> tuple[Bool[Array, "frames windows"], Bool[Array, "frames windows"]]:
+    """Which ``(frame, window)`` rows the integer path decouples from a walk of ``n_valid``
+    frames padded to ``n_frames``: ``static_pad`` (padded frames' static rows: a unit prior,
+    solved to 0, then replaced by the last pose) and ``inert`` (rows with a tap past the walk's
+    end that would be valid for the full length: they would couple, so precision zero)."""
+    valid = window_valid_mask(n_frames, windows, n_valid=n_valid.astype(jnp.int32))
+    full = window_valid_mask(n_frames, windows)
+    pad_frame = jnp.arange(n_frames) >= n_valid
+    static_pad = jnp.zeros_like(valid).at[:, 0].set(pad_frame)
+    inert = (~valid) & full & (~static_pad)
+    return static_pad, inert
+
+
+def decouple_padding(mean, var, static_pad, inert):
+    """Apply :func:`padding_masks` (`(frames, windows)`, broadcast over the trailing axes of
+    `(frames, windows, ...)` means and variances)."""
+    extra = (None,) * (mean.ndim - static_pad.ndim)
+    static_pad, inert = static_pad[(...,) + extra], inert[(...,) + extra]
+    var = jnp.where(static_pad, 1.0, jnp.where(inert, jnp.inf, var))
+    mean = jnp.where(static_pad | inert, 0.0, mean)
+    return mean, var
+
+
+def state_of_frame(ends: Float[Array, " states"], n_frames: int) -> Int[Array, " frames"]:
+    """The state of every frame on the integer path: ``s`` with ``ends[s-1] <= t + 1/2 <
+    ends[s]`` (frames past the walk stay in the last state), the index of the one-hot row of
+    :func:`jaxgait._root.boundary_responsibilities`."""
+    t = jnp.arange(n_frames, dtype=ends.dtype) + 0.5
+    return jnp.sum(t[:, None] >= ends[None, :-1], axis=1)
+
+
+def finish_walk(
+    model: GaitModel,
+    labels: Int[ArrayLike, " steps"],
+    static: Float[Array, "frames static_feat"],
+    ends: Float[Array, " states"],
+    *,
+    tau: float | None,
+    limits: JointLimits | None = None,
+) -> SynthesisArrays:
+    """The last stage of :func:`synthesize_arrays`: poses from MLPG's static trajectory, the
+    held last pose (integer path), joint limits, stance, root trajectory and speed."""
+    labels = jnp.asarray(labels)
+    n_frames = static.shape[0]
+    n_valid = ends[-1]
     rotations = static.reshape(n_frames, model.n_joints, 3)
-    if not relaxed:
+    if tau is None:
         last = jnp.maximum(n_valid.astype(jnp.int32) - 1, 0)
         hold = jnp.arange(n_frames) >= n_valid
         rotations = jnp.where(hold[:, None, None], rotations[last][None], rotations)

@@ -15,9 +15,18 @@ import numpy as np
 import pytest
 from _synthesis_fixtures import fit_uniform_model, procedural_skeleton, procedural_take
 
+import jaxgait._batch as batch_module
 from jaxgait._batch import synthesize_batch
 from jaxgait._interpolation import interpolate
-from jaxgait._synthesis import state_durations, synthesize, synthesize_arrays, walk_labels
+from jaxgait._kinematics import world_transforms
+from jaxgait._root import boundary_responsibilities, foot_joints, foot_points
+from jaxgait._synthesis import (
+    frame_gaussians,
+    state_durations,
+    synthesize,
+    synthesize_arrays,
+    walk_labels,
+)
 from jaxgait.errors import ShapeError
 
 N_STEPS = 4
@@ -58,6 +67,74 @@ def test_batch_equals_the_loop_of_single_calls(banks):
     np.testing.assert_allclose(out.rotations[1, 2, :n], walk.motion.rotations, atol=1e-9)
     np.testing.assert_allclose(out.root_positions[1, 2, :n], walk.motion.root_positions,
                                atol=1e-9)
+
+
+def test_relaxed_batch_equals_the_single_relaxed_walks(banks):
+    a, b = banks
+    out = synthesize_batch(a, b, jnp.asarray(INTERPS), n_steps=N_STEPS, relaxed=True)
+    n_frames = out.rotations.shape[2]
+    lab = walk_labels(N_STEPS)
+    for i, k in ((0, 0), (2, 2)):
+        m = interpolate(a[i], b[i], INTERPS[k])
+        ref = synthesize_arrays(m, lab, state_durations(m, lab), n_frames=n_frames, relaxed=True)
+        np.testing.assert_allclose(out.rotations[i, k], ref.rotations, atol=1e-10)
+        np.testing.assert_allclose(out.root_positions[i, k], ref.root_positions, atol=1e-10)
+        np.testing.assert_allclose(out.speed[i, k], ref.speed, rtol=1e-10)
+
+
+def test_a_new_bank_of_the_same_shapes_does_not_recompile(banks, monkeypatch):
+    a, b = banks
+    traces = []
+
+    def counting(*args, **kwargs):
+        traces.append(1)  # runs once per trace of the batch core
+        return frame_gaussians(*args, **kwargs)
+
+    monkeypatch.setattr(batch_module, "frame_gaussians", counting)
+    grid = jnp.asarray([0.25, 0.75])  # a grid no other test compiles for
+    first = synthesize_batch(a, b, grid, n_steps=5)
+    other = eqx.tree_at(lambda m: m.mean, a, a.mean * 1.01)  # other models, the same shapes
+    second = synthesize_batch(other, b, grid, n_steps=5, n_frames=first.rotations.shape[2])
+    assert len(traces) == 1
+    assert not np.allclose(first.rotations, second.rotations)
+
+
+def test_integer_path_gather_equals_the_one_hot_product(banks):
+    # the frame-level Gaussians are gathered by state; the one-hot product is the definition
+    m = interpolate(banks[0][1], banks[1][1], 0.3)
+    lab = walk_labels(N_STEPS)
+    n = 160
+    mean, var, ends, _ = frame_gaussians(m, lab, state_durations(m, lab), n_frames=n)
+    resp = boundary_responsibilities(ends, n, None)
+    chain = m.chain(lab)
+    valid = np.asarray(jnp.isfinite(var) & (var != 1.0))  # rows the padding rules left alone
+    np.testing.assert_array_equal(np.asarray(mean)[valid], np.asarray(resp @ chain.mean)[valid])
+    np.testing.assert_array_equal(np.asarray(var)[valid],
+                                  np.asarray(resp @ chain.variance)[valid])
+
+
+def test_foot_points_equal_the_skeleton_forward_kinematics():
+    # the per-entry FK over the feet's chains against the one matrix FK of _kinematics
+    skel = procedural_skeleton(1.0)
+    rot = jax.random.normal(jax.random.key(3), (30, skel.n_joints, 3)) * 0.8
+    rot = rot.at[4].set(0.0).at[5, :, 1].set(1e-8)  # the identity and the small-angle series
+    feet = foot_joints(skel.names, skel.parents, skel.end_site_parents)
+    pts = foot_points(skel.parents, skel.offsets, skel.end_site_parents, skel.end_site_offsets,
+                      rot, feet)
+    zeros = jnp.zeros((30, 3))
+    rot_w, pos_w = world_transforms(tuple(skel.parents), jnp.asarray(skel.offsets), zeros, rot)
+    rest_r, rest_p = world_transforms(tuple(skel.parents), jnp.asarray(skel.offsets),
+                                      zeros[:1], jnp.zeros_like(rot[:1]))
+    es = jnp.asarray(skel.end_site_offsets)
+    for f, (ankle, toe, tip) in enumerate(feet):
+        par = skel.end_site_parents[tip]
+        tip_p = pos_w[:, par] + rot_w[:, par] @ es[tip]
+        rest_tip = rest_p[0, par] + rest_r[0, par] @ es[tip]
+        h = rest_p[0, ankle, 1] - min(rest_p[0, toe, 1], rest_tip[1])
+        heel = pos_w[:, ankle] + rot_w[:, ankle] @ jnp.asarray([0.0, -h, 0.0])
+        np.testing.assert_allclose(pts[:, f, 0], heel, atol=1e-12)
+        np.testing.assert_allclose(pts[:, f, 1], pos_w[:, toe], atol=1e-12)
+        np.testing.assert_allclose(pts[:, f, 2], tip_p, atol=1e-12)
 
 
 def test_batch_checks_its_banks(banks):
