@@ -153,8 +153,53 @@ def _cmllr_objective(w, args):
     return -(beta * logdet - 0.5 * quad - 0.5 * prior) / scale
 
 
-def solve_cmllr_block(g, k, beta, tau, w_prior, w_init, *, rtol=1e-7, atol=1e-7, max_steps=256):
-    """Maximise the CMLLR auxiliary function of ONE block with optimistix BFGS.
+def cmllr_row_sweeps(g, k, beta, tau, w_prior, w, n_sweeps: int):
+    """``n_sweeps`` sweeps of the closed-form row-by-row CMLLR update (Gales 1998, as in HTS).
+
+    With the prior folded in (``G'_r = G_r + tau I``, ``k'_r = k_r + tau w_prior_r``) the
+    auxiliary function of row ``r`` given the other rows is
+    ``beta log|p_r . w_r| - w_r G'_r w_r / 2 + w_r . k'_r`` with ``p_r = [cofactors of row r of
+    A, 0]``; its stationary points are ``w_r = (alpha p_r + k'_r) G'_r^-1`` where
+    ``e alpha^2 + f alpha - beta = 0`` (``e = p G'^-1 p``, ``f = p G'^-1 k'``). The positive root
+    is the row's exact maximiser with ``det A > 0`` (the identity's side of ``det A = 0``, where
+    the log-determinant is finite), so each row update can only increase the auxiliary function
+    (coordinate ascent) and A never becomes a reflection.
+    """
+    w = jnp.asarray(w)
+    bsz = w.shape[0]
+    dt = w.dtype
+    g, k, w_prior = (jnp.asarray(x, dt) for x in (g, k, w_prior))
+    gp = g + tau * jnp.eye(bsz + 1, dtype=dt)
+    kp = k + tau * w_prior
+    ginv = jnp.linalg.inv(gp)  # (B, B+1, B+1)
+    gk = jnp.einsum("rij,rj->ri", ginv, kp)
+    tiny = jnp.finfo(dt).tiny
+
+    def row(i, w):
+        a = w[:, :-1]
+        cof = (jnp.linalg.det(a) * jnp.linalg.inv(a))[:, i]  # cofactors of row i: adj(A)^T
+        p = jnp.concatenate([cof, jnp.zeros((1,), dt)])
+        gi = ginv[i]
+        gp_ = gi @ p
+        e = jnp.maximum(p @ gp_, tiny)
+        f = gp_ @ kp[i]
+        # The positive root keeps det A = p . w_r = alpha e + f > 0 (the basin of the identity,
+        # where BFGS from the identity stays; the negative root would reflect the features).
+        # With no data (beta = 0) the row is the prior's maximiser, alpha = 0.
+        alpha = jnp.where(beta > 0, (-f + jnp.sqrt(f * f + 4.0 * e * beta)) / (2.0 * e), 0.0)
+        new = alpha * gp_ + gk[i]
+        ok = jnp.all(jnp.isfinite(new))
+        return w.at[i].set(jnp.where(ok, new, w[i]))
+
+    return jax.lax.fori_loop(0, n_sweeps * bsz, lambda n, w: row(n % bsz, w), w)
+
+
+def solve_cmllr_block(g, k, beta, tau, w_prior, w_init, *, rtol=1e-7, atol=1e-7, max_steps=256,
+                      sweeps: int = 8):
+    """Maximise the CMLLR auxiliary function of ONE block: ``sweeps`` closed-form row-by-row
+    sweeps (:func:`cmllr_row_sweeps`, HTS's update) from ``w_init``, then optimistix BFGS from
+    there to the tolerance (few steps: it starts next to the optimum), which also tells whether
+    the fit converged.
 
     **Arguments:** `g`: `(block, block+1, block+1)`; `k`: `(block, block+1)`; `beta`: `()`
     occupancy; `tau`: `()` prior weight; `w_prior`, `w_init`: `(block, block+1)`.
@@ -162,6 +207,8 @@ def solve_cmllr_block(g, k, beta, tau, w_prior, w_init, *, rtol=1e-7, atol=1e-7,
     **Returns:** `(block, block+1)` the transform rows ``[A | b]``, and whether BFGS converged.
     """
     scale = jnp.maximum(beta + tau, 1e-6)
+    if sweeps:
+        w_init = cmllr_row_sweeps(g, k, beta, tau, w_prior, w_init, sweeps)
     sol = optx.minimise(
         _cmllr_objective,
         optx.BFGS(rtol=rtol, atol=atol),
@@ -269,11 +316,15 @@ def fit_duration_transform(
     regression: str = "step",
     prior_weight: float = 1.0,
     min_class_occupancy: float = 3.0,
+    tolerance: float | None = None,
+    max_steps: int = 128,
 ) -> tuple[Array, Array, Array]:
     """Fit the duration transform ``(alpha, delta)`` per step model (CSMAPLR tree as features).
 
     Maximises :math:`\\sum_s\\sum_d \\chi_s(d)\\log\\mathcal N(d;\\alpha m_s + \\delta,
     \\alpha^2 v_s)` with optimistix BFGS over :math:`(\\log\\alpha, \\delta)`.
+    ``tolerance``: of BFGS (default 1e-4 for float32 models, 1e-9 for float64), within
+    ``max_steps``.
 
     **Returns:** ``(duration_scale, duration_bias, n_unconverged)``: each `(step_models,)`, and
     how many class fits stopped before their tolerance.
@@ -282,7 +333,9 @@ def fit_duration_transform(
     dt = model.mean.dtype
     tau = jnp.asarray(prior_weight, dt)
     zero = jnp.zeros(2, dt)
-    tol = 1e-5 if jnp.finfo(dt).bits <= 32 else 1e-9  # reachable in the model's dtype
+    if tolerance is None:  # reachable in the model's dtype
+        tolerance = 1e-4 if jnp.finfo(dt).bits <= 32 else 1e-9
+    tol = tolerance
 
     def solve(n0_, n1_, n2_, mean, var, p_prior):
         scale = jnp.maximum(n0_.sum() + tau, 1e-6)
@@ -291,7 +344,7 @@ def fit_duration_transform(
             optx.BFGS(rtol=tol, atol=tol),
             p_prior,
             args=(n0_, n1_, n2_, mean, var, tau, p_prior, scale),
-            max_steps=128,
+            max_steps=max_steps,
             throw=False,  # inside vmapped fits: the outcome is returned, counted and reported
         )
         return sol.value, converged(_duration_objective, sol,
@@ -449,7 +502,8 @@ def _fit_transform(average, stats, config: AdaptationConfig, init):
         max_steps=config.solver_max_steps,
     )
     ds, db, n_bad_d = fit_duration_transform(
-        average, stats, regression=config.regression, prior_weight=config.duration_prior_weight
+        average, stats, regression=config.regression, prior_weight=config.duration_prior_weight,
+        tolerance=_tolerance(config, average), max_steps=config.solver_max_steps,
     )
     return GaitTransform(a, bias, ds, db, n_bad + n_bad_d)
 
@@ -503,16 +557,21 @@ def _bank_of(average: GaitModel, params) -> GaitModel:
     )
 
 
+def _groups_map(fn, model, batches: TakeBatch, group_chunk: int):
+    """``fn(model, group)`` over the groups (:func:`_map_groups`)."""
+    return _map_groups(lambda b: fn(model, b), batches, group_chunk)
+
+
 @eqx.filter_jit
 def _adapt_groups(average, batches: TakeBatch, config: AdaptationConfig, group_chunk: int):
-    def one(b):
+    def one(avg, b):
         # only non-empty arrays cross lax.map (zero-size leaves break its batching reshape)
-        model, transform, lls = _adapt_group(average, b, config)
+        model, transform, lls = _adapt_group(avg, b, config)
         return (model.mean, model.variance, model.duration_mean, model.duration_variance), (
             transform, lls
         )
 
-    params, (transforms, lls) = _map_groups(one, batches, group_chunk)
+    params, (transforms, lls) = _groups_map(one, average, batches, group_chunk)
     return _bank_of(average, params), transforms, lls
 
 
@@ -758,17 +817,17 @@ def _sat_moment_durations(stats, transform):
 def _sat_step(canonical, batches, config: AdaptationConfig, floor, group_chunk):
     bsz = block_size_of(canonical, config.blocking)
 
-    def group(b):
+    def group(canon, b):
         _, transform, _ = _adapt_group(
-            canonical, b, AdaptationConfig(**{**config.__dict__, "map_tau": None})
+            canon, b, AdaptationConfig(**{**config.__dict__, "map_tau": None})
         )
-        model = apply_transform(canonical, transform)
+        model = apply_transform(canon, transform)
         stats = gait_statistics(model, b, max_duration=config.max_duration, block_size=bsz)
         ts = _transformed_statistics(stats, transform)
         n0, n1, n2 = _sat_moment_durations(stats, transform)
         return ts, n0, n1, n2, transform.n_unconverged
 
-    ts, n0, n1, n2, n_bad = _map_groups(group, batches, group_chunk)
+    ts, n0, n1, n2, n_bad = _groups_map(group, canonical, batches, group_chunk)
     ts = jax.tree_util.tree_map(lambda x: x.sum(0), ts)
     n0, n1, n2 = n0.sum(0), n1.sum(0), n2.sum(0)
     occ = ts.occupancy[..., None]
@@ -869,6 +928,7 @@ def train_gait_models(
     em_callback: Callable | None = None,
     joints: Sequence[str] | None = None,
     feet=None,
+    mesh=None,
     **adapt_options,
 ):
     """The paper's training pipeline in one call: average model, SAT, one adapted model per group.
@@ -883,6 +943,9 @@ def train_gait_models(
     - `database`: a GaitDatabase or its path.
     - `max_duration`: default 2.5 x the longest uniform-split state segment over ALL takes.
     - `em_callback`: called with each EM iteration's :class:`EMProgress`.
+    - `mesh`: a one-dimensional :class:`jax.sharding.Mesh`: the average model's EM E-step
+      splits its takes over the devices (:mod:`jaxgait._sharding`); adaptive training and
+      adaptation run on one device (their groups are chunked, ``group_chunk``).
     - `adapt_options`: :class:`AdaptationConfig` fields.
 
     **Returns:** ``(average_model, bank, keys)``; ``bank[i]`` is the model of ``keys[i]``.
@@ -911,7 +974,7 @@ def train_gait_models(
     bar.set_postfix_str("average model (EM)")
     average, _ = fit_average_model(
         avg_takes, skeleton, fps=fps, max_duration=max_duration, max_iterations=em_iterations,
-        progress=progress, callback=em_callback, feet=feet,
+        progress=progress, callback=em_callback, feet=feet, mesh=mesh,
     )
     bar.update(1)
     if sat_iterations:

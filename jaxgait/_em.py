@@ -251,12 +251,25 @@ def gait_statistics(
     max_duration: int,
     block_size: int | None = None,
     chunk: int = 16,
+    mesh=None,
 ) -> GaitStatistics:
     """Sufficient statistics of a batch of takes under one model, summed over takes.
 
     Takes are processed ``chunk`` at a time (vmapped inside a chunk, scanned over chunks) so
-    that memory stays bounded for hundreds of takes. Not jitted on its own.
+    that memory stays bounded for hundreds of takes. With ``mesh`` (a one-dimensional
+    :class:`jax.sharding.Mesh`, see :mod:`jaxgait._sharding`) the takes are split over its
+    devices and the per-device sums added with one ``psum``. Not jitted on its own.
     """
+    if mesh is not None:
+        from ._sharding import map_sum, pad_rows
+
+        padded = pad_rows(batch, mesh.devices.size)
+        n = batch.n_takes
+        padded = eqx.tree_at(lambda b: b.weight, padded,
+                             jnp.where(jnp.arange(padded.n_takes) < n, padded.weight, 0))
+        return map_sum(lambda m, b: gait_statistics(m, b, max_duration=max_duration,
+                                                    block_size=block_size, chunk=chunk),
+                       model, padded, mesh)
     k = batch.n_takes
     chunk = max(1, min(chunk, k))
     n_chunks = -(-k // chunk)
@@ -301,26 +314,45 @@ def _duration_q(mean, var, hist, max_duration):
     return jnp.sum(hist * logp)
 
 
-def converged(objective, sol, args):
+def converged(objective, sol, args, *, exact_hessian_size: int = 64):
     """Whether a BFGS fit converged: optimistix says so, or what is left to gain is below the
     resolution of the dtype.
 
-    What is left is measured by the Newton decrement at the last accepted iterate,
+    What is left is measured by the Newton decrement at the last iterate,
     ``lambda^2 / 2 = g^T H^-1 g / 2`` (Boyd & Vandenberghe, sec. 9.5.1: the decrease a Newton
-    step would still make), with the gradient and the inverse-Hessian estimate BFGS holds in
-    its state, against ``sqrt(eps) (1 + |f|)``. In float32 BFGS's line search stalls near the
-    optimum (rounding makes no step a decrease) before its tolerance on the iterates is met;
-    such an iterate is as good as the dtype allows. (``objective`` and ``args`` are unused: the
-    solver state has what is needed; they keep the call self-describing.)
+    step would still make), against ``sqrt(eps) (1 + |f|)``. For fits of at most
+    ``exact_hessian_size`` parameters (every duration fit, CMLLR blocks of a joint) ``g`` and
+    ``H`` are the exact gradient and Hessian of ``objective`` there (a Hessian that is not
+    positive definite counts as not converged); for bigger fits, the gradient and the
+    inverse-Hessian estimate BFGS holds in its state. In float32 BFGS's line search stalls near
+    the optimum (rounding makes no step a decrease) before its tolerance on the iterates is met;
+    such an iterate is as good as the dtype allows.
     """
-    del objective, args
-    info = sol.state.f_info
-    grad = info.grad
-    step = info.hessian_inv.mv(grad)
-    decrement = 0.5 * jnp.abs(sum(jnp.sum(a * b) for a, b in zip(
-        jax.tree_util.tree_leaves(grad), jax.tree_util.tree_leaves(step))))
-    f = jnp.asarray(info.f)
+    y = sol.value
+    leaves = jax.tree_util.tree_leaves(y)
+    size = sum(x.size for x in leaves)
+    f = jnp.asarray(objective(y, args))
     tiny = jnp.sqrt(jnp.finfo(f.dtype).eps) * (1.0 + jnp.abs(f))
+    if len(leaves) == 1 and size <= exact_hessian_size:
+        flat = leaves[0].reshape(-1)
+
+        def fun(v):
+            return objective(v.reshape(leaves[0].shape), args)
+
+        grad = jax.grad(fun)(flat)
+        hess = jax.hessian(fun)(flat)
+        chol = jnp.linalg.cholesky(0.5 * (hess + hess.T))
+        step = jax.scipy.linalg.cho_solve((chol, True), grad)
+        decrement = 0.5 * jnp.abs(grad @ step)
+        decrement = jnp.where(jnp.all(jnp.isfinite(chol)), decrement, jnp.inf)
+    else:
+        info = sol.state.f_info
+        grad = info.grad
+        step = info.hessian_inv.mv(grad)
+        decrement = 0.5 * jnp.abs(sum(jnp.sum(a * b) for a, b in zip(
+            jax.tree_util.tree_leaves(grad), jax.tree_util.tree_leaves(step))))
+        f = jnp.asarray(info.f)
+        tiny = jnp.sqrt(jnp.finfo(f.dtype).eps) * (1.0 + jnp.abs(f))
     left = jnp.where(jnp.isfinite(decrement), decrement, jnp.inf)
     return (sol.result == optx.RESULTS.successful) | (left <= tiny)
 
@@ -417,8 +449,9 @@ def maximise(
 
 
 @eqx.filter_jit
-def _em_step(model, batch, variance_floor, max_duration, min_occupancy, min_duration_variance):
-    stats = gait_statistics(model, batch, max_duration=max_duration)
+def _em_step(model, batch, variance_floor, max_duration, min_occupancy, min_duration_variance,
+             mesh=None):
+    stats = gait_statistics(model, batch, max_duration=max_duration, mesh=mesh)
     new, n_bad = maximise(
         model,
         stats,
@@ -431,8 +464,8 @@ def _em_step(model, batch, variance_floor, max_duration, min_occupancy, min_dura
 
 
 @eqx.filter_jit
-def _log_likelihood(model, batch, max_duration):
-    stats = gait_statistics(model, batch, max_duration=max_duration)
+def _log_likelihood(model, batch, max_duration, mesh=None):
+    stats = gait_statistics(model, batch, max_duration=max_duration, mesh=mesh)
     return stats.log_likelihood, stats.n_frames, stats.n_failed
 
 
@@ -646,6 +679,7 @@ def fit_average_model(
     callback: Callable[[EMProgress], None] | None = None,
     progress: bool = False,
     feet=None,
+    mesh=None,
 ) -> tuple[GaitModel, list[EMProgress]]:
     """Initialise from the segmentation and run embedded EM; returns the model and history.
 
@@ -653,7 +687,9 @@ def fit_average_model(
     ``tolerance`` or after ``max_iterations``. ``history[k].log_likelihood`` is the likelihood
     of the model *entering* iteration k (the last entry is the returned model's). The model
     records ``max_duration``, the step models the takes contain (``trained_steps``) and the foot
-    joints (``feet``: the override given, else those found by name on ``skeleton``).
+    joints (``feet``: the override given, else those found by name on ``skeleton``). ``mesh``:
+    split the E-step's takes over the devices of a one-dimensional
+    :class:`jax.sharding.Mesh` (:mod:`jaxgait._sharding`).
     """
     from ._validation import validate_training_takes
 
@@ -695,10 +731,10 @@ def fit_average_model(
         if it < max_iterations:
             new, stats, n_bad = _em_step(
                 model, batch, floor, int(max_duration), float(min_occupancy),
-                float(min_duration_variance),
+                float(min_duration_variance), mesh,
             )
         else:  # the last model's likelihood
-            ll, nf, failed = _log_likelihood(model, batch, int(max_duration))
+            ll, nf, failed = _log_likelihood(model, batch, int(max_duration), mesh)
             stats, n_bad = None, 0
         if stats is not None:
             ll, nf, failed = stats.log_likelihood, stats.n_frames, stats.n_failed
@@ -877,6 +913,7 @@ def train_average_model(
     progress: bool = True,
     joints: Sequence[str] | None = None,
     feet=None,
+    mesh=None,
 ) -> GaitModel:
     """Train the average (reference) gait model on all subjects' takes of one style.
 
@@ -899,6 +936,8 @@ def train_average_model(
     - `joints`: the joints to model (default: :func:`jaxgait.locomotion_joints` of the takes,
       common to all of them; see :mod:`jaxgait._prepare`).
     - `feet`: foot joints override, e.g. ``("LeftFoot", "RightFoot")`` (default: by name).
+    - `mesh`: a one-dimensional :class:`jax.sharding.Mesh`: the E-step's takes are split over
+      its devices (same models as one device up to the order of sums).
 
     Takes are converted as :mod:`jaxgait._prepare` describes: mapped onto one joint set, cut to
     their labelled steps, heading removed per stride, rotations relative to the takes' mean
@@ -916,6 +955,6 @@ def train_average_model(
         takes, skeleton, fps=fps, max_duration=max_duration, max_iterations=max_iterations,
         tolerance=tolerance, variance_floor_fraction=variance_floor_fraction,
         min_duration_variance=min_duration_variance, dtype=dtype, callback=callback,
-        progress=progress, feet=feet,
+        progress=progress, feet=feet, mesh=mesh,
     )
     return model

@@ -70,14 +70,20 @@ def test_the_interps_of_a_ramp_are_estimated_back(models):
 
 
 def test_a_constant_profile_is_the_constant_interp_walk(models):
-    slow, fast = models
-    for t in (0.0, 0.7):
-        prof = jaxgait.synthesize_profile(slow, fast, np.full(8, t))
-        const = jaxgait.synthesize(jaxgait.interpolate(slow, fast, t), n_steps=8)
-        np.testing.assert_array_equal(prof.boundaries, const.boundaries)
-        np.testing.assert_allclose(prof.rotations, const.rotations, atol=2e-5)
-        np.testing.assert_allclose(prof.root_positions, const.root_positions, atol=1e-4)
-        assert prof.speed == pytest.approx(const.speed, rel=1e-4)
+    """The same walk by two computations (per-step pdfs joined vs one interpolated model), so
+    compared in float64, where the rounding of the long MLPG solve (float32: a few 1e-5 rad,
+    which depends on the trained models' conditioning) does not hide a real difference."""
+    with jax.enable_x64(True):
+        slow, fast = (jax.tree_util.tree_map(
+            lambda x: x.astype(jnp.float64) if isinstance(x, jax.Array) else x, m)
+            for m in models)
+        for t in (0.0, 0.7):
+            prof = jaxgait.synthesize_profile(slow, fast, np.full(8, t))
+            const = jaxgait.synthesize(jaxgait.interpolate(slow, fast, t), n_steps=8)
+            np.testing.assert_array_equal(prof.boundaries, const.boundaries)
+            np.testing.assert_allclose(prof.rotations, const.rotations, atol=1e-9)
+            np.testing.assert_allclose(prof.root_positions, const.root_positions, atol=1e-9)
+            assert prof.speed == pytest.approx(const.speed, rel=1e-9)
 
 
 def test_profile_speeds_are_differentiable_and_vmap(models):
