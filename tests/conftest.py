@@ -22,6 +22,32 @@ SHARED_DATA = Path(os.environ.get("JAXGAIT_SHARED_DATA", REPO.parent / "shared" 
 BANDAI = SHARED_DATA / "bandai-namco-motiondataset"
 
 
+# Every XLA:CPU executable keeps a few memory mappings (about 3.5 per compiled function,
+# measured with jax 0.10.2) until it is dropped. A test worker that compiles thousands of
+# functions reaches Linux's vm.max_map_count (65530 by default): the next compile then fails
+# to map memory and the worker dies (segfault or abort inside backend_compile; three CI runs
+# lost one test each this way, at 49k mappings seen in a live worker). So a worker drops the
+# compiled functions (jax.clear_caches; they recompile when next used) whenever its mappings
+# pass MAX_MAPPINGS.
+MAX_MAPPINGS = 30_000
+_MAPS = Path("/proc/self/maps")
+
+
+def _mappings() -> int:
+    try:
+        with open(_MAPS, "rb") as f:
+            return sum(1 for _ in f)
+    except OSError:  # not Linux: no such limit to watch
+        return 0
+
+
+@pytest.fixture(autouse=True)
+def _bounded_compiled_code():
+    yield
+    if _mappings() > MAX_MAPPINGS:
+        jax.clear_caches()
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     """A numpy generator with a fixed seed (tests are deterministic)."""
