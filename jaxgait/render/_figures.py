@@ -60,6 +60,9 @@ def save_figure(path: str | os.PathLike, figure: Figure, *, dpi: float | None = 
     **Returns:** the path written, as a :class:`pathlib.Path`.
 
     ```python
+    interps = np.array([0.0, 0.5, 1.0])
+    speeds = [jaxgait.synthesize(jaxgait.interpolate(slow, fast, t), n_steps=6).speed
+              for t in interps]
     save_figure("speed.png", plot_speed_vs_interp(interps, speeds))
     ```
     """
@@ -159,7 +162,7 @@ def plot_steps_comparison(
 
     ```python
     orig = joint_steps(take.motion, take.steps, "LeftUpLeg")
-    synth = joint_steps(walk, walk_steps, "LeftUpLeg")
+    synth = joint_steps(walk.motion, walk.steps, "LeftUpLeg")
     plot_steps_comparison(orig, synth, channel_names=("x", "y", "z"))
     ```
     """
@@ -253,8 +256,10 @@ def plot_speed_vs_interp(
     **Returns:** a :class:`matplotlib.figure.Figure` with one axes holding one line per group.
 
     ```python
-    interps = np.array([-1, -0.5, 0, 0.5, 1, 1.5, 2])
-    plot_speed_vs_interp(interps, speeds)
+    interps = np.array([0.0, 0.5, 1.0])
+    speeds = [jaxgait.synthesize(jaxgait.interpolate(slow, fast, t), n_steps=6).speed
+              for t in interps]
+    fig = plot_speed_vs_interp(interps, speeds)
     ```
     """
     x = np.asarray(interps, dtype=float)

@@ -115,6 +115,7 @@ def save_joint_curves(path: str | os.PathLike, walks, joint, *, dpi: float = 150
     **Returns:** the path written.
 
     ```python
+    walks = {st: jaxgait.synthetic_take(0, st, key=key) for st in ("slow", "normal", "fast")}
     save_joint_curves("fig1.png", walks, "LeftUpLeg")
     ```
     """

@@ -457,7 +457,7 @@ def render_strip(
     **Returns:** `(H, W, 3)` uint8 RGB image with ``H == height``.
 
     ```python
-    image = render_strip(walk.slice(0, 40), every=3)
+    image = render_strip(walk.motion.slice(0, 40), every=3)
     ```
     """
     stick = stick_figure(motion)
@@ -556,7 +556,9 @@ def plot_strips(
     **Returns:** a :class:`matplotlib.figure.Figure` with one axes per motion.
 
     ```python
-    fig = plot_strips([slow, mid, fast], titles=["interp 0", "interp 0.5", "interp 1"])
+    walks = [jaxgait.synthesize(jaxgait.interpolate(slow, fast, t), n_steps=4)
+             for t in (0.0, 0.5, 1.0)]
+    fig = plot_strips(walks, titles=["interp 0", "interp 0.5", "interp 1"])
     ```
     """
     motions = list(motions)
