@@ -557,21 +557,16 @@ def _bank_of(average: GaitModel, params) -> GaitModel:
     )
 
 
-def _groups_map(fn, model, batches: TakeBatch, group_chunk: int):
-    """``fn(model, group)`` over the groups (:func:`_map_groups`)."""
-    return _map_groups(lambda b: fn(model, b), batches, group_chunk)
-
-
 @eqx.filter_jit
 def _adapt_groups(average, batches: TakeBatch, config: AdaptationConfig, group_chunk: int):
-    def one(avg, b):
+    def one(b):
         # only non-empty arrays cross lax.map (zero-size leaves break its batching reshape)
-        model, transform, lls = _adapt_group(avg, b, config)
+        model, transform, lls = _adapt_group(average, b, config)
         return (model.mean, model.variance, model.duration_mean, model.duration_variance), (
             transform, lls
         )
 
-    params, (transforms, lls) = _groups_map(one, average, batches, group_chunk)
+    params, (transforms, lls) = _map_groups(one, batches, group_chunk)
     return _bank_of(average, params), transforms, lls
 
 
@@ -817,17 +812,17 @@ def _sat_moment_durations(stats, transform):
 def _sat_step(canonical, batches, config: AdaptationConfig, floor, group_chunk):
     bsz = block_size_of(canonical, config.blocking)
 
-    def group(canon, b):
+    def group(b):
         _, transform, _ = _adapt_group(
-            canon, b, AdaptationConfig(**{**config.__dict__, "map_tau": None})
+            canonical, b, AdaptationConfig(**{**config.__dict__, "map_tau": None})
         )
-        model = apply_transform(canon, transform)
+        model = apply_transform(canonical, transform)
         stats = gait_statistics(model, b, max_duration=config.max_duration, block_size=bsz)
         ts = _transformed_statistics(stats, transform)
         n0, n1, n2 = _sat_moment_durations(stats, transform)
         return ts, n0, n1, n2, transform.n_unconverged
 
-    ts, n0, n1, n2, n_bad = _groups_map(group, canonical, batches, group_chunk)
+    ts, n0, n1, n2, n_bad = _map_groups(group, batches, group_chunk)
     ts = jax.tree_util.tree_map(lambda x: x.sum(0), ts)
     n0, n1, n2 = n0.sum(0), n1.sum(0), n2.sum(0)
     occ = ts.occupancy[..., None]

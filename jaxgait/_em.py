@@ -331,9 +331,8 @@ def converged(objective, sol, args, *, exact_hessian_size: int = 64):
     y = sol.value
     leaves = jax.tree_util.tree_leaves(y)
     size = sum(x.size for x in leaves)
-    f = jnp.asarray(objective(y, args))
-    tiny = jnp.sqrt(jnp.finfo(f.dtype).eps) * (1.0 + jnp.abs(f))
     if len(leaves) == 1 and size <= exact_hessian_size:
+        f = jnp.asarray(objective(y, args))
         flat = leaves[0].reshape(-1)
 
         def fun(v):
@@ -352,7 +351,7 @@ def converged(objective, sol, args, *, exact_hessian_size: int = 64):
         decrement = 0.5 * jnp.abs(sum(jnp.sum(a * b) for a, b in zip(
             jax.tree_util.tree_leaves(grad), jax.tree_util.tree_leaves(step))))
         f = jnp.asarray(info.f)
-        tiny = jnp.sqrt(jnp.finfo(f.dtype).eps) * (1.0 + jnp.abs(f))
+    tiny = jnp.sqrt(jnp.finfo(f.dtype).eps) * (1.0 + jnp.abs(f))
     left = jnp.where(jnp.isfinite(decrement), decrement, jnp.inf)
     return (sol.result == optx.RESULTS.successful) | (left <= tiny)
 
