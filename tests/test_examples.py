@@ -2,7 +2,8 @@
 
 Collected: every ```python block in the docstring of every public name (``jaxgait.__all__``;
 for classes also their public methods and properties) and of the public modules
-(``jaxgait``, ``jaxgait.errors``, ``jaxgait.internal``, ``jaxgait.io``, ``jaxgait.cli``). Each
+(``jaxgait``, ``jaxgait.errors``, ``jaxgait.internal``, ``jaxgait.io``, ``jaxgait.cli``,
+``jaxgait.render``; and the public callables of ``jaxgait.render``). Each
 block runs in a fresh copy of ONE namespace, in its own temporary working folder; it may
 print, it must not raise (and must not use a deprecated jaxgait name). A failure names its
 docstring: ``test_docstring_example[<name>: block k]``.
@@ -10,7 +11,8 @@ docstring: ``test_docstring_example[<name>: block k]``.
 The namespace is the contract docstring examples may rely on (built once per test process):
 
 - modules: ``jax``, ``jnp`` (``jax.numpy``), ``np`` (numpy), ``jaxgait``, and every public
-  jaxgait name unqualified (``from jaxgait import *``);
+  jaxgait and jaxgait.render name unqualified (``from jaxgait import *``,
+  ``from jaxgait.render import *``);
 - files in the working folder:
   ``gait.h5``: ``jaxgait.synthetic_database("gait.h5", n_subjects=3, takes_per_style=2,
   key=jax.random.key(0), progress=False)`` (subjects s01..s03, styles slow/normal/fast);
@@ -57,7 +59,8 @@ import jaxgait
 
 ROOT = Path(__file__).resolve().parents[1]
 BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
-PUBLIC_MODULES = ("jaxgait", "jaxgait.errors", "jaxgait.internal", "jaxgait.io", "jaxgait.cli")
+PUBLIC_MODULES = ("jaxgait", "jaxgait.errors", "jaxgait.internal", "jaxgait.io", "jaxgait.cli",
+                  "jaxgait.render")
 FILES = ("gait.h5", "walk.bvh", "average.h5", "bank.h5")
 
 
@@ -82,6 +85,12 @@ def _documented() -> dict[str, str | None]:
                     docs[f"{name}.{attr}"] = member.__doc__
         elif callable(obj):  # constants (tuples, dicts) carry their type's docstring
             docs[name] = obj.__doc__
+    render = importlib.import_module("jaxgait.render")
+    for name in dir(render):
+        obj = getattr(render, name)
+        if (not name.startswith("_") and callable(obj)
+                and getattr(obj, "__module__", "").startswith("jaxgait.render")):
+            docs[f"jaxgait.render.{name}"] = obj.__doc__
     return docs
 
 
@@ -123,6 +132,7 @@ def example_world(tmp_path_factory):
     db = jaxgait.GaitDatabase.open(db_path)
     namespace = {"__name__": "__main__", "jax": jax, "jnp": jnp, "np": np, "jaxgait": jaxgait}
     exec("from jaxgait import *", namespace)
+    exec("from jaxgait.render import *", namespace)
     namespace.update(
         db=db, average=average, average_model=average, bank=bank, keys=keys,
         slow=slow, fast=fast, slow_model=slow, fast_model=fast, model=slow,
