@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from . import _linalg
 from ._em import (
     GaitStatistics,
     TakeBatch,
@@ -127,7 +128,7 @@ def apply_transform(model: GaitModel, transform: GaitTransform) -> GaitModel:
     """
     m, n = model.n_step_models, model.n_states
     b = transform.A.shape[-1]
-    a_inv = jnp.linalg.inv(transform.A)  # (M, nb, B, B)
+    a_inv = _linalg.inv(transform.A)  # (M, nb, B, B)
     mu = model.mean.reshape(m, n, -1, b)
     var = model.variance.reshape(m, n, -1, b)
     mean = jnp.einsum("mbij,mnbj->mnbi", a_inv, mu - transform.bias[:, None])
@@ -147,7 +148,7 @@ def _cmllr_objective(w, args):
     """-Q / scale for ONE block: w (B, B+1) rows [A | b]."""
     g, k, beta, tau, w_prior, scale = args
     a = w[:, :-1]
-    _, logdet = jnp.linalg.slogdet(a)
+    _, logdet = _linalg.slogdet(a)
     quad = jnp.einsum("ri,rij,rj->", w, g, w) - 2 * jnp.sum(w * k)
     prior = tau * jnp.sum((w - w_prior) ** 2)
     return -(beta * logdet - 0.5 * quad - 0.5 * prior) / scale
@@ -171,13 +172,13 @@ def cmllr_row_sweeps(g, k, beta, tau, w_prior, w, n_sweeps: int):
     g, k, w_prior = (jnp.asarray(x, dt) for x in (g, k, w_prior))
     gp = g + tau * jnp.eye(bsz + 1, dtype=dt)
     kp = k + tau * w_prior
-    ginv = jnp.linalg.inv(gp)  # (B, B+1, B+1)
+    ginv = _linalg.inv(gp)  # (B, B+1, B+1)
     gk = jnp.einsum("rij,rj->ri", ginv, kp)
     tiny = jnp.finfo(dt).tiny
 
     def row(i, w):
         a = w[:, :-1]
-        cof = (jnp.linalg.det(a) * jnp.linalg.inv(a))[:, i]  # cofactors of row i: adj(A)^T
+        cof = (_linalg.det(a) * _linalg.inv(a))[:, i]  # cofactors of row i: adj(A)^T
         p = jnp.concatenate([cof, jnp.zeros((1,), dt)])
         gi = ginv[i]
         gp_ = gi @ p

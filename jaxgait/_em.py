@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from . import _linalg
 from ._duration import duration_log_pmf
 from ._features import delta_features
 from ._forward_backward import hsmm_posterior
@@ -340,8 +341,8 @@ def converged(objective, sol, args, *, exact_hessian_size: int = 64):
 
         grad = jax.grad(fun)(flat)
         hess = jax.hessian(fun)(flat)
-        chol = jnp.linalg.cholesky(0.5 * (hess + hess.T))
-        step = jax.scipy.linalg.cho_solve((chol, True), grad)
+        chol = _linalg.cholesky(0.5 * (hess + hess.T))  # no LAPACK: see _linalg
+        step = _linalg.cholesky_solve(chol, grad)
         decrement = 0.5 * jnp.abs(grad @ step)
         decrement = jnp.where(jnp.all(jnp.isfinite(chol)), decrement, jnp.inf)
     else:

@@ -7,6 +7,7 @@ change between minor versions (the CHANGELOG says when).
 
 from __future__ import annotations
 
+from . import _linalg
 from ._adaptation import cmllr_statistics as cmllr_statistics
 from ._adaptation import fit_cmllr as fit_cmllr
 from ._adaptation import fit_duration_transform as fit_duration_transform
@@ -41,5 +42,7 @@ from ._rig import principal_expmaps as principal_expmaps
 from ._rig import to_source as to_source
 from ._steps import walk_span as walk_span
 from ._synthesis import model_walk_labels as model_walk_labels
+
+linalg = _linalg  # small dense linear algebra without LAPACK calls (see its docstring)
 
 __all__ = sorted(n for n in dir() if not n.startswith("_") and n != "annotations")

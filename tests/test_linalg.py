@@ -1,0 +1,119 @@
+"""jaxgait's small dense linear algebra (``jaxgait.internal.linalg``) against numpy.
+
+The library factorises its CMLLR blocks, their statistics and small Hessians with these
+plain-XLA routines instead of ``jnp.linalg`` because batched LAPACK calls deadlocked XLA:CPU's
+thread pool on 2 cores (see the module docstring). Oracles: ``numpy.linalg`` in float64 on
+random, ill-conditioned, permutation-needing and singular matrices; finite differences and
+``jnp.linalg``'s own (unbatched) derivatives for the gradients; the compiled programs are
+checked to hold no LAPACK custom call.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxgait.internal import linalg
+
+
+def _matrices(rng, n, batch=(5,)):
+    a = rng.normal(size=batch + (n, n))
+    a[0] = a[0] + 5 * np.eye(n)  # well conditioned
+    if batch[0] > 1 and n > 1:  # a zero leading pivot: elimination must pivot
+        a[1, 0, 0] = 0.0
+    return a
+
+
+@pytest.mark.parametrize("n", [1, 3, 4, 9, 30])
+def test_solve_inv_slogdet_det_match_numpy(rng, n):
+    a = _matrices(rng, n)
+    b = rng.normal(size=(5, n))
+    bm = rng.normal(size=(5, n, 2))
+    np.testing.assert_allclose(linalg.solve(a, b), np.linalg.solve(a, b[..., None])[..., 0],
+                               rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(linalg.solve(a, bm), np.linalg.solve(a, bm), rtol=1e-9,
+                               atol=1e-9)
+    np.testing.assert_allclose(linalg.inv(a), np.linalg.inv(a), rtol=1e-9, atol=1e-9)
+    sign, logabs = linalg.slogdet(a)
+    ref_sign, ref_log = np.linalg.slogdet(a)
+    np.testing.assert_array_equal(sign, ref_sign)
+    np.testing.assert_allclose(logabs, ref_log, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(linalg.det(a), np.linalg.det(a), rtol=1e-9)
+    lu, perm, parity = linalg.lu_factor(a[1])
+    low = np.tril(np.asarray(lu), -1) + np.eye(n)
+    np.testing.assert_allclose(low @ np.triu(np.asarray(lu)), a[1][np.asarray(perm)],
+                               atol=1e-12)
+
+
+def test_singular_matrix_gives_zero_determinant(rng):
+    a = rng.normal(size=(4, 4))
+    a[2] = 2 * a[0] - a[1]  # rank 3
+    sign, logabs = linalg.slogdet(a)
+    assert float(logabs) < -25 or float(sign) == 0  # det ~ 0 up to rounding
+    assert abs(float(linalg.det(a))) < 1e-10
+
+
+def test_cholesky_and_its_solve_match_numpy_and_flag_indefinite(rng):
+    m = rng.normal(size=(6, 12, 12))
+    h = m @ np.swapaxes(m, -1, -2) + 0.1 * np.eye(12)
+    g = rng.normal(size=(6, 12))
+    low = linalg.cholesky(h)
+    np.testing.assert_allclose(low, np.linalg.cholesky(h), rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(linalg.cholesky_solve(low, g),
+                               np.linalg.solve(h, g[..., None])[..., 0], rtol=1e-8, atol=1e-9)
+    bad = h[0] - 2 * np.linalg.eigvalsh(h[0]).max() * np.eye(12)  # negative definite
+    assert not np.all(np.isfinite(np.asarray(linalg.cholesky(bad))))
+
+
+def test_derivatives_match_jnp_linalg_and_finite_differences(rng):
+    n = 4
+    a = rng.normal(size=(n, n)) + 3 * np.eye(n)
+    b = rng.normal(size=n)
+    da = rng.normal(size=(n, n))
+    db = rng.normal(size=n)
+
+    def ours(a, b):
+        return (jnp.sum(linalg.solve(a, b) ** 2) + linalg.slogdet(a)[1]
+                + jnp.sum(jnp.sin(linalg.inv(a))) + linalg.det(a))
+
+    def ref(a, b):
+        return (jnp.sum(jnp.linalg.solve(a, b) ** 2) + jnp.linalg.slogdet(a)[1]
+                + jnp.sum(jnp.sin(jnp.linalg.inv(a))) + jnp.linalg.det(a))
+
+    g_ours = jax.grad(ours, argnums=(0, 1))(a, b)
+    g_ref = jax.grad(ref, argnums=(0, 1))(a, b)
+    for x, y in zip(g_ours, g_ref):
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-10)
+    eps = 1e-6
+    fd = (ours(a + eps * da, b + eps * db) - ours(a - eps * da, b - eps * db)) / (2 * eps)
+    lin = np.sum(g_ours[0] * da) + np.sum(g_ours[1] * db)
+    assert float(fd) == pytest.approx(float(lin), rel=1e-6)
+    # and under vmap (the adaptation fits are vmapped over groups and blocks)
+    batch = np.stack([a, a + 0.1 * da])
+    gv = jax.vmap(jax.grad(lambda x: linalg.slogdet(x)[1]))(batch)
+    np.testing.assert_allclose(gv, np.linalg.inv(batch).swapaxes(-1, -2), rtol=1e-9)
+
+
+def test_float32_stays_float32(rng):
+    a = _matrices(rng, 3).astype(np.float32)
+    for out in (linalg.inv(a), linalg.slogdet(a)[1], linalg.det(a), linalg.solve(a, a[..., 0])):
+        assert out.dtype == jnp.float32
+    np.testing.assert_allclose(linalg.inv(a), np.linalg.inv(a.astype(np.float64)), rtol=2e-3,
+                               atol=2e-3)
+
+
+def test_compiled_programs_call_no_lapack(rng):
+    """The point of the module: batched use compiles to plain XLA loops, no custom calls."""
+    a = jnp.asarray(_matrices(rng, 3, batch=(8,)))
+
+    def f(a):
+        return (jnp.sum(linalg.inv(a)) + jnp.sum(linalg.slogdet(a)[1])
+                + jnp.sum(linalg.cholesky(a @ jnp.swapaxes(a, -1, -2))))
+
+    text = jax.jit(jax.vmap(jax.value_and_grad(f))).lower(a[None]).as_text()
+    assert "while" in text  # the elimination loops are there...
+    assert "custom_call" not in text and "lapack" not in text  # ...and no LAPACK call
+    ref = jax.jit(jax.vmap(lambda a: jnp.linalg.inv(a))).lower(a).compile().as_text()
+    assert "lapack" in ref  # the check can fail: jnp.linalg does call LAPACK here
