@@ -60,9 +60,13 @@ def _check_rule(variance_rule: str) -> None:
 
 def _combine_variance(va, vb, t, rule, floor):
     if rule == "log":
-        return jnp.exp(jnp.log(va) + t * (jnp.log(vb) - jnp.log(va)))
-    lin = va + t * (vb - va)
-    return jnp.maximum(lin, floor * jnp.minimum(va, vb))
+        moved = jnp.exp(jnp.log(va) + t * (jnp.log(vb) - jnp.log(va)))
+    else:
+        moved = va + t * (vb - va)
+    # Both rules are floored: under extrapolation the log rule shrinks a variance geometrically
+    # (v_a^3 / v_b^2 at interp -2 reached 7e-14), and such precisions make MLPG's system
+    # singular in float32 (the walk came out NaN).
+    return jnp.maximum(moved, floor * jnp.minimum(va, vb))
 
 
 def interpolate(
@@ -77,9 +81,11 @@ def interpolate(
 
     Means (observation and duration) move linearly, ``mu = mu_a + interp * (mu_b - mu_a)``;
     variances move linearly in log space, ``v = v_a^(1 - interp) v_b^interp`` (default), or
-    linearly with a floor, ``v = max(v_a + interp (v_b - v_a), variance_floor * min(v_a, v_b))``
-    (``variance_rule="linear"``, HTS). Duration means may become small or negative under strong
-    extrapolation; synthesis clips state durations at one frame.
+    linearly, ``v = v_a + interp (v_b - v_a)`` (``variance_rule="linear"``, HTS); under either
+    rule a variance never falls below ``variance_floor * min(v_a, v_b)`` (extrapolation would
+    otherwise drive it to zero or below). Inside [0, 1] the floor never binds. Duration means
+    may become small or negative under strong extrapolation; synthesis clips state durations at
+    one frame.
 
     **Arguments:**
 
@@ -87,7 +93,7 @@ def interpolate(
       with the same structure.
     - `interp`: scalar interpolation factor (0 gives `model_a`, 1 gives `model_b`); traced.
     - `variance_rule`: ``"log"`` or ``"linear"``.
-    - `variance_floor`: relative floor of the linear rule.
+    - `variance_floor`: relative floor of both rules (a fraction of the smaller variance).
 
     **Returns:** a :class:`GaitModel` of the same shape.
 
@@ -133,7 +139,8 @@ def mix(
     """A weighted combination of the models of a bank (e.g. a style mixing several subjects).
 
     ``mu = sum_i w_i mu_i`` for observation and duration means and the bone offsets; variances
-    ``v = exp(sum_i w_i log v_i)`` (default) or ``max(sum_i w_i v_i, floor * min_i v_i)``.
+    ``v = exp(sum_i w_i log v_i)`` (default) or ``sum_i w_i v_i``, either at least
+    ``variance_floor * min_i v_i`` (weights outside the simplex extrapolate).
     The weights must sum to one (affine combination) but may be negative or larger than one
     (extrapolation). For a bank of two models, ``mix(bank, [1 - t, t])`` equals
     ``interpolate(bank[0], bank[1], t)``.
@@ -168,9 +175,8 @@ def mix(
         return jnp.tensordot(w, x, axes=1)
 
     def wvar(x):
-        if variance_rule == "log":
-            return jnp.exp(wsum(jnp.log(x)))
-        return jnp.maximum(wsum(x), variance_floor * jnp.min(x, axis=0))
+        moved = jnp.exp(wsum(jnp.log(x))) if variance_rule == "log" else wsum(x)
+        return jnp.maximum(moved, variance_floor * jnp.min(x, axis=0))  # as in interpolate
 
     single = jax.tree_util.tree_map(lambda x: x[0], model_bank)
     return eqx.tree_at(

@@ -77,6 +77,26 @@ def test_extrapolation_never_nan_or_negative(rng, rule):
     assert np.any(lin < 0)
 
 
+@pytest.mark.parametrize("rule", ["log", "linear"])
+def test_extrapolated_variances_are_floored_at_a_fraction_of_the_smaller(rng, rule):
+    """Oracle: v = max(rule(v_a, v_b, t), floor * min(v_a, v_b)) elementwise, for interpolate and
+    for mix with weights outside the simplex. Under the log rule, interp -2 took variances to
+    v_a^3 / v_b^2 (7e-14 on trained models) and the float32 walk came out NaN."""
+    a, b = _random_model(rng), _random_model(rng)
+    va, vb = np.asarray(a.variance), np.asarray(b.variance)
+    floor = 0.05
+    for t in (-2.0, 0.4, 3.0):
+        moved = va ** (1 - t) * vb**t if rule == "log" else va + t * (vb - va)
+        ref = np.maximum(moved, floor * np.minimum(va, vb))
+        out = interpolate(a, b, t, variance_rule=rule, variance_floor=floor)
+        np.testing.assert_allclose(out.variance, ref, rtol=1e-10)
+        bank = jax.tree.map(lambda x, y: jnp.stack([x, y]), a, b)
+        m = mix(bank, jnp.array([1 - t, t]), variance_rule=rule, variance_floor=floor)
+        np.testing.assert_allclose(m.variance, ref, rtol=1e-10)
+        if t == -2.0:
+            assert np.any(moved < floor * np.minimum(va, vb))  # the floor binds here
+
+
 def test_float32_stays_float32(rng):
     a, b = _random_model(rng, np.float32), _random_model(rng, np.float32)
     out = interpolate(a, b, 0.5)
