@@ -14,7 +14,12 @@ Conventions, the same for every subcommand:
   (bad arguments, from argparse) or 1 (bad files or data, :class:`jaxgait.JaxgaitError`); an
   unexpected exception keeps its traceback;
 - this module imports neither jax nor the library at module level, so that ``jaxgait --help``
-  answers at once: each command imports what it needs.
+  answers at once: each command imports what it needs;
+- compiled XLA programs are kept on disk between runs (JAX's persistent compilation cache, in
+  ``$XDG_CACHE_HOME/jaxgait/xla``, by default ``~/.cache/jaxgait/xla``, at most 2 GB, least
+  recently used entries dropped first), so a second ``jaxgait synth`` does not compile again.
+  A ``JAX_COMPILATION_CACHE_DIR`` already set is used as it is; ``JAXGAIT_COMPILATION_CACHE=0``
+  turns the cache off.
 """
 
 from __future__ import annotations
@@ -994,10 +999,41 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+COMPILATION_CACHE_BYTES = 2 * 1024**3
+
+
+def compilation_cache_dir() -> Path | None:
+    """Where the CLI keeps compiled programs (None: cache turned off); see the module docstring."""
+    if os.environ.get("JAXGAIT_COMPILATION_CACHE", "").strip().lower() in {"0", "off", "no",
+                                                                          "false"}:
+        return None
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "jaxgait" / "xla"
+
+
+def _use_compilation_cache() -> None:
+    """Point JAX's persistent compilation cache at :func:`compilation_cache_dir`.
+
+    Set through the environment before jax is imported (each command imports it lazily); when
+    jax is already imported (``main`` called from Python), the caller's JAX settings stand.
+    """
+    path = compilation_cache_dir()
+    if path is None or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return
+    if "jax" in sys.modules:  # main() called from Python: the caller configures JAX itself
+        return
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(path)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+    os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(COMPILATION_CACHE_BYTES))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _Out.quiet = bool(args.quiet)
+    _use_compilation_cache()
     from .errors import JaxgaitError
 
     try:

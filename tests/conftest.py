@@ -9,11 +9,23 @@ arrays explicitly. Tests that need the real motion capture in ../shared/data use
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
-import jax
-import numpy as np
-import pytest
+# Compiled XLA programs are shared through JAX's persistent compilation cache by both xdist
+# workers and by every process the tests start (CLI runs, notebook kernels, the README), which
+# inherit this environment: most of the suite's time is compilation, and many tests compile the
+# same training or synthesis programs. Set before jax is imported; a JAX_COMPILATION_CACHE_DIR
+# of the caller's stands. The cache is keyed by the program, jax version and flags, so a stale
+# entry can never be used for changed code.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
+                      str(Path(tempfile.gettempdir()) / f"jaxgait-tests-xla-{os.getuid()}"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
+os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(4 * 1024**3))
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

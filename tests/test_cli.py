@@ -161,6 +161,34 @@ def test_help_imports_no_jax():
     assert res.returncode == 0 and "usage: jaxgait" in res.stdout
 
 
+def test_commands_use_a_persistent_compilation_cache(tmp_path):
+    """A command run points JAX's persistent compilation cache at $XDG_CACHE_HOME/jaxgait/xla
+    (set before jax is imported, so it holds for the whole run), keeps a JAX_COMPILATION_CACHE_DIR
+    of the user's, and JAXGAIT_COMPILATION_CACHE=0 turns it off. Oracle: jax.config in a fresh
+    process after the CLI's setup, and compiled programs written into the folder."""
+    code = ("import os\nfrom jaxgait import cli\ncli._use_compilation_cache()\n"
+            "import jax, jax.numpy as jnp\n"
+            "f = jax.jit(lambda x: jnp.linalg.norm(jnp.cumsum(x * 2.0)))\n"
+            "f(jnp.ones(5)).block_until_ready()\n"
+            "print('DIR', jax.config.jax_compilation_cache_dir)")
+    base = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    base["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"  # cache even this tiny program
+
+    def run_with(**env):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             timeout=120, env={**base, **env})
+        assert out.returncode == 0, out.stderr[-2000:]
+        return out.stdout.strip().splitlines()[-1].removeprefix("DIR ")
+
+    expected = tmp_path / "cache" / "jaxgait" / "xla"
+    assert run_with(XDG_CACHE_HOME=str(tmp_path / "cache")) == str(expected)
+    assert expected.is_dir() and any(expected.iterdir())  # the program was written there
+    assert run_with(XDG_CACHE_HOME=str(tmp_path / "cache"),
+                    JAX_COMPILATION_CACHE_DIR=str(tmp_path / "mine")) == str(tmp_path / "mine")
+    assert run_with(XDG_CACHE_HOME=str(tmp_path / "off"), JAXGAIT_COMPILATION_CACHE="0") == "None"
+    assert not (tmp_path / "off").exists()
+
+
 @pytest.mark.parametrize("argv, needles", [
     (["synth"], ["required", "--out"]),
     (["synth", "m.h5", "--out", "w.bvh", "--steps", "1"], ["--steps", "at least 2"]),
