@@ -951,7 +951,7 @@ def train_gait_models(
     fast_s01 = jaxgait.select_model(bank, keys, "s01", "fast")
     ```
     """
-    from tqdm.auto import tqdm
+    from ._progress import progress_bar as tqdm
 
     takes, skeleton, fps = _as_training_takes(database, style=None, joints=joints, feet=feet)
     if max_duration is None:

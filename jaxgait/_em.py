@@ -723,7 +723,7 @@ def fit_average_model(
     history: list[EMProgress] = []
     bar = None
     if progress:
-        from tqdm.auto import tqdm
+        from ._progress import progress_bar as tqdm
 
         bar = tqdm(total=max_iterations, desc="EM (average model)", leave=False)
     prev = None

@@ -1060,8 +1060,7 @@ def synthetic_database(
     path = jaxgait.synthetic_database("walks.h5", key=jax.random.key(0))
     ```
     """
-    from tqdm.auto import tqdm
-
+    from ._progress import progress_bar as tqdm
     from .io.database import GaitDatabase
 
     if int(n_subjects) < 1 or int(takes_per_style) < 1:

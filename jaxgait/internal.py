@@ -33,6 +33,7 @@ from ._prepare import prepared_matrices as prepared_matrices
 from ._prepare import select_take_joints as select_take_joints
 from ._profile import step_speeds as step_speeds
 from ._profile import walk_model as walk_model
+from ._progress import progress_bar as progress_bar
 from ._rig import aligned_frames as aligned_frames
 from ._rig import change_frames as change_frames
 from ._rig import local_matrices as local_matrices

@@ -563,3 +563,19 @@ def test_synth_speed_profile_argument_errors(argv, needles, status, tiny_db, tmp
     rc, _, err = run(capsys, "synth", tiny_db, "--out", tmp_path / "w.bvh", *argv)
     assert rc == status, err
     assert_one_line_error(rc, err, *needles)
+
+
+def test_progress_bars_need_no_ipywidgets():
+    """In a notebook without ipywidgets, tqdm.auto warns 'IProgress not found' on import; the
+    library's bars pick tqdm's text bar then and import nothing until a bar is made. Oracle:
+    warnings raised in a fresh process that blocks ipywidgets and draws a bar."""
+    code = ("import sys, warnings\nwarnings.simplefilter('error')\n"
+            "sys.modules['ipywidgets'] = None  # not installed\n"
+            "from jaxgait.internal import progress_bar\n"
+            "assert 'tqdm' not in sys.modules\n"
+            "import io\nbar = progress_bar(total=3, file=io.StringIO())\n"
+            "bar.update(3); bar.close()\nprint(type(bar).__module__)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "tqdm.std"

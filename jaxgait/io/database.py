@@ -428,9 +428,8 @@ def build_database(
     report = jaxgait.build_database("mine.h5", [("walk.bvh", "anna", "slow")], progress=False)
     ```
     """
-    from tqdm.auto import tqdm
-
     from .._motion import normalize_heading
+    from .._progress import progress_bar as tqdm
     from .._steps import detect_steps
     from .bvh import read_bvh
 
