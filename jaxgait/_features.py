@@ -19,9 +19,11 @@ from collections.abc import Sequence
 
 import jax.numpy as jnp
 
-from ._model import HTS_WINDOWS
 from ._types import Array, ArrayLike, Bool, Float, Int
 from .errors import ConfigurationError, ShapeError
+
+HTS_WINDOWS: tuple[tuple[float, ...], ...] = ((1.0,), (-0.5, 0.0, 0.5), (1.0, -2.0, 1.0))
+"""HTS's windows: static, delta = [-0.5, 0, 0.5], delta-delta = [1, -2, 1] (centred)."""
 
 __all__ = ["Windows", "check_windows", "delta_features", "window_valid_mask"]
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import jax.numpy as jnp
 import numpy as np
@@ -10,8 +10,18 @@ import numpy as np
 from ._rotations import expmap_to_matrix
 from ._types import Array, ArrayLike, Float
 
-if TYPE_CHECKING:
-    from ._motion import Skeleton
+
+class SkeletonLike(Protocol):
+    """What forward kinematics reads of a skeleton (:class:`jaxgait.Skeleton` has it): the
+    core FK does not depend on the motion types."""
+
+    parents: tuple[int, ...]
+    offsets: ArrayLike
+    end_site_parents: tuple[int, ...]
+    end_site_offsets: ArrayLike
+
+    @property
+    def n_joints(self) -> int: ...
 
 __all__ = [
     "forward_kinematics",
@@ -78,7 +88,7 @@ def _compose(parents, local, offsets, root_positions, xp):
 
 
 def forward_kinematics(
-    skeleton: Skeleton,
+    skeleton: SkeletonLike,
     root_positions: Float[ArrayLike, "frames 3"],
     rotations: Float[ArrayLike, "frames joints 3"],
 ) -> Float[Array, "frames joints 3"]:
@@ -104,7 +114,7 @@ def forward_kinematics(
 
 
 def end_site_positions(
-    skeleton: Skeleton,
+    skeleton: SkeletonLike,
     root_positions: Float[ArrayLike, "frames 3"],
     rotations: Float[ArrayLike, "frames joints 3"],
 ) -> Float[Array, "frames end_sites 3"]:
@@ -119,7 +129,7 @@ def end_site_positions(
 
 
 def world_transforms_numpy(
-    skeleton: Skeleton, root_positions: np.ndarray, rotations: np.ndarray
+    skeleton: SkeletonLike, root_positions: np.ndarray, rotations: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Host-side float64 :func:`world_transforms` (numpy in, numpy out): the same composition
     evaluated by numpy, so that reading and writing takes of any rig and length compiles

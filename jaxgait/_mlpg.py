@@ -34,8 +34,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from ._features import Windows, check_windows, window_valid_mask
-from ._model import HTS_WINDOWS
+from ._features import HTS_WINDOWS, Windows, check_windows, window_valid_mask
 from ._types import Array, ArrayLike, Float
 from .errors import ShapeError
 

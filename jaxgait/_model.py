@@ -8,6 +8,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from ._features import HTS_WINDOWS
 from ._hsmm import LeftRightHSMM
 from ._motion import Skeleton
 from ._rig import nearest_rotations
@@ -16,10 +17,6 @@ from ._types import Array, ArrayLike, Float, Int
 from .errors import ShapeError
 
 __all__ = ["GaitModel", "HTS_WINDOWS"]
-
-HTS_WINDOWS: tuple[tuple[float, ...], ...] = ((1.0,), (-0.5, 0.0, 0.5), (1.0, -2.0, 1.0))
-"""HTS's windows: static, delta = [-0.5, 0, 0.5], delta-delta = [1, -2, 1] (centred)."""
-
 
 class GaitModel(eqx.Module):
     """A trajectory HSMM of gait: one left-to-right HSMM per step model of the grammar.
