@@ -9,7 +9,7 @@ all-at-once run of the same job, measured in the same invocation.
 - synthesis: ``--walks`` walks (a bank of model pairs x 1 interp value), by
   :func:`jaxgait.synthesize_batch` over chunks of ``chunk`` models; every chunk's rotations are
   streamed to an HDF5 file (float32) and dropped, so only one chunk is ever in memory.
-- adaptation: ``--subjects`` groups of 3 takes adapted by :func:`jaxgait._adaptation.adapt_all`
+- adaptation: ``--subjects`` groups of 3 takes adapted by :func:`jaxgait.adapt_all`
   with ``group_chunk`` groups vmapped at a time.
 
     python benchmarks/bench_memory.py                         # 1000 walks, 200 subjects
@@ -102,8 +102,7 @@ def _adaptation_worker(subjects: int, chunk: int) -> dict:
     sys.path.insert(0, str(ROOT / "tests"))
     from _gait_fakes import M, N, sample_take, skeleton
 
-    from jaxgait._adaptation import adapt_all
-    from jaxgait._em import fit_average_model
+    from jaxgait import adapt_all, fit_average_model
 
     rng = np.random.default_rng(0)
     joints = 4

@@ -32,9 +32,9 @@ def main():
     args = parser.parse_args()
 
     import jaxgait
-    from jaxgait import _adaptation as ad
-    from jaxgait._em import _as_training_takes, fit_average_model, max_duration_for
-    from jaxgait._synthetic import synthetic_database
+    from jaxgait import adapt_all, adaptive_training, fit_average_model, synthetic_database
+    from jaxgait.internal import as_training_takes as _as_training_takes
+    from jaxgait.internal import max_duration_for
 
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPUs")
     times = {}
@@ -65,7 +65,7 @@ def main():
     for t in normal:
         sat_groups.setdefault(t.key.subject, []).append(t)
     if args.sat_iterations:
-        average = ad.adaptive_training(average, sat_groups, iterations=args.sat_iterations,
+        average = adaptive_training(average, sat_groups, iterations=args.sat_iterations,
                                        max_duration=max_duration, rounds=args.rounds)
         jax.block_until_ready(average)
     times[f"adaptive training ({args.sat_iterations} it, {len(sat_groups)} subjects)"] = (
@@ -75,7 +75,7 @@ def main():
     groups = {}
     for t in takes:
         groups.setdefault((t.key.subject, t.key.style), []).append(t)
-    bank, keys, _, lls = ad.adapt_all(average, None, groups=groups, max_duration=max_duration,
+    bank, keys, _, lls = adapt_all(average, None, groups=groups, max_duration=max_duration,
                                       rounds=args.rounds, return_details=True)
     jax.block_until_ready(bank)
     times[f"adapt_all ({len(keys)} models)"] = time.perf_counter() - t0

@@ -27,7 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxgait
-from jaxgait._batch import _batch_core, batch_frames
+from jaxgait.internal import batch_core as _batch_core
+from jaxgait.internal import batch_frames
 
 
 def _models(n_models: int):

@@ -47,6 +47,7 @@ from ._em import (
     gait_statistics,
     make_batch,
     max_duration_for,
+    newton_polish,
     stride_scale_of,
 )
 from ._model import GaitModel
@@ -218,7 +219,9 @@ def solve_cmllr_block(g, k, beta, tau, w_prior, w_init, *, rtol=1e-7, atol=1e-7,
         max_steps=max_steps,
         throw=False,  # inside vmapped fits: the outcome is returned, counted and reported
     )
-    return sol.value, converged(_cmllr_objective, sol, (g, k, beta, tau, w_prior, scale))
+    args = (g, k, beta, tau, w_prior, scale)
+    sol = newton_polish(_cmllr_objective, sol, args)
+    return sol.value, converged(_cmllr_objective, sol, args)
 
 
 def cmllr_statistics(model: GaitModel, stats: GaitStatistics):
@@ -348,8 +351,9 @@ def fit_duration_transform(
             max_steps=max_steps,
             throw=False,  # inside vmapped fits: the outcome is returned, counted and reported
         )
-        return sol.value, converged(_duration_objective, sol,
-                                    (n0_, n1_, n2_, mean, var, tau, p_prior, scale))
+        args = (n0_, n1_, n2_, mean, var, tau, p_prior, scale)
+        sol = newton_polish(_duration_objective, sol, args)
+        return sol.value, converged(_duration_objective, sol, args)
 
     dm, dv = model.duration_mean, model.duration_variance
     root, ok_root = solve(n0.ravel(), n1.ravel(), n2.ravel(), dm.ravel(), dv.ravel(), zero)

@@ -315,6 +315,38 @@ def _duration_q(mean, var, hist, max_duration):
     return jnp.sum(hist * logp)
 
 
+def newton_polish(objective, sol, args, *, exact_hessian_size: int = 64):
+    """``sol`` with its value moved by one exact Newton step, kept only where it lowers the
+    objective (fits of ONE array of at most ``exact_hessian_size`` parameters; others are
+    returned as they are).
+
+    BFGS in float32 stops where rounding leaves its line search no decrease, sometimes just
+    short of the Newton-decrement test of :func:`converged`; from there the exact Newton step of
+    these small, smooth fits (CMLLR blocks of a joint, duration transforms) is the quadratically
+    convergent finish. A Hessian that is not positive definite, or a step that does not lower
+    the objective, leaves the value unchanged.
+    """
+    y = sol.value
+    leaves = jax.tree_util.tree_leaves(y)
+    if len(leaves) != 1 or leaves[0].size > exact_hessian_size:
+        return sol
+    shape = leaves[0].shape
+    flat = leaves[0].reshape(-1)
+
+    def fun(v):
+        return objective(v.reshape(shape), args)
+
+    grad = jax.grad(fun)(flat)
+    hess = jax.hessian(fun)(flat)
+    step = _linalg.cholesky_solve(_linalg.cholesky(0.5 * (hess + hess.T)), grad)
+    new = flat - step
+    f_new = fun(new)
+    better = jnp.all(jnp.isfinite(new)) & jnp.isfinite(f_new) & (f_new <= fun(flat))
+    value = jnp.where(better, new, flat).reshape(shape)
+    return eqx.tree_at(lambda s: s.value, sol, jax.tree_util.tree_unflatten(
+        jax.tree_util.tree_structure(y), [value]))
+
+
 def converged(objective, sol, args, *, exact_hessian_size: int = 64):
     """Whether a BFGS fit converged: optimistix says so, or what is left to gain is below the
     resolution of the dtype.

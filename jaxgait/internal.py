@@ -7,10 +7,17 @@ change between minor versions (the CHANGELOG says when).
 
 from __future__ import annotations
 
+from . import _adaptation as _adaptation_module
+from . import _batch as _batch_module
+from . import _em as _em_module
+from . import _forward_backward as _forward_backward_module
 from . import _linalg
+from . import _synthetic as _synthetic_module
 from ._adaptation import cmllr_statistics as cmllr_statistics
 from ._adaptation import fit_cmllr as fit_cmllr
 from ._adaptation import fit_duration_transform as fit_duration_transform
+from ._adaptation import fit_mllr_mean as fit_mllr_mean
+from ._adaptation import identity_transform as identity_transform
 from ._adaptation import map_update as map_update
 from ._batch import batch_frames as batch_frames
 from ._em import GaitStatistics as GaitStatistics
@@ -18,12 +25,18 @@ from ._em import TrainingTake as TrainingTake
 from ._em import converged as converged
 from ._em import convert_takes as convert_takes
 from ._em import gait_statistics as gait_statistics
+from ._em import global_variance_floor as global_variance_floor
 from ._em import initial_model as initial_model
 from ._em import make_batch as make_batch
 from ._em import max_duration_for as max_duration_for
 from ._em import maximise as maximise
+from ._em import model_log_likelihood as model_log_likelihood
+from ._em import newton_polish as newton_polish
 from ._em import stride_scale_of as stride_scale_of
+from ._em import take_features_np as take_features_np
 from ._em import update_durations as update_durations
+from ._kinematics import end_site_positions as end_site_positions
+from ._kinematics import world_transforms as world_transforms
 from ._mlpg import trajectory_log_density as trajectory_log_density
 from ._prepare import contact_path_ratio as contact_path_ratio
 from ._prepare import convert_take as convert_take
@@ -41,9 +54,54 @@ from ._rig import mean_rotations as mean_rotations
 from ._rig import nearest_rotations as nearest_rotations
 from ._rig import principal_expmaps as principal_expmaps
 from ._rig import to_source as to_source
+from ._root import boundary_responsibilities as boundary_responsibilities
+from ._root import foot_points as foot_points
+from ._root import stance_from_boundaries as stance_from_boundaries
+from ._rotations import EULER_ORDERS as EULER_ORDERS
+from ._rotations import quaternion_multiply as quaternion_multiply
 from ._steps import walk_span as walk_span
+from ._synthesis import frame_gaussians as frame_gaussians
 from ._synthesis import model_walk_labels as model_walk_labels
+from .io import _atomic as _atomic_module
+from .io._atomic import atomic_path as atomic_path
+from .io._atomic import remove_stale_temporaries as remove_stale_temporaries
 
+# helpers that are private in their modules, under plain names
+adapt_group = _adaptation_module._adapt_group
+as_training_takes = _em_module._as_training_takes
+batch_core = _batch_module._batch_core
+block_sums = _forward_backward_module._block_sums
+cumsum_frames = _forward_backward_module._cumsum_frames
+heel = _synthetic_module._heel
+host_tag = _atomic_module._host_tag
+pid_alive = _atomic_module._pid_alive
+seed_from_key = _synthetic_module._seed_from_key
+subject_from_seed = _synthetic_module._subject_from_seed
+synthetic_take_with_attrs = _synthetic_module._synthetic_take_with_attrs
+to_training_takes = _adaptation_module._to_training_takes
+window = _forward_backward_module._window
 linalg = _linalg  # small dense linear algebra without LAPACK calls (see its docstring)
 
 __all__ = sorted(n for n in dir() if not n.startswith("_") and n != "annotations")
+
+
+# jaxgait.render needs matplotlib (the render extra): its names load when first asked for
+# (``from jaxgait.internal import write_gif``) and are not in __all__.
+_RENDER = {
+    "CENTRE_COLOR": ("jaxgait.render._stick", "CENTRE_COLOR"),
+    "LEFT_COLOR": ("jaxgait.render._stick", "LEFT_COLOR"),
+    "MARGINS": ("jaxgait.render._stick", "_MARGINS"),
+    "RIGHT_COLOR": ("jaxgait.render._stick", "RIGHT_COLOR"),
+    "limb_side": ("jaxgait.render._stick", "limb_side"),
+    "world_points": ("jaxgait.render._stick", "world_points"),
+    "write_gif": ("jaxgait.render._animation", "write_gif"),
+}
+
+
+def __getattr__(name: str):
+    if name in _RENDER:
+        import importlib
+
+        module, attr = _RENDER[name]
+        return getattr(importlib.import_module(module), attr)
+    raise AttributeError(f"module 'jaxgait.internal' has no attribute {name!r}")

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 import jaxgait
-from jaxgait._em import GaitStatistics, TrainingTake, take_features_np
+from jaxgait.internal import GaitStatistics, TrainingTake, take_features_np
 
 M, N = 6, 5
 

@@ -11,10 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxgait._features import delta_features
-from jaxgait._model import GaitModel
-from jaxgait._motion import Skeleton
-from jaxgait._steps import STEP_MODELS
+from jaxgait import STEP_MODELS, GaitModel, Skeleton, delta_features
 
 N_STATES = 5
 
@@ -134,7 +131,7 @@ class SyntheticSet:
     def __init__(self):
         import jax
 
-        from jaxgait._synthetic import synthetic_take
+        from jaxgait import synthetic_take
 
         key = jax.random.key(7)
         self.takes = {}

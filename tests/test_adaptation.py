@@ -3,6 +3,8 @@ duration transforms, MAP, adapted-vs-average on held-out takes, no recompilation
 
 from __future__ import annotations
 
+import sys
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -10,8 +12,26 @@ import numpy as np
 import pytest
 from _gait_fakes import M, N, hard_statistics, model_from_statistics, sample_take, skeleton
 
-from jaxgait import _adaptation as ad
-from jaxgait._em import model_log_likelihood
+from jaxgait import (
+    AdaptationConfig,
+    GaitTransform,
+    adapt,
+    adapt_all,
+    apply_transform,
+    select_model,
+    train_gait_models,
+)
+from jaxgait.internal import adapt_group as _adapt_group
+from jaxgait.internal import (
+    cmllr_statistics,
+    fit_cmllr,
+    fit_duration_transform,
+    fit_mllr_mean,
+    identity_transform,
+    map_update,
+    model_log_likelihood,
+)
+from jaxgait.internal import to_training_takes as _to_training_takes
 
 J = 3
 
@@ -65,10 +85,10 @@ def test_cmllr_bfgs_matches_row_by_row(block):
     p = np.eye(3)[None] + 0.3 * rng.normal(size=(1, 3, 3))
     q = 0.2 * rng.normal(size=(1, 3))
     stats = hard_statistics(_samples(truth, 4, transform=(p, q)), block_size=block)
-    g, k, beta = ad.cmllr_statistics(model, stats)
+    g, k, beta = cmllr_statistics(model, stats)
     g, k, beta = np.asarray(g.sum(0)[0]), np.asarray(k.sum(0)[0]), float(beta.sum())
     w_oracle = row_by_row_cmllr(g, k, beta)
-    a, bias, _ = ad.fit_cmllr(model, stats, regression="global", prior_weight=0.0, rtol=1e-12,
+    a, bias, _ = fit_cmllr(model, stats, regression="global", prior_weight=0.0, rtol=1e-12,
                            atol=1e-12, max_steps=4000)
     w = np.concatenate([np.asarray(a[0, 0]), np.asarray(bias[0, 0])[:, None]], 1)
     np.testing.assert_allclose(w, w_oracle, rtol=1e-6, atol=1e-6)
@@ -78,7 +98,7 @@ def test_mllr_mean_matches_closed_form(truth):
     samples = _samples(truth, 6)
     stats = hard_statistics(samples)
     model = model_from_statistics(hard_statistics(_samples(truth, 6)), truth["skel"])
-    a, bias = ad.fit_mllr_mean(model, stats, block_size=3)
+    a, bias = fit_mllr_mean(model, stats, block_size=3)
     occ = np.asarray(stats.occupancy).reshape(-1)
     prec = 1 / np.asarray(model.variance).reshape(M * N, -1, 3)
     mu = np.asarray(model.mean).reshape(M * N, -1, 3)
@@ -100,7 +120,7 @@ def test_cmllr_recovers_known_transform(truth):
     p = np.eye(3) + 0.25 * rng.normal(size=(J, 3, 3))
     q = 0.3 * rng.normal(size=(J, 3))
     stats = hard_statistics(_samples(truth, 40, transform=(p, q)))
-    a, bias, _ = ad.fit_cmllr(model, stats, regression="global", prior_weight=0.0)
+    a, bias, _ = fit_cmllr(model, stats, regression="global", prior_weight=0.0)
     pinv = np.linalg.inv(p)
     a = np.asarray(a[0]).reshape(3, J, 3, 3)  # windows x joints
     err = np.abs(a[0] - pinv).max() / np.abs(pinv).max()
@@ -114,7 +134,7 @@ def test_cmllr_recovers_known_transform(truth):
 def test_duration_transform_recovers_scale(truth):
     model = model_from_statistics(hard_statistics(_samples(truth, 40)), truth["skel"])
     stats = hard_statistics(_samples(truth, 40, dur_scale=1.6))
-    scale, bias, _ = ad.fit_duration_transform(model, stats, regression="global", prior_weight=0.0)
+    scale, bias, _ = fit_duration_transform(model, stats, regression="global", prior_weight=0.0)
     # durations drawn as 1.6 x (the base model's draws): alpha = 1.6, delta = 0
     assert abs(float(scale[0]) - 1.6) < 0.08, float(scale[0])
     assert abs(float(bias[0])) < 0.4, float(bias[0])
@@ -125,13 +145,13 @@ def test_csmaplr_prior_shrinks(truth):
     p = np.eye(3) + 0.25 * truth["rng"].normal(size=(J, 3, 3))
     stats = hard_statistics(_samples(truth, 4, transform=(p, np.zeros((J, 3)))))
     eye = np.broadcast_to(np.eye(3), (M, 9 * J // 3, 3, 3))
-    a_free, _, _ = ad.fit_cmllr(model, stats, regression="step", prior_weight=0.0,
+    a_free, _, _ = fit_cmllr(model, stats, regression="step", prior_weight=0.0,
                              min_class_occupancy=0.0)
-    a_root, _, _ = ad.fit_cmllr(model, stats, regression="global", prior_weight=0.0)
-    a_mid, _, _ = ad.fit_cmllr(model, stats, regression="step", prior_weight=300.0,
+    a_root, _, _ = fit_cmllr(model, stats, regression="global", prior_weight=0.0)
+    a_mid, _, _ = fit_cmllr(model, stats, regression="step", prior_weight=300.0,
                             min_class_occupancy=0.0)
-    a_mid_root, _, _ = ad.fit_cmllr(model, stats, regression="global", prior_weight=300.0)
-    a_id, _, _ = ad.fit_cmllr(model, stats, regression="global", prior_weight=1e9)
+    a_mid_root, _, _ = fit_cmllr(model, stats, regression="global", prior_weight=300.0)
+    a_id, _, _ = fit_cmllr(model, stats, regression="global", prior_weight=1e9)
     # the prior pulls every child towards its parent (the root) and the root to the identity
     spread_free = np.abs(np.asarray(a_free) - np.asarray(a_root)).max(axis=(1, 2, 3))
     spread_mid = np.abs(np.asarray(a_mid) - np.asarray(a_mid_root)).max(axis=(1, 2, 3))
@@ -139,7 +159,7 @@ def test_csmaplr_prior_shrinks(truth):
     assert spread_free.min() > 1e-2  # the classes really differ without the prior
     np.testing.assert_allclose(np.asarray(a_id), eye, atol=1e-4)
     # a class below the occupancy threshold uses the root's transform exactly
-    a_thr, _, _ = ad.fit_cmllr(model, stats, regression="step", prior_weight=0.0,
+    a_thr, _, _ = fit_cmllr(model, stats, regression="step", prior_weight=0.0,
                             min_class_occupancy=1e9)
     np.testing.assert_allclose(np.asarray(a_thr), np.asarray(a_root), atol=1e-12)
 
@@ -149,12 +169,12 @@ def test_apply_transform_is_the_feature_transform(truth):
     and the mean is A^-1 (mu - b) for any A."""
     rng = truth["rng"]
     model = model_from_statistics(hard_statistics(_samples(truth, 4)), truth["skel"])
-    ident = ad.identity_transform(model)
+    ident = identity_transform(model)
     diag = rng.uniform(0.5, 2, size=ident.bias.shape)
     a = jnp.asarray(np.einsum("...i,ij->...ij", diag, np.eye(3)))
-    t = ad.GaitTransform(a, jnp.asarray(rng.normal(size=ident.bias.shape)),
+    t = GaitTransform(a, jnp.asarray(rng.normal(size=ident.bias.shape)),
                          jnp.full(M, 1.3), jnp.full(M, 0.5))
-    out = ad.apply_transform(model, t)
+    out = apply_transform(model, t)
     o = rng.normal(size=model.n_features)
     m_, s_ = 2, 3
     mu, var = np.asarray(model.mean[m_, s_]), np.asarray(model.variance[m_, s_])
@@ -181,19 +201,19 @@ def test_map_update_oracle(truth):
     model = model_from_statistics(hard_statistics(_samples(truth, 4)), truth["skel"])
     stats = hard_statistics(_samples(truth, 3, dur_scale=1.3))
     tau = 7.0
-    out = ad.map_update(model, stats, tau=tau, duration_tau=2.0)
+    out = map_update(model, stats, tau=tau, duration_tau=2.0)
     occ = np.asarray(stats.occupancy)[..., None]
     mu = np.asarray(model.mean)
     expect = (tau * mu + np.asarray(stats.first)) / (tau + occ)
     np.testing.assert_allclose(np.asarray(out.mean), expect, rtol=1e-10)
     # tau -> 0: the ML estimate; tau -> inf: the prior
-    ml = ad.map_update(model, stats, tau=1e-9)
+    ml = map_update(model, stats, tau=1e-9)
     seen = occ[..., 0] > 0  # the ML limit exists where a state saw data; others keep the prior
     assert seen.sum() >= seen.size // 2
     np.testing.assert_allclose(np.asarray(ml.mean)[seen], (np.asarray(stats.first) / np.where(
         occ > 0, occ, 1))[seen], rtol=1e-6)
     np.testing.assert_allclose(np.asarray(ml.mean)[~seen], mu[~seen], rtol=1e-6)
-    pr = ad.map_update(model, stats, tau=1e12, duration_tau=1e12)
+    pr = map_update(model, stats, tau=1e12, duration_tau=1e12)
     np.testing.assert_allclose(np.asarray(pr.mean), mu, rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(np.asarray(pr.duration_mean), np.asarray(model.duration_mean),
                                rtol=1e-6)
@@ -202,7 +222,7 @@ def test_map_update_oracle(truth):
 # ---------------------------------------------------------------- the pipeline, synthetic
 from collections import namedtuple  # noqa: E402
 
-from jaxgait._synthetic import synthetic_take  # noqa: E402
+from jaxgait import synthetic_take  # noqa: E402
 
 Key = namedtuple("Key", "subject style take")
 Take = namedtuple("Take", "key motion steps")
@@ -221,7 +241,7 @@ def pipeline():
     # train on takes 0-2 of slow and normal; fast is added later; take 3 is held out
     train = [t for (s, st, k), t in takes.items() if k < 3 and st != "fast"]
     seen = []
-    average, bank, keys = ad.train_gait_models(
+    average, bank, keys = train_gait_models(
         train, sat_iterations=1, em_iterations=4, progress=False, rounds=2,
         em_callback=seen.append,
     )
@@ -230,7 +250,7 @@ def pipeline():
 
 def _per_frame(model, takes, maxd=48):
     """Per-frame log-likelihood, padded to one shape (one compilation for every call)."""
-    return model_log_likelihood(model, ad._to_training_takes(takes, model),
+    return model_log_likelihood(model, _to_training_takes(takes, model),
                                 max_duration=maxd, pad_frames=512, pad_steps=16)[1]
 
 
@@ -240,7 +260,7 @@ def test_pipeline_shapes_and_progress(pipeline):
     assert sorted(keys) == sorted((s, st) for s in SUBJECTS for st in ("slow", "normal"))
     assert bank.batch_shape == (len(keys),)
     assert bank.mean.dtype == jnp.float32
-    assert ad.select_model(bank, keys, "s01", "slow").batch_shape == ()
+    assert select_model(bank, keys, "s01", "slow").batch_shape == ()
     assert len(pipeline["progress"]) >= 2  # the EM reported each iteration
 
 
@@ -251,7 +271,7 @@ def test_adapted_beat_average_on_held_out(pipeline):
         for st in ("slow", "normal"):
             held = [t[(s, st, 3)]]
             a = _per_frame(avg, held)
-            b = _per_frame(ad.select_model(pipeline["bank"], pipeline["keys"], s, st), held)
+            b = _per_frame(select_model(pipeline["bank"], pipeline["keys"], s, st), held)
             assert b > a, (s, st, a, b)
 
 
@@ -264,13 +284,13 @@ def _step_duration(model):
 def test_slow_models_have_longer_steps_and_new_style(pipeline):
     t, avg, bank, keys = (pipeline[k] for k in ("takes", "average", "bank", "keys"))
     # a new style (fast), adapted from the existing average model alone
-    fast_bank, fast_keys = ad.adapt_all(
+    fast_bank, fast_keys = adapt_all(
         avg, None, groups={(s, "fast"): [t[(s, "fast", k)] for k in range(3)] for s in SUBJECTS},
         rounds=2,
     )
     for s in SUBJECTS:
-        slow = ad.select_model(bank, keys, s, "slow")
-        fast = ad.select_model(fast_bank, fast_keys, s, "fast")
+        slow = select_model(bank, keys, s, "slow")
+        fast = select_model(fast_bank, fast_keys, s, "fast")
         assert _step_duration(slow) > _step_duration(fast), s
         held = [t[(s, "fast", 3)]]
         assert _per_frame(fast, held) > _per_frame(avg, held), s
@@ -284,8 +304,9 @@ def test_slow_models_have_longer_steps_and_new_style(pipeline):
 def test_adapt_does_not_recompile_per_subject(pipeline, monkeypatch):
     """A loop over subjects with adapt(..., pad=...) and a whole adapt_all: traced once each."""
     t, avg = pipeline["takes"], pipeline["average"]
-    cfg = ad.AdaptationConfig(max_duration=48, rounds=1)
-    original = ad._adapt_group
+    cfg = AdaptationConfig(max_duration=48, rounds=1)
+    original = _adapt_group
+    ad = sys.modules[adapt.__module__]  # the module adapt and adapt_all read _adapt_group from
     traces = []
 
     def counted(*args, **kwargs):
@@ -293,13 +314,13 @@ def test_adapt_does_not_recompile_per_subject(pipeline, monkeypatch):
         return original(*args, **kwargs)
 
     monkeypatch.setattr(ad, "_adapt_group", eqx.debug.assert_max_traces(counted, max_traces=1))
-    models = [ad.adapt(avg, [t[(s, "fast", k)] for k in range(2)], config=cfg,
+    models = [adapt(avg, [t[(s, "fast", k)] for k in range(2)], config=cfg,
                        pad=(512, 16, 2)) for s in SUBJECTS]
     assert not np.allclose(np.asarray(models[0].mean), np.asarray(models[1].mean))
     assert len(traces) == 1  # traced (this config is new to the process), and only once
     monkeypatch.setattr(ad, "_adapt_group", eqx.debug.assert_max_traces(counted, max_traces=1))
     groups = {(s,): [t[(s, "fast", k)] for k in range(2)] for s in SUBJECTS}
-    bank, keys = ad.adapt_all(avg, None, groups=groups, config=cfg, group_chunk=2)  # 2 chunks
+    bank, keys = adapt_all(avg, None, groups=groups, config=cfg, group_chunk=2)  # 2 chunks
     assert bank.batch_shape == (3,) and keys == [(s,) for s in SUBJECTS]
     assert len(traces) == 2  # the chunked adapt_all traced its group function once
 
@@ -323,14 +344,14 @@ def test_real_data_pipeline(bandai_dir, tmp_path):
             for st in styles}
     held_keys = {t.key for v in held.values() for t in v}
     train = [t for t in takes if t.key not in held_keys]
-    average, bank, keys = ad.train_gait_models(train, by=("style",), sat_iterations=1,
+    average, bank, keys = train_gait_models(train, by=("style",), sat_iterations=1,
                                                em_iterations=5, progress=False)
-    from jaxgait._em import max_duration_for
-    maxd = max_duration_for(ad._to_training_takes(takes, average), 5)
+    from jaxgait.internal import max_duration_for
+    maxd = max_duration_for(_to_training_takes(takes, average), 5)
     lines = []
     for st in styles:
-        model = ad.select_model(bank, keys, st)
-        tt = ad._to_training_takes(held[st], average)
+        model = select_model(bank, keys, st)
+        tt = _to_training_takes(held[st], average)
         a = model_log_likelihood(average, tt, max_duration=maxd)[1]
         b = model_log_likelihood(model, tt, max_duration=maxd)[1]
         lines.append(f"{st}: held-out loglik/frame average {a:.1f} adapted {b:.1f}")

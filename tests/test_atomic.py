@@ -26,8 +26,13 @@ from pathlib import Path
 
 import pytest
 
+from jaxgait.internal import (
+    atomic_path,
+    remove_stale_temporaries,
+)
+from jaxgait.internal import host_tag as _host_tag
+from jaxgait.internal import pid_alive as _pid_alive
 from jaxgait.io import _atomic
-from jaxgait.io._atomic import _host_tag, _pid_alive, atomic_path, remove_stale_temporaries
 
 pytestmark = pytest.mark.skipif(os.name == "nt", reason="SIGKILL and pid probes are POSIX")
 

@@ -15,19 +15,22 @@ import numpy as np
 import pytest
 from _synthesis_fixtures import fit_uniform_model, procedural_skeleton, procedural_take
 
-import jaxgait._batch as batch_module
-from jaxgait._batch import synthesize_batch
-from jaxgait._interpolation import interpolate
-from jaxgait._kinematics import world_transforms
-from jaxgait._root import boundary_responsibilities, foot_joints, foot_points
-from jaxgait._synthesis import (
-    frame_gaussians,
+from jaxgait import (
+    foot_joints,
+    interpolate,
     state_durations,
     synthesize,
     synthesize_arrays,
+    synthesize_batch,
     walk_labels,
 )
 from jaxgait.errors import ShapeError
+from jaxgait.internal import (
+    boundary_responsibilities,
+    foot_points,
+    frame_gaussians,
+    world_transforms,
+)
 
 N_STEPS = 4
 INTERPS = (-0.5, 0.4, 1.5)
@@ -90,6 +93,8 @@ def test_a_new_bank_of_the_same_shapes_does_not_recompile(banks, monkeypatch):
         traces.append(1)  # runs once per trace of the batch core
         return frame_gaussians(*args, **kwargs)
 
+    # the module synthesize_batch reads frame_gaussians from
+    batch_module = sys.modules[synthesize_batch.__module__]
     monkeypatch.setattr(batch_module, "frame_gaussians", counting)
     grid = jnp.asarray([0.25, 0.75])  # a grid no other test compiles for
     first = synthesize_batch(a, b, grid, n_steps=5)
@@ -172,7 +177,7 @@ _SHARDED = textwrap.dedent(
     import numpy as np
     from jax.sharding import Mesh
     from test_batch import _bank
-    from jaxgait._batch import synthesize_batch
+    from jaxgait import synthesize_batch
     assert len(jax.devices()) == 4, jax.devices()
     a, b = _bank("slow", 3), _bank("fast", 3)
     grid = jnp.asarray({interps!r})

@@ -9,20 +9,22 @@ import numpy as np
 import pytest
 from _synthesis_fixtures import synthetic_set
 
-from jaxgait._batch import synthesize_batch
-from jaxgait._control import (
+from jaxgait import (
+    STEP_MODELS,
+    Motion,
     estimate_interp,
     estimate_mix,
     fit_interp_to_speed,
+    interpolate,
+    mix,
     relaxed_speed,
     step_duration_statistics,
     step_durations,
+    synthesize,
+    synthesize_batch,
+    walk_labels,
     walking_speed,
 )
-from jaxgait._interpolation import interpolate, mix
-from jaxgait._motion import Motion
-from jaxgait._steps import STEP_MODELS
-from jaxgait._synthesis import synthesize, walk_labels
 from jaxgait.errors import ShapeError
 
 RECOVERY_GRID = (-1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0)

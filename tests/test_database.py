@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import jaxgait
-from jaxgait._steps import StepSegmentation
+from jaxgait import StepSegmentation
 from jaxgait.io.database import GaitDatabase, TakeKey
 
 
@@ -114,7 +114,7 @@ def test_bad_files_give_clear_errors(tmp_path, rng):
 _WRITER = textwrap.dedent(
     """
     import sys, numpy as np, jaxgait
-    from jaxgait._steps import StepSegmentation
+    from jaxgait import StepSegmentation
     from jaxgait.io.database import GaitDatabase
     rng = np.random.default_rng(int(sys.argv[2]))
     skel = jaxgait.Skeleton(["a", "b"], [-1, 0], np.ones((2, 3)))

@@ -11,19 +11,16 @@ import pytest
 from _gait_fakes import M, N, sample_take, skeleton
 
 import jaxgait
-from jaxgait._em import (
-    EMProgress,
+from jaxgait import EMProgress, fit_average_model, hsmm_posterior, take_features
+from jaxgait.internal import (
     TrainingTake,
-    fit_average_model,
     gait_statistics,
     initial_model,
     make_batch,
     max_duration_for,
     model_log_likelihood,
-    take_features,
     take_features_np,
 )
-from jaxgait._forward_backward import hsmm_posterior
 
 J = 2
 
@@ -162,8 +159,9 @@ def test_short_step_is_a_clear_error(fake):
 
 def test_jit_once_over_iterations(fake, monkeypatch):
     """The EM step is traced once for all iterations (same padded shapes)."""
-    from jaxgait import _em
+    import sys
 
+    _em = sys.modules[fit_average_model.__module__]  # the module the EM step reads it from
     traces = []
     real = _em.gait_statistics
 

@@ -10,15 +10,23 @@ import pytest
 from _bandai_cache import read_cached
 from conftest import BANDAI, SHARED_DATA
 
-from jaxgait import Skeleton, detect_steps, synthetic_skeleton
-from jaxgait._feet import find_feet, foot_joints, locomotion_joints, side_of
-from jaxgait._root import foot_joints as root_foot_joints
-from jaxgait._root import foot_points, root_trajectory, stance_from_boundaries
-from jaxgait._steps import find_feet as steps_find_feet
-from jaxgait._steps import foot_contacts
-from jaxgait._synthetic import SYNTHETIC_JOINTS, synthetic_take
+from jaxgait import (
+    SYNTHETIC_JOINTS,
+    Skeleton,
+    detect_steps,
+    find_feet,
+    foot_contacts,
+    foot_joints,
+    locomotion_joints,
+    root_trajectory,
+    side_of,
+    synthetic_skeleton,
+    synthetic_take,
+)
+from jaxgait import find_feet as steps_find_feet
+from jaxgait import foot_joints as root_foot_joints
 from jaxgait.errors import ConfigurationError
-from jaxgait.render._stick import limb_side
+from jaxgait.internal import foot_points, limb_side, stance_from_boundaries
 
 CMU_ICLONE = SHARED_DATA / "cmu-iclone"
 

@@ -13,9 +13,7 @@ from scipy.special import logsumexp
 from scipy.stats import norm
 
 import jaxgait
-from jaxgait import LeftRightHSMM
-from jaxgait._duration import duration_log_pmf
-from jaxgait._forward_backward import observation_log_likelihood
+from jaxgait import LeftRightHSMM, duration_log_pmf, observation_log_likelihood
 
 
 def random_chain(rng, n_states, n_feat, max_duration, dtype=np.float64):
@@ -262,7 +260,9 @@ def test_float32_matches_float64_on_realistic_size(rng):
 def test_internal_windows_sums_and_cumsum_against_numpy(rng):
     """The recursions' building blocks (windows, block segment sums, cumulative sums over
     frames) against direct numpy, at sizes spanning several blocks and not multiples of them."""
-    from jaxgait._forward_backward import _block_sums, _cumsum_frames, _window
+    from jaxgait.internal import block_sums as _block_sums
+    from jaxgait.internal import cumsum_frames as _cumsum_frames
+    from jaxgait.internal import window as _window
 
     v = rng.normal(size=(2, 23))
     for n in (1, 5, 8, 30):

@@ -8,9 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgait._interpolation import interpolate, mix
-from jaxgait._model import GaitModel
-from jaxgait._motion import Skeleton
+from jaxgait import GaitModel, Skeleton, interpolate, mix
 from jaxgait.errors import ConfigurationError, ShapeError
 
 N_JOINTS = 3

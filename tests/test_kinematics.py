@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from jaxgait import Motion, Skeleton, forward_kinematics
-from jaxgait._kinematics import end_site_positions, world_transforms
+from jaxgait.internal import end_site_positions, world_transforms
 
 
 def _random_skeleton(rng, n=9):

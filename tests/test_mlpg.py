@@ -162,7 +162,7 @@ def test_shape_errors():
 
 def test_trajectory_log_density_matches_a_dense_gaussian_and_ignores_padding():
     """log N(c; c_bar, R^-1) with R = W^T P W built densely (edge rows of precision zero)."""
-    from jaxgait._mlpg import trajectory_log_density
+    from jaxgait.internal import trajectory_log_density
 
     rng = np.random.default_rng(3)
     n, d = 11, 2

@@ -32,7 +32,7 @@ import numpy as np
 import pytest
 
 import jaxgait
-from jaxgait._feet import foot_joints
+from jaxgait import foot_joints
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("JAXGAIT_SHARED_DATA", REPO.parent / "shared" / "data"))
@@ -122,7 +122,7 @@ def _steady_durations(walk) -> float:
 
 # ------------------------------------------------------------------------------ Bandai-Namco
 def _measure_bandai(folder: Path) -> dict:
-    from jaxgait._em import _as_training_takes
+    from jaxgait.internal import as_training_takes as _as_training_takes
 
     entries = []
     for group, styles in BANDAI_GROUPS.items():

@@ -262,7 +262,7 @@ def test_unknown_step_label_and_wrong_joint_count_are_jaxgait_errors(tmp_path, d
     path.write_bytes(database_bytes)
     with GaitDatabase.open(path) as db:
         takes = [db.load(k) for k in db.takes()]
-    from jaxgait._validation import validate_training_takes
+    from jaxgait import validate_training_takes
 
     model = small_model(4, joints=2)  # 2 joints; the database has 18
     with pytest.raises(jaxgait.TrainingDataError, match=r"s0/normal/0.*18 joints.*2 joints"):

@@ -17,16 +17,14 @@ import pytest
 from _gait_fakes import M, N, sample_take, skeleton
 
 import jaxgait
-from jaxgait._checkpoint import load_checkpoint, save_checkpoint
-from jaxgait._em import (
+from jaxgait import fit_average_model, load_checkpoint, save_checkpoint, validate_training_takes
+from jaxgait.internal import (
     TrainingTake,
-    fit_average_model,
     gait_statistics,
     global_variance_floor,
     make_batch,
     maximise,
 )
-from jaxgait._validation import validate_training_takes
 
 J = 2
 

@@ -20,7 +20,17 @@ from scipy.spatial.transform import Rotation
 
 from jaxgait import Motion, Skeleton
 from jaxgait.errors import ConfigurationError, ShapeError
+from jaxgait.internal import (
+    CENTRE_COLOR,
+    LEFT_COLOR,
+    RIGHT_COLOR,
+    limb_side,
+    world_points,
+    write_gif,
+)
+from jaxgait.internal import MARGINS as _MARGINS
 from jaxgait.render import (
+    joint_steps,
     mp4_writer,
     plot_speed_vs_interp,
     plot_steps_comparison,
@@ -31,17 +41,7 @@ from jaxgait.render import (
     save_speed_vs_interp,
     save_steps_comparison,
     save_strip,
-)
-from jaxgait.render._animation import write_gif
-from jaxgait.render._figures import joint_steps
-from jaxgait.render._stick import (
-    _MARGINS,
-    CENTRE_COLOR,
-    LEFT_COLOR,
-    RIGHT_COLOR,
-    limb_side,
     stick_figure,
-    world_points,
 )
 
 
@@ -409,19 +409,15 @@ def test_joint_steps_cuts_by_segmentation():
 
 
 def test_default_contacts_follow_the_library():
-    import jaxgait._steps
+    from jaxgait import foot_contacts
 
     motion, _ = walker(30)
     stick_only = render_strip(motion, contacts=False)
     auto = render_strip(motion)
-    detect = getattr(jaxgait._steps, "foot_contacts", None)
-    if detect is None:  # nothing to detect them with yet: no contacts drawn
-        np.testing.assert_array_equal(auto, stick_only)
-    else:
-        detected = np.asarray(detect(motion))
-        np.testing.assert_array_equal(auto, render_strip(motion, contacts=detected))
-        if detected.any():
-            assert not np.array_equal(auto, stick_only)
+    detected = np.asarray(foot_contacts(motion))
+    assert detected.any()  # a walk has contacts: the comparison below can fail
+    np.testing.assert_array_equal(auto, render_strip(motion, contacts=detected))
+    assert not np.array_equal(auto, stick_only)
 
 
 @pytest.mark.realdata
@@ -444,7 +440,7 @@ def test_render_real_take(bandai_dir):
 def test_synthetic_walk_contacts_sit_on_the_ground():
     import jax
 
-    from jaxgait._synthetic import synthetic_take
+    from jaxgait import synthetic_take
 
     motion, steps = synthetic_take(0, "normal", n_steps=4, key=jax.random.key(0))
     stick = stick_figure(motion)

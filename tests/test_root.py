@@ -8,17 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgait._root import (
-    boundary_responsibilities,
-    foot_joints,
-    foot_points,
-    root_trajectory,
-    stance_foot_slip,
-    stance_from_boundaries,
-)
-from jaxgait._synthesis import measure_slip
-from jaxgait._synthetic import synthetic_take
+from jaxgait import foot_joints, measure_slip, root_trajectory, stance_foot_slip, synthetic_take
 from jaxgait.errors import ConfigurationError, ShapeError
+from jaxgait.internal import boundary_responsibilities, foot_points, stance_from_boundaries
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,19 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from jaxgait import _rotations as rot
+from jaxgait import (
+    euler_to_matrix,
+    expmap_to_matrix,
+    expmap_to_quaternion,
+    make_expmap_continuous,
+    matrix_to_euler,
+    matrix_to_expmap,
+    matrix_to_quaternion,
+    quaternion_to_expmap,
+    quaternion_to_matrix,
+)
 from jaxgait.errors import ConfigurationError
+from jaxgait.internal import EULER_ORDERS, quaternion_multiply
 
 
 def _random_rotvecs(rng, n):
@@ -30,8 +41,8 @@ def _special_rotvecs(rng):
 def test_expmap_to_matrix_and_quaternion_match_scipy(rng):
     r = np.concatenate([_random_rotvecs(rng, 200), _special_rotvecs(rng)])
     ref = Rotation.from_rotvec(r)
-    np.testing.assert_allclose(rot.expmap_to_matrix(r), ref.as_matrix(), atol=1e-12)
-    q = np.array(rot.expmap_to_quaternion(r))
+    np.testing.assert_allclose(expmap_to_matrix(r), ref.as_matrix(), atol=1e-12)
+    q = np.array(expmap_to_quaternion(r))
     xyzw = ref.as_quat()
     wxyz = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
     # Same rotation up to the sign of the quaternion; our w is >= 0 for angles <= pi.
@@ -42,16 +53,16 @@ def test_expmap_to_matrix_and_quaternion_match_scipy(rng):
 
 def test_quaternion_order_is_scalar_first():
     # 90 degrees about +Z: (w, x, y, z) = (cos 45, 0, 0, sin 45).
-    q = rot.expmap_to_quaternion(np.array([0.0, 0.0, np.pi / 2]))
+    q = expmap_to_quaternion(np.array([0.0, 0.0, np.pi / 2]))
     np.testing.assert_allclose(q, [np.sqrt(0.5), 0, 0, np.sqrt(0.5)], atol=1e-15)
-    m = rot.quaternion_to_matrix(np.array([np.sqrt(0.5), 0, 0, np.sqrt(0.5)]))
+    m = quaternion_to_matrix(np.array([np.sqrt(0.5), 0, 0, np.sqrt(0.5)]))
     np.testing.assert_allclose(np.asarray(m) @ [1.0, 0, 0], [0, 1.0, 0], atol=1e-15)
 
 
 def test_matrix_to_expmap_and_quaternion_roundtrip(rng):
     r = np.concatenate([_random_rotvecs(rng, 200), _special_rotvecs(rng)])
     m = Rotation.from_rotvec(r).as_matrix()
-    back = np.array(rot.matrix_to_expmap(m))
+    back = np.array(matrix_to_expmap(m))
     np.testing.assert_allclose(Rotation.from_rotvec(back).as_matrix(), m, atol=1e-9)
     # The angle is in [0, pi] and equals scipy's.
     np.testing.assert_allclose(
@@ -60,20 +71,20 @@ def test_matrix_to_expmap_and_quaternion_roundtrip(rng):
     # Away from pi (where r and -r are the same rotation) the exp map itself is recovered.
     ok = np.linalg.norm(r, axis=1) < np.pi - 1e-3
     np.testing.assert_allclose(back[ok], r[ok], atol=1e-9)
-    q = np.array(rot.matrix_to_quaternion(m))
-    np.testing.assert_allclose(rot.quaternion_to_matrix(q), m, atol=1e-12)
-    np.testing.assert_allclose(rot.quaternion_to_expmap(q), back, atol=1e-9)
+    q = np.array(matrix_to_quaternion(m))
+    np.testing.assert_allclose(quaternion_to_matrix(q), m, atol=1e-12)
+    np.testing.assert_allclose(quaternion_to_expmap(q), back, atol=1e-9)
 
 
 def test_quaternion_multiply_matches_matrix_product(rng):
     a, b = _random_rotvecs(rng, 50), _random_rotvecs(rng, 50)
-    qa, qb = rot.expmap_to_quaternion(a), rot.expmap_to_quaternion(b)
-    prod = rot.quaternion_to_matrix(rot.quaternion_multiply(qa, qb))
+    qa, qb = expmap_to_quaternion(a), expmap_to_quaternion(b)
+    prod = quaternion_to_matrix(quaternion_multiply(qa, qb))
     ref = (Rotation.from_rotvec(a) * Rotation.from_rotvec(b)).as_matrix()
     np.testing.assert_allclose(prod, ref, atol=1e-12)
 
 
-@pytest.mark.parametrize("order", rot.EULER_ORDERS)
+@pytest.mark.parametrize("order", EULER_ORDERS)
 def test_euler_matches_scipy_intrinsic(order, rng):
     angles = rng.uniform(-np.pi, np.pi, size=(300, 3))
     angles[:, 1] = rng.uniform(-np.pi / 2, np.pi / 2, size=300)
@@ -82,21 +93,21 @@ def test_euler_matches_scipy_intrinsic(order, rng):
     angles[1] = [0.3, -np.pi / 2, 0.5]
     angles[2] = 0.0
     ref = Rotation.from_euler(order.upper(), angles).as_matrix()  # upper case = intrinsic
-    m = np.array(rot.euler_to_matrix(angles, order))
+    m = np.array(euler_to_matrix(angles, order))
     np.testing.assert_allclose(m, ref, atol=1e-12)
-    back = np.array(rot.matrix_to_euler(m, order))
-    np.testing.assert_allclose(rot.euler_to_matrix(back, order), ref, atol=1e-6)
+    back = np.array(matrix_to_euler(m, order))
+    np.testing.assert_allclose(euler_to_matrix(back, order), ref, atol=1e-6)
     assert np.all(np.abs(back[:, 1]) <= np.pi / 2 + 1e-12)
     # Away from gimbal lock the angles themselves come back.
     free = np.abs(np.abs(angles[:, 1]) - np.pi / 2) > 1e-3
     np.testing.assert_allclose(back[free], angles[free], atol=1e-9)
-    lower = np.array(rot.euler_to_matrix(angles, order.lower()))
+    lower = np.array(euler_to_matrix(angles, order.lower()))
     np.testing.assert_allclose(lower, m, atol=0)
 
 
 def test_bad_euler_order_raises():
     with pytest.raises(ConfigurationError, match="XXY"):
-        rot.euler_to_matrix(np.zeros(3), "XXY")
+        euler_to_matrix(np.zeros(3), "XXY")
 
 
 def _fd_grad(f, x, eps=1e-6):
@@ -115,10 +126,10 @@ def test_gradients_finite_and_correct_near_zero(point):
     w = np.array([[0.3, -1.2, 0.7], [2.0, 0.1, -0.4], [0.5, 0.5, 1.5]])
 
     def f_mat(r):
-        return jnp.sum(rot.expmap_to_matrix(r) * w)
+        return jnp.sum(expmap_to_matrix(r) * w)
 
     def f_quat(r):
-        return jnp.sum(rot.expmap_to_quaternion(r) * jnp.array([0.2, 1.0, -0.7, 0.4]))
+        return jnp.sum(expmap_to_quaternion(r) * jnp.array([0.2, 1.0, -0.7, 0.4]))
 
     for f in (f_mat, f_quat):
         g = np.array(jax.grad(f)(jnp.asarray(point)))
@@ -129,7 +140,7 @@ def test_gradients_finite_and_correct_near_zero(point):
     # Inverse direction at the identity: d expmap / d quaternion is finite.
     def f_log(v):
         q = jnp.concatenate([jnp.ones(1), v])
-        return jnp.sum(rot.quaternion_to_expmap(q) * jnp.array([1.0, -2.0, 0.5]))
+        return jnp.sum(quaternion_to_expmap(q) * jnp.array([1.0, -2.0, 0.5]))
 
     v0 = point[:3] * 0.5
     g = np.array(jax.grad(f_log)(jnp.asarray(v0)))
@@ -139,9 +150,9 @@ def test_gradients_finite_and_correct_near_zero(point):
 
 def test_float32_is_kept():
     r = jnp.ones((4, 3), jnp.float32) * 0.1
-    assert rot.expmap_to_matrix(r).dtype == jnp.float32
-    assert rot.matrix_to_expmap(rot.expmap_to_matrix(r)).dtype == jnp.float32
-    assert rot.euler_to_matrix(r, "ZXY").dtype == jnp.float32
+    assert expmap_to_matrix(r).dtype == jnp.float32
+    assert matrix_to_expmap(expmap_to_matrix(r)).dtype == jnp.float32
+    assert euler_to_matrix(r, "ZXY").dtype == jnp.float32
 
 
 def test_make_expmap_continuous_removes_2pi_jumps(rng):
@@ -152,10 +163,10 @@ def test_make_expmap_continuous_removes_2pi_jumps(rng):
     spin = t[:, None] * axis
     wobble = 0.3 * np.sin(t)[:, None] * np.array([1.0, 0.0, 0.0]) + np.array([0.0, 0.2, 0.0])
     true = np.stack([spin, wobble], axis=1)  # (T, 2, 3), continuous
-    wrapped = np.array(rot.matrix_to_expmap(Rotation.from_rotvec(true.reshape(-1, 3)).as_matrix()))
+    wrapped = np.array(matrix_to_expmap(Rotation.from_rotvec(true.reshape(-1, 3)).as_matrix()))
     wrapped = wrapped.reshape(true.shape)
     assert np.max(np.abs(np.diff(wrapped, axis=0))) > 5.0  # the wrapped series jumps
-    out = np.array(rot.make_expmap_continuous(wrapped))
+    out = np.array(make_expmap_continuous(wrapped))
     # Same rotation in every frame ...
     np.testing.assert_allclose(
         Rotation.from_rotvec(out.reshape(-1, 3)).as_matrix(),

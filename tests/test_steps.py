@@ -10,6 +10,7 @@ import pytest
 from _bandai_cache import read_cached
 from conftest import BANDAI
 
+import jaxgait
 from jaxgait import (
     STEP_MODELS,
     Motion,
@@ -144,9 +145,8 @@ def test_find_feet_fails_clearly():
 
 @pytest.mark.parametrize("style", ["slow", "normal", "fast"])
 def test_recovers_synthetic_ground_truth(style):
-    synthetic = pytest.importorskip("jaxgait._synthetic")
     for take in range(2):
-        motion, truth = synthetic.synthetic_take(take, style, take=take, key=jax.random.key(7))
+        motion, truth = jaxgait.synthetic_take(take, style, take=take, key=jax.random.key(7))
         steps = detect_steps(motion)
         assert steps.labels == truth.labels
         assert np.max(np.abs(steps.boundaries - truth.boundaries)) <= 2

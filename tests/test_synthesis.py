@@ -15,19 +15,21 @@ from _synthesis_fixtures import (
     synthetic_set,
 )
 
-from jaxgait._batch import synthesize_batch
-from jaxgait._control import step_durations, walking_speed
-from jaxgait._interpolation import interpolate
-from jaxgait._limits import count_limit_violations, learn_joint_limits
-from jaxgait._motion import Motion
-from jaxgait._steps import STEP_MODELS
-from jaxgait._synthesis import (
+from jaxgait import (
+    STEP_MODELS,
+    Motion,
+    count_limit_violations,
     integer_durations,
+    interpolate,
+    learn_joint_limits,
     measure_slip,
     state_durations,
+    step_durations,
     synthesize,
     synthesize_arrays,
+    synthesize_batch,
     walk_labels,
+    walking_speed,
 )
 from jaxgait.errors import ConfigurationError
 

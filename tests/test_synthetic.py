@@ -13,7 +13,18 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import jaxgait
-from jaxgait import _synthetic as syn
+from jaxgait import (
+    JOINT_RANGES,
+    SYNTHETIC_JOINTS,
+    synthetic_database,
+    synthetic_skeleton,
+    synthetic_subject,
+    synthetic_take,
+)
+from jaxgait.internal import heel as _heel
+from jaxgait.internal import seed_from_key as _seed_from_key
+from jaxgait.internal import subject_from_seed as _subject_from_seed
+from jaxgait.internal import synthetic_take_with_attrs as _synthetic_take_with_attrs
 
 STYLES = ("slow", "normal", "fast")
 N_SUBJECTS = 4
@@ -47,7 +58,7 @@ def takes():
     out = {}
     for s in range(N_SUBJECTS):
         for style in STYLES:
-            out[s, style] = syn._synthetic_take_with_attrs(
+            out[s, style] = _synthetic_take_with_attrs(
                 s, style, take=0, fps=30.0, n_steps=8, key=key
             )
     return out
@@ -55,8 +66,8 @@ def takes():
 
 def test_skeleton_follows_winter_fractions():
     h = 1.80
-    skel = syn.synthetic_skeleton(h)
-    assert skel.names == syn.SYNTHETIC_JOINTS and skel.n_joints == 18
+    skel = synthetic_skeleton(h)
+    assert skel.names == SYNTHETIC_JOINTS and skel.n_joints == 18
     with jax.enable_x64(True):
         p = np.asarray(jaxgait.forward_kinematics(skel, np.zeros((1, 3)), np.zeros((1, 18, 3))))[0]
     # root placed so that the rest pose stands on y = 0: heel 0.039 H below the ankle
@@ -136,31 +147,31 @@ def test_step_grammar_and_contacts(takes):
 
 def test_deterministic_for_a_key():
     k = jax.random.key(3)
-    m1, s1 = syn.synthetic_take(2, "fast", key=k)
-    m2, s2 = syn.synthetic_take(2, "fast", key=k)
+    m1, s1 = synthetic_take(2, "fast", key=k)
+    m2, s2 = synthetic_take(2, "fast", key=k)
     np.testing.assert_array_equal(m1.rotations, m2.rotations)
     np.testing.assert_array_equal(m1.root_positions, m2.root_positions)
     np.testing.assert_array_equal(s1.boundaries, s2.boundaries)
-    m3, _ = syn.synthetic_take(2, "fast", key=jax.random.key(4))
+    m3, _ = synthetic_take(2, "fast", key=jax.random.key(4))
     assert m3.n_frames != m1.n_frames or not np.allclose(m3.rotations, m1.rotations)
     # a subject does not depend on how many others are drawn
-    a, b = syn.synthetic_subject(5, key=k), syn.synthetic_subject(5, key=k)
+    a, b = synthetic_subject(5, key=k), synthetic_subject(5, key=k)
     assert a.attrs() == b.attrs() and np.array_equal(a.harmonics, b.harmonics)
 
 
 def test_subjects_differ_and_bad_style_is_reported():
     k = jax.random.key(0)
-    heights = [syn.synthetic_subject(i, key=k).height for i in range(20)]
+    heights = [synthetic_subject(i, key=k).height for i in range(20)]
     assert 1.55 <= min(heights) and max(heights) <= 1.95 and np.std(heights) > 0.04
     with pytest.raises(jaxgait.ConfigurationError, match="unknown synthetic style"):
-        syn.synthetic_take(0, "jog", key=k)
+        synthetic_take(0, "jog", key=k)
 
 
 def _foot_points(motion):
     """Heel, toe joint and toe tip world positions per side: (2, 3, T, 3), by the loop FK."""
     skel = motion.skeleton
     rw, pw = _world(motion)
-    heel_local = syn._heel(skel)
+    heel_local = _heel(skel)
     out = []
     for name in ("Left", "Right"):
         jf, jt = skel.index(name + "Foot"), skel.index(name + "Toe")
@@ -197,7 +208,7 @@ def _check_ranges(motion, where):
     e = _euler_deg(motion)  # [z, x, y]
     for j, name in enumerate(motion.skeleton.names):
         key = name.replace("Right", "Left")
-        (xl, xh), (yl, yh), (zl, zh) = syn.JOINT_RANGES[key]
+        (xl, xh), (yl, yh), (zl, zh) = JOINT_RANGES[key]
         x, y, z = e[:, j, 1], e[:, j, 2], e[:, j, 0]
         if name.startswith("Right"):  # mirror: y and z change sign
             y, z = -y, -z
@@ -247,7 +258,7 @@ def test_every_default_subject_is_clean():
     key = jax.random.key(0)
     for i in range(41):
         for st in STYLES:
-            motion, steps, attrs = syn._synthetic_take_with_attrs(
+            motion, steps, attrs = _synthetic_take_with_attrs(
                 i, st, take=i % 3, fps=30.0, n_steps=None, key=key
             )
             _check_no_slip(motion, steps, (i, st))
@@ -268,13 +279,13 @@ def test_all_default_subjects_order_their_speeds():
     """41 subjects of the default database: slow < normal < fast, all in 0.6-2.0 m/s, medians
     near the literature's (Murray et al. 1966: ~1.3-1.4 m/s free speed), small take spread."""
     key = jax.random.key(0)
-    seed = syn._seed_from_key(key)
+    seed = _seed_from_key(key)
     speeds = np.zeros((41, 3, 2))
     for i in range(41):
-        subject = syn._subject_from_seed(seed, i)
+        subject = _subject_from_seed(seed, i)
         for k, st in enumerate(STYLES):
             for take in range(2):
-                _, _, attrs = syn._synthetic_take_with_attrs(
+                _, _, attrs = _synthetic_take_with_attrs(
                     subject, st, take=take, fps=30.0, n_steps=4, key=None, seed=seed
                 )
                 speeds[i, k, take] = attrs["speed"]
@@ -289,7 +300,7 @@ def test_all_default_subjects_order_their_speeds():
 
 def test_small_database_writes_and_reopens(tmp_path):
     key = jax.random.key(1)
-    path = syn.synthetic_database(tmp_path / "walks.h5", n_subjects=2, takes_per_style=2,
+    path = synthetic_database(tmp_path / "walks.h5", n_subjects=2, takes_per_style=2,
                                   key=key, progress=False)
     with jaxgait.GaitDatabase.open(path) as db:
         assert db.subjects == ["s01", "s02"]
@@ -297,8 +308,8 @@ def test_small_database_writes_and_reopens(tmp_path):
         assert len(db.takes()) == 2 * 3 * 2
         assert len(db.takes(subject="s02", style="fast")) == 2
         take = db.load(("s01", "normal", 1))
-        subject = syn.synthetic_subject(0, key=key)
-        motion, steps = syn.synthetic_take(subject, "normal", take=1, key=key)
+        subject = synthetic_subject(0, key=key)
+        motion, steps = synthetic_take(subject, "normal", take=1, key=key)
         assert take.motion.skeleton == motion.skeleton
         np.testing.assert_allclose(take.motion.rotations, motion.rotations)
         np.testing.assert_array_equal(take.steps.boundaries, steps.boundaries)
@@ -308,7 +319,7 @@ def test_small_database_writes_and_reopens(tmp_path):
         slow = [db.load(k).attrs["speed"] for k in db.takes(subject="s01", style="slow")]
         assert min(fast) > max(slow)
     with pytest.raises(jaxgait.errors.DatabaseError, match="exists"):
-        syn.synthetic_database(path, n_subjects=1, takes_per_style=1, key=key, progress=False)
+        synthetic_database(path, n_subjects=1, takes_per_style=1, key=key, progress=False)
 
 
 def test_fig1_joint_curves_plot(takes, tmp_path):

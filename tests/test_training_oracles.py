@@ -14,6 +14,8 @@ CMLLR recovery also show that a wrong Jacobian weight (beta x 0.8) misses their 
 
 from __future__ import annotations
 
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -21,22 +23,24 @@ import pytest
 
 import jaxgait
 
-# the training internals these oracles check (not in jaxgait.internal yet: see the report of
-# issue 15), imported in this ONE place; `_ad` is the module whose cmllr_statistics the
+# the training internals these oracles check; `_ad` is the module whose cmllr_statistics the
 # recovery test swaps for a wrong one (a monkeypatch needs the module fit_cmllr reads)
 from jaxgait import AdaptationConfig, fit_average_model
-from jaxgait import _adaptation as _ad
-from jaxgait._adaptation import cmllr_statistics, fit_cmllr, map_update
-from jaxgait._em import (
+from jaxgait.internal import (
     GaitStatistics,
+    TrainingTake,
+    cmllr_statistics,
+    fit_cmllr,
     gait_statistics,
     initial_model,
     make_batch,
+    map_update,
     max_duration_for,
     maximise,
 )
-from jaxgait._em import update_durations as _update_durations
-from jaxgait.internal import TrainingTake
+from jaxgait.internal import update_durations as _update_durations
+
+_ad = sys.modules[fit_cmllr.__module__]
 
 STATIC = ((1.0,),)  # one window: the observations are the static features themselves
 
@@ -514,7 +518,7 @@ def test_duration_transform_maximises_its_penalised_auxiliary_function(tau):
     - tau/2 ((log alpha)^2 + delta^2), written from the docstring."""
     from scipy.optimize import minimize
 
-    from jaxgait._adaptation import fit_duration_transform
+    from jaxgait.internal import fit_duration_transform
 
     rng = np.random.default_rng(8)
     model, gamma, obs, _ = _map_problem(rng)

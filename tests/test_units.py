@@ -21,8 +21,8 @@ from scipy.spatial.transform import Rotation
 
 import jaxgait
 from jaxgait import BVHError, read_bvh, write_bvh
-from jaxgait._rig import change_frames
 from jaxgait.errors import ConfigurationError
+from jaxgait.internal import change_frames
 from jaxgait.io.bvh import LENGTH_UNITS
 
 UNITS = ["m", "cm", "mm", "in", "ft", "cmu"]
