@@ -12,10 +12,10 @@ the library factorises are small (3x3 CMLLR blocks, their 4x4 statistics, Hessia
 ``lax.fori_loop`` of vectorised row operations costs nothing next to the rest of a fit and
 vmaps into ordinary fused loops.
 
-Functions take ONE matrix (``(n, n)``) or a batch (``(..., n, n)``, mapped with
-:func:`jnp.vectorize`). Derivatives are defined by the usual matrix identities
-(``d inv(A) = -A^-1 dA A^-1``, ``d log|det A| = tr(A^-1 dA)``, ``d A^-1 b = A^-1 (db - dA x)``),
-not by differentiating the elimination.
+Matrices of at most 3x3 are inverted by cofactors (no loop at all). Functions take ONE matrix
+(``(n, n)``) or a batch (``(..., n, n)``, mapped with :func:`jnp.vectorize`). Derivatives are
+defined by the usual matrix identities (``d inv(A) = -A^-1 dA A^-1``, ``d log|det A| = tr(A^-1
+dA)``, ``d A^-1 b = A^-1 (db - dA x)``), not by differentiating the elimination.
 """
 
 from __future__ import annotations
@@ -80,7 +80,33 @@ def lu_solve(lu, perm, b: Float[Array, "*batch n m"]):
     return jnp.vectorize(_lu_solve_single, signature="(n,n),(n),(n,m)->(n,m)")(lu, perm, b)
 
 
+def _adjugate_det(a):
+    """``(adj A, det A)`` of 1x1, 2x2 and 3x3 matrices by cofactors: elementwise arithmetic, no
+    loop (the CMLLR blocks of a joint are 3x3; there the loops of the elimination cost more than
+    the arithmetic)."""
+    n = a.shape[-1]
+    if n == 1:
+        return jnp.ones_like(a), a[..., 0, 0]
+    if n == 2:
+        a00, a01, a10, a11 = a[..., 0, 0], a[..., 0, 1], a[..., 1, 0], a[..., 1, 1]
+        adj = jnp.stack([jnp.stack([a11, -a01], -1), jnp.stack([-a10, a00], -1)], -2)
+        return adj, a00 * a11 - a01 * a10
+    c = [[None] * 3 for _ in range(3)]  # c[i][j]: cofactor of entry (i, j)
+    for i in range(3):
+        for j in range(3):
+            r0, r1 = [r for r in range(3) if r != i]
+            k0, k1 = [k for k in range(3) if k != j]
+            minor = a[..., r0, k0] * a[..., r1, k1] - a[..., r0, k1] * a[..., r1, k0]
+            c[i][j] = minor if (i + j) % 2 == 0 else -minor
+    adj = jnp.stack([jnp.stack([c[j][i] for j in range(3)], -1) for i in range(3)], -2)
+    det = a[..., 0, 0] * c[0][0] + a[..., 0, 1] * c[0][1] + a[..., 0, 2] * c[0][2]
+    return adj, det
+
+
 def _solve_matrix(a, b):
+    if a.shape[-1] <= 3:
+        adj, d = _adjugate_det(a)
+        return (adj @ b) / d[..., None, None]
     lu, perm, _ = lu_factor(a)
     return lu_solve(lu, perm, b)
 
@@ -116,6 +142,9 @@ def inv(a: Float[Array, "*batch n n"]) -> Float[Array, "*batch n n"]:
 @jax.custom_jvp
 def slogdet(a: Float[Array, "*batch n n"]):
     """``(sign, log|det A|)`` as ``jnp.linalg.slogdet`` (sign 0 and -inf for a singular A)."""
+    if a.shape[-1] <= 3:
+        d = _adjugate_det(a)[1]
+        return jnp.sign(d), jnp.log(jnp.abs(d))
     lu, _, parity = lu_factor(a)
     diag = jnp.diagonal(lu, axis1=-2, axis2=-1)
     sign = parity * jnp.prod(jnp.sign(diag), axis=-1)

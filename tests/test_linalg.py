@@ -117,3 +117,50 @@ def test_compiled_programs_call_no_lapack(rng):
     assert "custom_call" not in text and "lapack" not in text  # ...and no LAPACK call
     ref = jax.jit(jax.vmap(lambda a: jnp.linalg.inv(a))).lower(a).compile().as_text()
     assert "lapack" in ref  # the check can fail: jnp.linalg does call LAPACK here
+
+
+def test_newton_polish_finishes_a_stopped_bfgs_fit_and_never_worsens_one():
+    """``newton_polish`` (the finish of the CMLLR and duration-transform fits): on a convex
+    quadratic whose optimum is known in closed form, BFGS stopped after 2 steps is not
+    converged; one polished Newton step reaches the optimum (as ``converged`` then says); at a
+    saddle (indefinite Hessian) the value is left unchanged."""
+    import optimistix as optx
+
+    from jaxgait.internal import converged, newton_polish
+
+    rng = np.random.default_rng(3)
+    m = rng.normal(size=(6, 6))
+    h = m @ m.T + np.eye(6)
+    c = rng.normal(size=(2, 3))
+    target = np.linalg.solve(h, c.reshape(-1)).reshape(2, 3)  # argmin of the quadratic
+
+    def objective(w, _):
+        v = w.reshape(-1)
+        return 0.5 * v @ h @ v - c.reshape(-1) @ v
+
+    sol = optx.minimise(objective, optx.BFGS(rtol=1e-12, atol=1e-12), jnp.zeros((2, 3)),
+                        max_steps=2, throw=False)
+    assert not bool(converged(objective, sol, None))
+    polished = newton_polish(objective, sol, None)
+    np.testing.assert_allclose(polished.value, target, rtol=1e-9, atol=1e-9)
+    assert bool(converged(objective, polished, None))
+
+    def saddle(w, _):
+        return w[0] ** 2 - w[1] ** 2
+
+    sol = optx.minimise(saddle, optx.BFGS(rtol=1e-9, atol=1e-9), jnp.array([0.3, 0.2]),
+                        max_steps=1, throw=False)
+    np.testing.assert_array_equal(newton_polish(saddle, sol, None).value, sol.value)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_cofactor_path_matches_the_elimination(rng, n):
+    """Matrices up to 3x3 go by cofactors; the elimination (lu_factor / lu_solve) is the
+    oracle here, besides numpy above."""
+    a = _matrices(rng, n)
+    b = rng.normal(size=(5, n, 2))
+    lu, perm, parity = linalg.lu_factor(a)
+    np.testing.assert_allclose(linalg.solve(a, b), linalg.lu_solve(lu, perm, b), rtol=1e-9,
+                               atol=1e-10)
+    diag = np.diagonal(np.asarray(lu), axis1=-2, axis2=-1)
+    np.testing.assert_allclose(linalg.det(a), np.asarray(parity) * diag.prod(-1), rtol=1e-9)
