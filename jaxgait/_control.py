@@ -162,7 +162,8 @@ class SpeedFit:
 
     - `interp`: the interp found; `speed`: the relaxed walk's speed there (m/s).
     - `n_steps_taken`: Newton iterations.
-    - `converged`: whether Newton reached its tolerance; `result`: optimistix's message.
+    - `converged`: whether Newton (or the bisection on the bounds it falls back on) reached its
+      tolerance; `result`: optimistix's message.
     """
 
     interp: float
@@ -256,11 +257,22 @@ def fit_interp_to_speed(
     objective = _SpeedError(n_frames, float(temperature))
     sol = _root_find(objective, (model_a, model_b, labels, target), jnp.asarray(init, dtype),
                      bounds, rtol, atol, max_steps)
+    ok, result = _outcome(sol)
+    n_steps = int(sol.stats["num_steps"])
+    if not ok:
+        # The relaxed speed wiggles by about 1 % between interps 0.005 apart (soft durations
+        # in float32), where Newton can cycle until max_steps; the target is bracketed by the
+        # bounds (checked above), and bisection on that bracket cannot cycle.
+        t_b, ok_b, k = _bisect(objective, (model_a, model_b, labels, target), bounds, dtype,
+                               rtol, atol, max_steps)
+        n_steps += k
+        if ok_b:
+            sol = eqx.tree_at(lambda x: x.value, sol, jnp.asarray(t_b, dtype))
+            ok, result = True, "successful (bisection)"
     t = sol.value
     speed = relaxed_speed(model_a, model_b, t, labels, n_frames=n_frames, temperature=temperature)
-    ok, result = _outcome(sol)
-    fit = SpeedFit(float(t), float(speed), int(sol.stats["num_steps"]), ok, result)
-    _report(ok, f"fit_interp_to_speed: Newton did not converge ({result}) after "
+    fit = SpeedFit(float(t), float(speed), n_steps, ok, result)
+    _report(ok, f"fit_interp_to_speed: Newton did not converge, nor bisection ({result}), after "
                 f"{fit.n_steps_taken} steps; last interp {fit.interp:.4f} gives "
                 f"{fit.speed:.3f} m/s for a target of {float(target_speed):g}", throw)
     return fit
@@ -294,6 +306,24 @@ class _SpeedError(eqx.Module):
             return v, slope * tangents[0]
 
         return value(t, args)
+
+
+def _bisect(fn, args, bounds, dtype, rtol, atol, max_steps):
+    """Bisection of ``fn`` (increasing in interp on average) on ``bounds``, on the host:
+    ``(interp, converged, steps)``; converged when the bracket is narrower than the tolerance
+    (a sign change, even at a jump of ``fn``)."""
+    lo, hi = (float(b) for b in bounds)
+    f_lo = float(fn(jnp.asarray(lo, dtype), args))
+    for k in range(1, int(max_steps) + 1):
+        mid = 0.5 * (lo + hi)
+        f_mid = float(fn(jnp.asarray(mid, dtype), args))
+        if (f_mid < 0) == (f_lo < 0):
+            lo, f_lo = mid, f_mid
+        else:
+            hi = mid
+        if hi - lo <= atol + rtol * abs(mid):
+            return 0.5 * (lo + hi), True, k
+    return 0.5 * (lo + hi), False, int(max_steps)
 
 
 @eqx.filter_jit
