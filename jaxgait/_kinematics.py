@@ -55,12 +55,15 @@ def world_transforms(
     """
     local = expmap_to_matrix(jnp.asarray(rotations))  # (T, J, 3, 3)
     # The rotations' dtype wins (a float64 numpy skeleton must not promote float32 motion).
-    return _compose(parents, local, offsets, root_positions, jnp)
+    return compose_transforms(parents, local, offsets, root_positions, jnp)
 
 
-def _compose(parents, local, offsets, root_positions, xp):
+def compose_transforms(parents, local, offsets, root_positions, xp):
     """World transforms from local rotation matrices ``local`` (T, J, 3, 3), with the array
-    module ``xp`` (``jax.numpy`` under jit, ``numpy`` for host-side float64 work)."""
+    module ``xp`` (``jax.numpy`` under jit, ``numpy`` for host-side float64 work): the one
+    composition of the library's forward kinematics (jitted, host numpy, the synthetic walker,
+    the renderers); ``_root.foot_points`` writes the same maths entry by entry over the feet's
+    chains only, for speed (benchmarks/README.md, bench_synthesis item 1)."""
     offsets = xp.asarray(offsets, local.dtype)
     root_positions = xp.asarray(root_positions, local.dtype)
     n_frames = local.shape[0]
@@ -143,5 +146,5 @@ def world_transforms_numpy(
         j = skeleton.n_joints
         return np.zeros((0, j, 3, 3)), np.zeros((0, j, 3))
     local = expmap_to_matrix_numpy(rotations)
-    return _compose(skeleton.parents, local, np.asarray(skeleton.offsets, np.float64),
+    return compose_transforms(skeleton.parents, local, np.asarray(skeleton.offsets, np.float64),
                     root_positions, np)

@@ -52,6 +52,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._features import window_valid_mask
+from ._kinematics import world_transforms_numpy
 from ._limits import JointLimits, apply_joint_limits
 from ._mlpg import mlpg
 from ._model import GaitModel
@@ -553,29 +554,6 @@ def _resolve_durations(model, labels, durations, total_frames, speed_factor):
     return d
 
 
-def _numpy_world(skel, root, rotations):
-    """Host forward kinematics in float64 numpy (Rodrigues), independent of the jitted code."""
-    r = np.asarray(rotations, np.float64)
-    theta = np.linalg.norm(r, axis=-1, keepdims=True)
-    axis = r / np.where(theta > 1e-12, theta, 1.0)
-    x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
-    k = np.zeros(r.shape + (3,))
-    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -z, y, -x
-    k[..., 1, 0], k[..., 2, 0], k[..., 2, 1] = z, -y, x
-    th = theta[..., None]
-    local = np.eye(3) + np.sin(th) * k + (1 - np.cos(th)) * (k @ k)
-    rot_w = np.zeros_like(local)
-    pos_w = np.zeros(r.shape)
-    for j, p in enumerate(skel.parents):
-        if p < 0:
-            rot_w[:, j] = local[:, j]
-            pos_w[:, j] = root
-        else:
-            rot_w[:, j] = rot_w[:, p] @ local[:, j]
-            pos_w[:, j] = pos_w[:, p] + rot_w[:, p] @ skel.offsets[j]
-    return rot_w, pos_w
-
-
 def measure_slip(
     motion: Motion, boundaries: Int[ArrayLike, " steps_plus_1"], labels: Sequence[str],
     *, feet=None,
@@ -590,8 +568,9 @@ def measure_slip(
     """
     skel = motion.skeleton
     feet = foot_joints(skel.names, skel.parents, skel.end_site_parents, feet=feet)
-    rest_rot, rest_pos = _numpy_world(skel, np.zeros((1, 3)), np.zeros((1, skel.n_joints, 3)))
-    rot_w, pos_w = _numpy_world(skel, motion.root_positions, motion.rotations)
+    rest_rot, rest_pos = world_transforms_numpy(skel, np.zeros((1, 3)),
+                                                np.zeros((1, skel.n_joints, 3)))
+    rot_w, pos_w = world_transforms_numpy(skel, motion.root_positions, motion.rotations)
     es_off = skel.end_site_offsets
     cands = []
     for ankle, toe, tip in feet:

@@ -65,6 +65,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._kinematics import compose_transforms
 from ._motion import Motion, Skeleton
 from .errors import ConfigurationError
 
@@ -269,34 +270,6 @@ def _matrix_to_expmap(m):
     ang = 2.0 * np.arctan2(n, w)
     scale = np.where(n > 1e-12, ang / np.maximum(n, 1e-300), 2.0 / w)
     return v * scale[..., None]
-
-
-def _expmap_to_matrix(r):
-    th = np.linalg.norm(r, axis=-1)[..., None, None]
-    small = th < 1e-8
-    ths = np.where(small, 1.0, th)
-    a = np.where(small, 1.0, np.sin(ths) / ths)
-    b = np.where(small, 0.5, (1.0 - np.cos(ths)) / ths**2)
-    x, y, z = r[..., 0], r[..., 1], r[..., 2]
-    zero = np.zeros_like(x)
-    k = np.stack([np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1),
-                  np.stack([-y, x, zero], -1)], -2)
-    return np.eye(3) + a * k + b * (k @ k)
-
-
-def _fk(parents, offsets, root, local):
-    """World rotations and positions ``(T, J, 3, 3), (T, J, 3)`` (numpy mirror of FK)."""
-    t, nj = local.shape[:2]
-    rw = np.empty_like(local)
-    pw = np.empty((t, nj, 3))
-    for j, p in enumerate(parents):
-        if p < 0:
-            rw[:, j] = local[:, j]
-            pw[:, j] = root
-        else:
-            rw[:, j] = rw[:, p] @ local[:, j]
-            pw[:, j] = pw[:, p] + rw[:, p] @ offsets[j]
-    return rw, pw
 
 
 # ------------------------------------------------------------------------------------------
@@ -939,7 +912,7 @@ def _solve_legs(skel, ang, swing_curves, a, s, u, contact, hs, strike_foot, swin
         return np.maximum(lift, 0.0)
 
     for _ in range(3):
-        rw, pw = _fk(skel.parents, offs, root, _euler(ang))
+        rw, pw = compose_transforms(skel.parents, _euler(ang), offs, root, np)
         for f in range(2):
             jh, _, ja, jt = _leg_chain(skel, f)
             tip = pw[:, jt] + np.einsum("tab,b->ta", rw[:, jt], tip_off)
