@@ -9,6 +9,7 @@ strict: true
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - Architecture: architecture.md
   - API reference:
       - Motion and BVH: reference-motion.md
       - Data and steps: reference-data.md

@@ -32,7 +32,7 @@ def main():
     args = parser.parse_args()
 
     import jaxgait
-    from jaxgait import adapt_all, adaptive_training, fit_average_model, synthetic_database
+    from jaxgait import adapt_all_details, adaptive_training, fit_average_model, synthetic_database
     from jaxgait.internal import as_training_takes as _as_training_takes
     from jaxgait.internal import max_duration_for
 
@@ -75,8 +75,9 @@ def main():
     groups = {}
     for t in takes:
         groups.setdefault((t.key.subject, t.key.style), []).append(t)
-    bank, keys, _, lls = adapt_all(average, None, groups=groups, max_duration=max_duration,
-                                      rounds=args.rounds, return_details=True)
+    details = adapt_all_details(average, None, groups=groups, max_duration=max_duration,
+                                rounds=args.rounds)
+    bank, keys, lls = details.bank, details.keys, details.loglik_per_round
     jax.block_until_ready(bank)
     times[f"adapt_all ({len(keys)} models)"] = time.perf_counter() - t0
 

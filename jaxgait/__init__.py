@@ -36,12 +36,17 @@ from typing import TYPE_CHECKING
 
 from . import errors as errors
 from ._version import __version__ as __version__
+from ._xla_flags import apply_xla_workarounds as _apply_xla_workarounds
+
+_apply_xla_workarounds()
 
 if TYPE_CHECKING:
     from ._adaptation import AdaptationConfig as AdaptationConfig
+    from ._adaptation import AdaptationDetails as AdaptationDetails
     from ._adaptation import GaitTransform as GaitTransform
     from ._adaptation import adapt as adapt
     from ._adaptation import adapt_all as adapt_all
+    from ._adaptation import adapt_all_details as adapt_all_details
     from ._adaptation import adaptive_training as adaptive_training
     from ._adaptation import apply_transform as apply_transform
     from ._adaptation import select_model as select_model

@@ -51,7 +51,7 @@ from ._em import (
     stride_scale_of,
 )
 from ._model import GaitModel
-from ._types import Array, Float, Int
+from ._types import Array, Blocking, Float, Int, Regression
 from ._validation import validate_training_takes
 from .errors import ConfigurationError, TrainingDataError
 
@@ -66,6 +66,8 @@ __all__ = [
     "map_update",
     "adapt",
     "adapt_all",
+    "adapt_all_details",
+    "AdaptationDetails",
     "adaptive_training",
     "train_gait_models",
     "select_model",
@@ -74,7 +76,7 @@ __all__ = [
 BLOCKINGS = ("joint", "window", "full")
 
 
-def block_size_of(model: GaitModel, blocking: str) -> int:
+def block_size_of(model: GaitModel, blocking: Blocking) -> int:
     """Features per block: 3 (one joint's exp map in one window), static_feat, or feat."""
     if blocking == "joint":
         return 3
@@ -106,7 +108,7 @@ class GaitTransform(eqx.Module):
     stopped without reaching their tolerance (their last iterate is used); 0 when all did."""
 
 
-def identity_transform(model: GaitModel, blocking: str = "joint") -> GaitTransform:
+def identity_transform(model: GaitModel, blocking: Blocking = "joint") -> GaitTransform:
     """The transform that leaves ``model`` unchanged."""
     b = block_size_of(model, blocking)
     nb = model.n_features // b
@@ -240,7 +242,7 @@ def fit_cmllr(
     model: GaitModel,
     stats: GaitStatistics,
     *,
-    regression: str = "step",
+    regression: Regression = "step",
     prior_weight: float = 1.0,
     min_class_occupancy: float = 50.0,
     init: GaitTransform | None = None,
@@ -317,7 +319,7 @@ def fit_duration_transform(
     model: GaitModel,
     stats: GaitStatistics,
     *,
-    regression: str = "step",
+    regression: Regression = "step",
     prior_weight: float = 1.0,
     min_class_occupancy: float = 3.0,
     tolerance: float | None = None,
@@ -473,8 +475,8 @@ class AdaptationConfig:
     """
 
     max_duration: int
-    blocking: str = "joint"
-    regression: str = "step"
+    blocking: Blocking = "joint"
+    regression: Regression = "step"
     prior_weight: float = 100.0
     duration_prior_weight: float = 1.0
     min_class_occupancy: float = 50.0
@@ -698,10 +700,9 @@ def adapt_all(
     max_duration: int | None = None,
     group_chunk: int = 8,
     config: AdaptationConfig | None = None,
-    return_details: bool = False,
     pad: tuple[int, int, int] | None = None,
     **options,
-):
+) -> tuple[GaitModel, list[tuple]]:
     """Adapt the average model to every group (default: subject x style) in one compiled call.
 
     Groups are padded to a common shape (takes, frames, steps) and mapped in chunks of
@@ -719,10 +720,55 @@ def adapt_all(
 
     **Returns:** ``(bank, keys)``: a GaitModel with a leading `models` axis and the list of
     group keys (tuples of the ``by`` fields) in bank order: ``bank[keys.index(("s03",
-    "slow"))]``. With ``return_details``: ``(bank, keys, transforms, loglik_per_round)``.
+    "slow"))]``. :func:`adapt_all_details` returns the transforms and likelihoods too.
 
     ```python
     bank, keys = jaxgait.adapt_all(average, "gait.h5")
+    ```
+    """
+    details = adapt_all_details(average_model, database, by=by, groups=groups,
+                                max_duration=max_duration, group_chunk=group_chunk,
+                                config=config, pad=pad, **options)
+    return details.bank, details.keys
+
+
+@dataclass(frozen=True)
+class AdaptationDetails:
+    """What :func:`adapt_all_details` returns.
+
+    - `bank`: the adapted models (a GaitModel with a leading `models` axis).
+    - `keys`: the group keys in bank order.
+    - `transforms`: the fitted :class:`GaitTransform` of every group (leading `models` axis).
+    - `loglik_per_round`: `(models, rounds)` each group's log-likelihood after every round.
+    """
+
+    bank: GaitModel
+    keys: list
+    transforms: GaitTransform
+    loglik_per_round: Array
+
+
+def adapt_all_details(
+    average_model: GaitModel,
+    database,
+    *,
+    by: Sequence[str] = ("subject", "style"),
+    groups: dict | None = None,
+    max_duration: int | None = None,
+    group_chunk: int = 8,
+    config: AdaptationConfig | None = None,
+    pad: tuple[int, int, int] | None = None,
+    **options,
+) -> AdaptationDetails:
+    """:func:`adapt_all`, also returning every group's transforms and per-round likelihoods.
+
+    The arguments are :func:`adapt_all`'s.
+
+    **Returns:** an :class:`AdaptationDetails`.
+
+    ```python
+    details = jaxgait.adapt_all_details(average, "gait.h5")
+    details.loglik_per_round[:, -1]          # each group's final log-likelihood
     ```
     """
     if groups is None:
@@ -740,9 +786,7 @@ def adapt_all(
     bank = bank.replace(training=_settings(average_model, adaptation=config.__dict__,
                                            groups=len(keys)))
     _report_unconverged(transforms.n_unconverged, keys, "adapt_all")
-    if return_details:
-        return bank, keys, transforms, lls
-    return bank, keys
+    return AdaptationDetails(bank, keys, transforms, lls)
 
 
 def _settings(model: GaitModel, **stage) -> str:

@@ -44,7 +44,7 @@ from ._synthesis import (
     synthesize_arrays,
     walk_labels,
 )
-from ._types import ArrayLike, Float
+from ._types import ArrayLike, FirstFoot, Float
 from .errors import ShapeError
 
 __all__ = ["synthesize_batch", "batch_frames"]
@@ -146,7 +146,7 @@ def synthesize_batch(
     interps: Float[ArrayLike, " interps"],
     *,
     n_steps: int = 6,
-    first_foot: str = "left",
+    first_foot: FirstFoot = "left",
     n_frames: int | None = None,
     relaxed: bool = False,
     temperature: float = 0.25,

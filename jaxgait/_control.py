@@ -32,12 +32,13 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from ._buckets import round_up
 from ._features import delta_features
 from ._interpolation import interpolate, mix
 from ._model import GaitModel
 from ._motion import Motion
 from ._synthesis import _soft_durations, state_durations, synthesize_arrays, walk_labels
-from ._types import Array, ArrayLike, Float, Int
+from ._types import Array, ArrayLike, FirstFoot, Float, Int, Objective, Variances
 from .errors import ConfigurationError, ShapeError
 
 __all__ = [
@@ -134,7 +135,7 @@ def _relaxed_frames(model_a, model_b, labels, lo, hi) -> int:
     # durations are affine in interp, so the longest walk on [lo, hi] is at an end.
     lengths = [float(jnp.sum(_soft_durations(state_durations(interpolate(model_a, model_b, t),
                                                              labels)))) for t in (lo, hi)]
-    return int(np.ceil((max(lengths) + 8) / 32) * 32)  # a multiple of 32: fewer compilations
+    return round_up(max(lengths) + 8, 32)  # a multiple of 32: fewer compilations
 
 
 @eqx.filter_jit
@@ -197,7 +198,7 @@ def fit_interp_to_speed(
     target_speed: float,
     *,
     n_steps: int = 6,
-    first_foot: str = "left",
+    first_foot: FirstFoot = "left",
     init: float = 0.5,
     bounds: tuple[float, float] = (-2.0, 3.0),
     temperature: float = 0.25,
@@ -390,10 +391,10 @@ def _max_duration(model_list, labels, n_frames: int | None = None) -> int:
     extrapolated model (interp -2) asks for durations of thousands of frames."""
     longest = max(float(jnp.max(m.chain(labels).duration_mean + 4 * jnp.sqrt(
         m.chain(labels).duration_variance))) for m in model_list)
-    d = np.ceil(longest / 8) * 8
+    d = round_up(longest, 8)
     if n_frames is not None:
         n_states = len(labels) * model_list[0].n_states
-        d = min(d, np.ceil(max(n_frames - n_states + 1, 1) / 8) * 8)
+        d = min(d, round_up(max(n_frames - n_states + 1, 1), 8))
     return int(max(d, 8))
 
 
@@ -559,8 +560,8 @@ def estimate_interp(
     bounds: tuple[float, float] = (-2.0, 3.0),
     grid_points: int = 21,
     max_duration: int | None = None,
-    variances: str = "fixed",
-    objective: str = "auto",
+    variances: Variances = "fixed",
+    objective: Objective = "auto",
     max_steps: int = 64,
     throw: bool = False,
 ) -> float:
@@ -670,7 +671,7 @@ def estimate_mix(
     labels: Sequence[str] | Int[ArrayLike, " steps"] | None = None,
     steps=None,
     max_duration: int | None = None,
-    variances: str = "fixed",
+    variances: Variances = "fixed",
     max_steps: int = 128,
     throw: bool = False,
 ) -> np.ndarray:

@@ -24,7 +24,7 @@ import optimistix as optx
 
 from . import _linalg
 from ._duration import duration_log_pmf
-from ._features import delta_features
+from ._features import delta_features, delta_features_numpy
 from ._forward_backward import hsmm_posterior
 from ._model import HTS_WINDOWS, GaitModel
 from ._motion import Motion, Skeleton
@@ -445,18 +445,30 @@ def maximise(
     *,
     min_occupancy: float = 1.0,
     min_duration_variance: float = 1.0,
-    return_unconverged: bool = False,
-):
+) -> GaitModel:
     """Closed-form EM update of one model from its statistics (states without data unchanged).
 
-    Returns the new model, and with ``return_unconverged`` also the number of states whose
-    duration BFGS stopped before its tolerance (see :func:`update_durations`).
+    Returns the new model (:func:`maximise_reporting` also returns how many states' duration
+    BFGS stopped before its tolerance, see :func:`update_durations`).
 
     .. math::
         \\mu_s = \\frac{\\sum_t\\gamma_t(s) o_t}{\\sum_t\\gamma_t(s)},\\quad
         \\sigma^2_s = \\max\\Big(\\frac{\\sum_t\\gamma_t(s) o_t^2}{\\sum_t\\gamma_t(s)} - \\mu_s^2,
         \\ \\text{floor}\\Big)
     """
+    return maximise_reporting(model, stats, variance_floor, min_occupancy=min_occupancy,
+                              min_duration_variance=min_duration_variance)[0]
+
+
+def maximise_reporting(
+    model: GaitModel,
+    stats: GaitStatistics,
+    variance_floor: Array,
+    *,
+    min_occupancy: float = 1.0,
+    min_duration_variance: float = 1.0,
+) -> tuple[GaitModel, Array]:
+    """:func:`maximise`, and the number of states whose duration fit did not converge."""
     occ = stats.occupancy[..., None]
     have = occ > min_occupancy
     safe = jnp.maximum(occ, 1e-12)
@@ -477,20 +489,19 @@ def maximise(
         model,
         (mean.astype(model.mean.dtype), var.astype(model.variance.dtype), dm, dv),
     )
-    return (new, jnp.sum(bad)) if return_unconverged else new
+    return new, jnp.sum(bad)
 
 
 @eqx.filter_jit
 def _em_step(model, batch, variance_floor, max_duration, min_occupancy, min_duration_variance,
              mesh=None):
     stats = gait_statistics(model, batch, max_duration=max_duration, mesh=mesh)
-    new, n_bad = maximise(
+    new, n_bad = maximise_reporting(
         model,
         stats,
         variance_floor,
         min_occupancy=min_occupancy,
         min_duration_variance=min_duration_variance,
-        return_unconverged=True,
     )
     return new, stats, n_bad
 
@@ -622,20 +633,8 @@ def initial_model(
 
 
 def take_features_np(static: np.ndarray, windows=HTS_WINDOWS) -> np.ndarray:
-    """numpy twin of :func:`delta_features` used on the host for initialisation."""
-    static = np.asarray(static, dtype=np.float64)
-    n = static.shape[0]
-    h_max = max(len(w) // 2 for w in windows)
-    padded = np.pad(static, ((h_max, h_max), (0, 0)), mode="edge")
-    outs = []
-    for w in windows:
-        h = len(w) // 2
-        acc = np.zeros_like(static)
-        for j, c in enumerate(w):
-            start = h_max + j - h
-            acc += c * padded[start : start + n]
-        outs.append(acc)
-    return np.concatenate(outs, axis=-1)
+    """The delta features of a take on the host (:func:`jaxgait._features.delta_features_numpy`)."""
+    return delta_features_numpy(static, windows)
 
 
 def global_variance_floor(batch: TakeBatch, fraction: float, min_variance: float = 1e-6) -> Array:

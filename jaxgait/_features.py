@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import jax.numpy as jnp
+import numpy as np
 
 from ._types import Array, ArrayLike, Bool, Float, Int
 from .errors import ConfigurationError, ShapeError
@@ -25,7 +26,7 @@ from .errors import ConfigurationError, ShapeError
 HTS_WINDOWS: tuple[tuple[float, ...], ...] = ((1.0,), (-0.5, 0.0, 0.5), (1.0, -2.0, 1.0))
 """HTS's windows: static, delta = [-0.5, 0, 0.5], delta-delta = [1, -2, 1] (centred)."""
 
-__all__ = ["Windows", "check_windows", "delta_features", "window_valid_mask"]
+__all__ = ["Windows", "check_windows", "delta_features", "delta_features_numpy", "window_valid_mask"]
 
 Windows = tuple[tuple[float, ...], ...]
 """A static window set: a tuple of windows, each a tuple of an odd number of coefficients."""
@@ -98,19 +99,32 @@ def delta_features(
         )
     if not jnp.issubdtype(static.dtype, jnp.floating):
         static = static.astype(jnp.result_type(float))
+    return _apply_windows(static, windows, jnp)
+
+
+def delta_features_numpy(
+    static: np.ndarray, windows: Sequence[Sequence[float]] = HTS_WINDOWS
+) -> np.ndarray:
+    """:func:`delta_features` evaluated by numpy in float64 on the host (the same code, nothing
+    compiled): for host-side initialisation of training from takes of many lengths."""
+    return _apply_windows(np.asarray(static, np.float64), check_windows(windows), np)
+
+
+def _apply_windows(static, windows, xp):
+    """The window sums of :func:`delta_features` with the array module ``xp``."""
     h_max = max(_half_widths(windows))
-    padded = jnp.pad(static, ((h_max, h_max), (0, 0)), mode="edge")
+    padded = xp.pad(static, ((h_max, h_max), (0, 0)), mode="edge")
     n = static.shape[0]
     outs = []
     for w in windows:  # static structure: a handful of windows and taps
         h = len(w) // 2
-        acc = jnp.zeros_like(static)
+        acc = xp.zeros_like(static)
         for j, c in enumerate(w):
             if c != 0.0:
                 start = h_max + j - h
-                acc = acc + jnp.asarray(c, static.dtype) * padded[start : start + n]
+                acc = acc + xp.asarray(c, static.dtype) * padded[start : start + n]
         outs.append(acc)
-    return jnp.concatenate(outs, axis=-1)
+    return xp.concatenate(outs, axis=-1)
 
 
 def window_valid_mask(

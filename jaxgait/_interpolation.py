@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 
 from ._model import GaitModel
-from ._types import ArrayLike, Float
+from ._types import ArrayLike, Float, VarianceRule
 from .errors import ConfigurationError, ShapeError
 
 __all__ = ["interpolate", "mix", "VARIANCE_RULES"]
@@ -74,7 +74,7 @@ def interpolate(
     model_b: GaitModel,
     interp: Float[ArrayLike, ""],
     *,
-    variance_rule: str = "log",
+    variance_rule: VarianceRule = "log",
     variance_floor: float = 0.01,
 ) -> GaitModel:
     """Interpolate (or extrapolate) two gait models: paper eq. 1 on every Gaussian.
@@ -132,7 +132,7 @@ def mix(
     model_bank: GaitModel,
     weights: Float[ArrayLike, " models"],
     *,
-    variance_rule: str = "log",
+    variance_rule: VarianceRule = "log",
     variance_floor: float = 0.01,
     check_sum: bool = True,
 ) -> GaitModel:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import jax.numpy as jnp
 import numpy as np
@@ -11,6 +11,7 @@ from ._rotations import expmap_to_matrix
 from ._types import Array, ArrayLike, Float
 
 
+@runtime_checkable
 class SkeletonLike(Protocol):
     """What forward kinematics reads of a skeleton (:class:`jaxgait.Skeleton` has it): the
     core FK does not depend on the motion types."""

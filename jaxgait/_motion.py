@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._buckets import power_of_two
 from ._rotations import expmap_to_matrix_numpy
 from .errors import ShapeError
 
@@ -33,7 +34,7 @@ def on_frames(fn, *arrays: np.ndarray) -> np.ndarray:
     if n == 0:
         with jax.enable_x64(True):
             return np.array(fn(*[jnp.asarray(a, jnp.float64) for a in arrays]))
-    padded = max(32, 1 << (n - 1).bit_length())
+    padded = power_of_two(n, 32)
     args = [
         np.concatenate([a, np.repeat(a[-1:], padded - n, axis=0)]).astype(np.float64)
         for a in arrays

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._buckets import power_of_two
 from ._motion import Motion, Skeleton
 from ._rig import (
     aligned_frames,
@@ -311,7 +312,7 @@ def contact_path_ratio(
     if b.size < 4:
         return 0.0, 0.0
     n = static.shape[0]  # frames b[0] .. b[-1] of the take
-    padded = max(32, 1 << (n - 1).bit_length())
+    padded = power_of_two(n, 32)
     rot = np.concatenate([static, np.repeat(static[-1:], padded - n, axis=0)])
     rot = rot.reshape(padded, -1, 3)
     fj = foot_joints(skeleton.names, skeleton.parents, skeleton.end_site_parents, feet=feet)

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from ._buckets import round_up
 from ._interpolation import interpolate
 from ._model import GaitModel
 from ._root import boundary_responsibilities
@@ -44,7 +45,7 @@ from ._synthesis import (
     state_durations,
     synthesize_arrays,
 )
-from ._types import Array, ArrayLike, Float
+from ._types import Array, ArrayLike, FirstFoot, Float
 from .errors import ConfigurationError, ShapeError
 
 __all__ = [
@@ -119,7 +120,7 @@ def _frames_for(model_a, model_b, interps, labels, relaxed) -> int:
     wm, _ = walk_model(model_a, model_b, interps, labels)
     d = state_durations(wm, jnp.arange(len(labels)))
     n = float(jnp.sum(_soft_durations(d))) if relaxed else int(jnp.sum(integer_durations(d)))
-    return int(np.ceil((n + (2 if relaxed else 0)) / 32) * 32)
+    return round_up(n + (2 if relaxed else 0), 32)
 
 
 def profile_frames(model_a: GaitModel, model_b: GaitModel, interps, *,
@@ -141,7 +142,7 @@ def synthesize_profile(
     model_b: GaitModel,
     interps: Float[ArrayLike, " steps"],
     *,
-    first_foot: str = "left",
+    first_foot: FirstFoot = "left",
     relaxed: bool = False,
     temperature: float = 0.25,
     pad_to: int | None = None,
@@ -203,7 +204,7 @@ def profile_speeds(
     model_b: GaitModel,
     interps: Float[ArrayLike, " steps"],
     *,
-    first_foot: str = "left",
+    first_foot: FirstFoot = "left",
     n_frames: int | None = None,
     temperature: float = 0.25,
 ) -> Float[Array, " steps"]:
@@ -288,7 +289,7 @@ def fit_speed_profile(
     model_b: GaitModel,
     target_speeds: Float[ArrayLike, " steps"],
     *,
-    first_foot: str = "left",
+    first_foot: FirstFoot = "left",
     smoothness: float = 1e-3,
     bounds: tuple[float, float] = (-1.5, 2.5),
     temperature: float = 0.25,

@@ -51,6 +51,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._buckets import round_up
 from ._features import window_valid_mask
 from ._kinematics import world_transforms_numpy
 from ._limits import JointLimits, apply_joint_limits
@@ -65,7 +66,7 @@ from ._root import (
     stance_foot_slip,
     stance_from_boundaries,
 )
-from ._types import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
+from ._types import Array, ArrayLike, Bool, DurationRule, FirstFoot, Float, Int, PRNGKeyArray
 from .errors import ConfigurationError, ShapeError
 
 __all__ = [
@@ -84,7 +85,7 @@ _SOFT_MIN_SHARPNESS = 4.0
 # ----------------------------------------------------------------------------- labels
 def walk_labels(
     n_steps: int,
-    first_foot: str = "left",
+    first_foot: FirstFoot = "left",
     step_names: Sequence[str] | None = None,
     trained_steps: Sequence[str] | None = None,
 ) -> np.ndarray:
@@ -126,7 +127,7 @@ def walk_labels(
 _SAID: set = set()
 
 
-def model_walk_labels(model: GaitModel, n_steps: int, first_foot: str = "left") -> np.ndarray:
+def model_walk_labels(model: GaitModel, n_steps: int, first_foot: FirstFoot = "left") -> np.ndarray:
     """:func:`walk_labels` with the model's trained step models (says once when it has to
     leave out the start or stop step)."""
     labels = walk_labels(n_steps, first_foot, model.step_names, model.trained_steps)
@@ -157,7 +158,7 @@ def state_durations(
     model: GaitModel,
     labels: Int[ArrayLike, " steps"],
     *,
-    rule: str = "mean",
+    rule: DurationRule = "mean",
     total_frames: Float[ArrayLike, ""] | None = None,
     speed_factor: Float[ArrayLike, ""] | None = None,
 ) -> Float[Array, " states"]:
@@ -597,8 +598,8 @@ def synthesize(
     model: GaitModel,
     *,
     n_steps: int,
-    first_foot: str = "left",
-    durations: str | Float[ArrayLike, " states"] = "mean",
+    first_foot: FirstFoot = "left",
+    durations: DurationRule | Float[ArrayLike, " states"] = "mean",
     total_frames: float | None = None,
     speed_factor: float | None = None,
     key: PRNGKeyArray | None = None,
@@ -656,7 +657,7 @@ def synthesize(
         n_frames = int(jnp.sum(integer_durations(d)))
     # pad to a multiple of 32 frames so that walks of similar length share one compilation
     # (padding does not change the integer path; the relaxed walker stands after its walk)
-    padded = int(np.ceil(n_frames / 32) * 32) if pad_to is None else int(pad_to)
+    padded = round_up(n_frames, 32) if pad_to is None else int(pad_to)
     if padded < n_frames:
         raise ConfigurationError(f"pad_to={pad_to} is shorter than the walk ({n_frames} frames)")
     out = synthesize_arrays(model, labels, d, n_frames=padded, relaxed=relaxed,

@@ -24,9 +24,30 @@ Conventions that hold everywhere:
 
 from __future__ import annotations
 
+from typing import Literal
+
 from jaxtyping import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
 
-__all__ = ["Array", "ArrayLike", "Bool", "Float", "Int", "PRNGKeyArray", "UP_AXIS", "FORWARD_AXIS"]
+__all__ = ["Array", "ArrayLike", "Bool", "Float", "Int", "PRNGKeyArray", "UP_AXIS", "FORWARD_AXIS",
+           "FirstFoot", "Blocking", "Regression", "VarianceRule", "Variances", "Objective",
+           "DurationRule"]
+
+# The options of the API, one Literal each (checked at run time by the functions that take them,
+# with a ConfigurationError naming the allowed values).
+FirstFoot = Literal["left", "right"]
+"""The foot of a walk's first step."""
+Blocking = Literal["joint", "window", "full"]
+"""CMLLR block structure: one joint's exp map per window (3x3), one window, or all features."""
+Regression = Literal["global", "step"]
+"""Adaptation regression classes: one transform for every step model, or one per step model."""
+VarianceRule = Literal["log", "linear"]
+"""How interpolation combines variances: geometric (default) or linear (HTS, floored)."""
+Variances = Literal["fixed", "interpolated"]
+"""Observation variances in style estimation: held at interp 0.5, or those of each interp."""
+Objective = Literal["auto", "hsmm", "trajectory"]
+"""The likelihood style estimation maximises."""
+DurationRule = Literal["mean", "rate"]
+"""State durations of a synthesized walk: the pdf means, or HTS rate control."""
 
 UP_AXIS = 1
 """Index of the vertical (up) axis of world coordinates: Y."""

@@ -31,6 +31,7 @@ except ImportError as err:  # pragma: no cover - exercised only without the extr
         "`pip install 'jaxgait[render]'`."
     ) from err
 
+from .._buckets import power_of_two
 from .._feet import side_of
 from .._types import FORWARD_AXIS, UP_AXIS
 from ..errors import ConfigurationError, JaxgaitError, ShapeError
@@ -125,7 +126,7 @@ class StickFigure:
 
 def _frame_bucket(n_frames: int) -> int:
     """Pad lengths to powers of two (at least 64) so FK compiles once per bucket, not per take."""
-    return max(64, 1 << (int(n_frames) - 1).bit_length())
+    return power_of_two(n_frames, 64)
 
 
 @functools.cache
