@@ -123,3 +123,22 @@ def test_no_import_cycles():
     for m in sorted(edges):
         if m not in state:
             visit(m)
+
+
+def _lines(name: str) -> list[str]:
+    return (Path(__file__).with_name(name)).read_text(encoding="utf-8").split()
+
+
+def test_public_api_is_unchanged_by_the_layout():
+    """The flat API (``jaxgait.X``) and ``jaxgait.internal`` name what they named before the
+    modules moved into layer packages (tests/public_api.txt, tests/internal_api.txt: written
+    from the flat layout); every name resolves."""
+    import jaxgait
+    import jaxgait.internal as internal
+
+    assert sorted(jaxgait.__all__) == sorted(_lines("public_api.txt"))
+    assert sorted([*internal.__all__, *internal._RENDER]) == sorted(_lines("internal_api.txt"))
+    missing = [n for n in jaxgait.__all__ if getattr(jaxgait, n, None) is None]
+    assert not missing, missing
+    missing = [n for n in internal.__all__ if getattr(internal, n, None) is None]
+    assert not missing, missing
