@@ -86,6 +86,14 @@ class Result:
     detail: str = ""
 
 
+
+def _module_path(root: Path, module: str) -> Path:
+    """``jaxgait/<layer>/<module>.py`` (or ``jaxgait/<module>.py``) of a module such as ``_em``."""
+    found = sorted((root / "jaxgait").rglob(f"{module}.py"))
+    if len(found) != 1:
+        raise SystemExit(f"{module}: expected one jaxgait/**/{module}.py, found {found}")
+    return found[0]
+
 def _skipped_nodes(tree: ast.AST) -> set[int]:
     """ids of nodes under docstrings, f-strings, raise / warn messages and __all__."""
     skip: set[int] = set()
@@ -126,7 +134,7 @@ _SYMBOL = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**
 
 
 def find_mutants(module: str, root: Path = REPO) -> list[Mutant]:
-    tree = ast.parse((root / "jaxgait" / f"{module}.py").read_text())
+    tree = ast.parse(_module_path(root, module).read_text())
     out = []
     for i, (node, kind, new) in enumerate(_sites(tree)):
         if kind == "op":
@@ -139,7 +147,7 @@ def find_mutants(module: str, root: Path = REPO) -> list[Mutant]:
 
 def mutated_source(module: str, index: int | None, root: Path = REPO) -> str:
     """The module unparsed, with mutant ``index`` applied (None: unmutated baseline)."""
-    tree = ast.parse((root / "jaxgait" / f"{module}.py").read_text())
+    tree = ast.parse(_module_path(root, module).read_text())
     if index is not None:
         node, kind, new = list(_sites(tree))[index]
         if kind == "op":
@@ -187,7 +195,7 @@ def _run_tests(workdir: Path, module: str, timeout: float) -> tuple[str, str]:
 
 def run_mutant(workdir: Path, mutant: Mutant | None, module: str, timeout: float,
                root: Path) -> Result:
-    target = workdir / "jaxgait" / f"{module}.py"
+    target = _module_path(workdir, module)
     original = target.read_text()
     t0 = time.perf_counter()
     try:
@@ -225,7 +233,7 @@ def main(argv=None) -> int:
     plan: list[Mutant] = []
     totals = {}
     for m in modules:
-        tree = ast.parse((root / "jaxgait" / f"{m}.py").read_text())
+        tree = ast.parse(_module_path(root, m).read_text())
         if ast.dump(ast.parse(mutated_source(m, None, root))) != ast.dump(tree):
             raise SystemExit(f"{m}: ast.unparse does not round-trip; cannot mutate it")
         muts = find_mutants(m, root)

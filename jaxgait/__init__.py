@@ -41,102 +41,22 @@ from ._xla_flags import apply_xla_workarounds as _apply_xla_workarounds
 _apply_xla_workarounds()
 
 if TYPE_CHECKING:
-    from ._adaptation import AdaptationConfig as AdaptationConfig
-    from ._adaptation import AdaptationDetails as AdaptationDetails
-    from ._adaptation import GaitTransform as GaitTransform
-    from ._adaptation import adapt as adapt
-    from ._adaptation import adapt_all as adapt_all
-    from ._adaptation import adapt_all_details as adapt_all_details
-    from ._adaptation import adaptive_training as adaptive_training
-    from ._adaptation import apply_transform as apply_transform
-    from ._adaptation import select_model as select_model
-    from ._adaptation import train_gait_models as train_gait_models
-    from ._batch import synthesize_batch as synthesize_batch
-    from ._checkpoint import Checkpoint as Checkpoint
-    from ._checkpoint import load_checkpoint as load_checkpoint
-    from ._checkpoint import save_checkpoint as save_checkpoint
-    from ._control import SpeedFit as SpeedFit
-    from ._control import estimate_interp as estimate_interp
-    from ._control import estimate_mix as estimate_mix
-    from ._control import fit_interp_to_speed as fit_interp_to_speed
-    from ._control import relaxed_speed as relaxed_speed
-    from ._control import step_duration_statistics as step_duration_statistics
-    from ._control import step_durations as step_durations
-    from ._control import walking_speed as walking_speed
-    from ._duration import duration_log_pmf as duration_log_pmf
-    from ._em import EMProgress as EMProgress
-    from ._em import fit_average_model as fit_average_model
-    from ._em import take_features as take_features
-    from ._em import train_average_model as train_average_model
-    from ._features import delta_features as delta_features
-    from ._features import window_valid_mask as window_valid_mask
-    from ._feet import find_feet as find_feet
-    from ._feet import foot_joints as foot_joints
-    from ._feet import locomotion_joints as locomotion_joints
-    from ._feet import side_of as side_of
-    from ._forward_backward import HSMMPosterior as HSMMPosterior
-    from ._forward_backward import ViterbiPath as ViterbiPath
-    from ._forward_backward import hsmm_log_likelihood as hsmm_log_likelihood
-    from ._forward_backward import hsmm_posterior as hsmm_posterior
-    from ._forward_backward import hsmm_viterbi as hsmm_viterbi
-    from ._forward_backward import observation_log_likelihood as observation_log_likelihood
-    from ._hsmm import LeftRightHSMM as LeftRightHSMM
-    from ._hsmm import concatenate as concatenate
-    from ._interpolation import interpolate as interpolate
-    from ._interpolation import mix as mix
-    from ._kinematics import forward_kinematics as forward_kinematics
-    from ._limits import JointLimits as JointLimits
-    from ._limits import apply_joint_limits as apply_joint_limits
-    from ._limits import count_limit_violations as count_limit_violations
-    from ._limits import learn_joint_limits as learn_joint_limits
-    from ._mlpg import mlpg as mlpg
-    from ._model import HTS_WINDOWS as HTS_WINDOWS
-    from ._model import GaitModel as GaitModel
-    from ._motion import Motion as Motion
-    from ._motion import Skeleton as Skeleton
-    from ._motion import normalize_heading as normalize_heading
-    from ._prepare import JointMapping as JointMapping
-    from ._prepare import common_joint_set as common_joint_set
-    from ._profile import SpeedProfileFit as SpeedProfileFit
-    from ._profile import estimate_interp_profile as estimate_interp_profile
-    from ._profile import fit_speed_profile as fit_speed_profile
-    from ._profile import profile_frames as profile_frames
-    from ._profile import profile_speeds as profile_speeds
-    from ._profile import synthesize_profile as synthesize_profile
-    from ._root import root_trajectory as root_trajectory
-    from ._root import stance_foot_slip as stance_foot_slip
-    from ._rotations import euler_to_matrix as euler_to_matrix
-    from ._rotations import expmap_to_matrix as expmap_to_matrix
-    from ._rotations import expmap_to_quaternion as expmap_to_quaternion
-    from ._rotations import make_expmap_continuous as make_expmap_continuous
-    from ._rotations import matrix_to_euler as matrix_to_euler
-    from ._rotations import matrix_to_expmap as matrix_to_expmap
-    from ._rotations import matrix_to_quaternion as matrix_to_quaternion
-    from ._rotations import quaternion_to_expmap as quaternion_to_expmap
-    from ._rotations import quaternion_to_matrix as quaternion_to_matrix
-    from ._steps import STEP_MODELS as STEP_MODELS
-    from ._steps import StepSegmentation as StepSegmentation
-    from ._steps import detect_steps as detect_steps
-    from ._steps import foot_contacts as foot_contacts
-    from ._steps import heel_strikes as heel_strikes
-    from ._synthesis import SynthesisArrays as SynthesisArrays
-    from ._synthesis import SynthesizedWalk as SynthesizedWalk
-    from ._synthesis import duration_pmf_mean as duration_pmf_mean
-    from ._synthesis import integer_durations as integer_durations
-    from ._synthesis import measure_slip as measure_slip
-    from ._synthesis import state_durations as state_durations
-    from ._synthesis import synthesize as synthesize
-    from ._synthesis import synthesize_arrays as synthesize_arrays
-    from ._synthesis import walk_labels as walk_labels
-    from ._synthetic import JOINT_RANGES as JOINT_RANGES
-    from ._synthetic import SYNTHETIC_JOINTS as SYNTHETIC_JOINTS
-    from ._synthetic import SYNTHETIC_STYLES as SYNTHETIC_STYLES
-    from ._synthetic import SyntheticSubject as SyntheticSubject
-    from ._synthetic import synthetic_database as synthetic_database
-    from ._synthetic import synthetic_skeleton as synthetic_skeleton
-    from ._synthetic import synthetic_subject as synthetic_subject
-    from ._synthetic import synthetic_take as synthetic_take
-    from ._validation import validate_training_takes as validate_training_takes
+    from .data._prepare import JointMapping as JointMapping
+    from .data._prepare import common_joint_set as common_joint_set
+    from .data._steps import STEP_MODELS as STEP_MODELS
+    from .data._steps import StepSegmentation as StepSegmentation
+    from .data._steps import detect_steps as detect_steps
+    from .data._steps import foot_contacts as foot_contacts
+    from .data._steps import heel_strikes as heel_strikes
+    from .data._synthetic import JOINT_RANGES as JOINT_RANGES
+    from .data._synthetic import SYNTHETIC_JOINTS as SYNTHETIC_JOINTS
+    from .data._synthetic import SYNTHETIC_STYLES as SYNTHETIC_STYLES
+    from .data._synthetic import SyntheticSubject as SyntheticSubject
+    from .data._synthetic import synthetic_database as synthetic_database
+    from .data._synthetic import synthetic_skeleton as synthetic_skeleton
+    from .data._synthetic import synthetic_subject as synthetic_subject
+    from .data._synthetic import synthetic_take as synthetic_take
+    from .data._validation import validate_training_takes as validate_training_takes
     from .errors import BVHError as BVHError
     from .errors import ConfigurationError as ConfigurationError
     from .errors import DatabaseError as DatabaseError
@@ -145,6 +65,18 @@ if TYPE_CHECKING:
     from .errors import SchemaVersionError as SchemaVersionError
     from .errors import ShapeError as ShapeError
     from .errors import TrainingDataError as TrainingDataError
+    from .hsmm._duration import duration_log_pmf as duration_log_pmf
+    from .hsmm._features import delta_features as delta_features
+    from .hsmm._features import window_valid_mask as window_valid_mask
+    from .hsmm._forward_backward import HSMMPosterior as HSMMPosterior
+    from .hsmm._forward_backward import ViterbiPath as ViterbiPath
+    from .hsmm._forward_backward import hsmm_log_likelihood as hsmm_log_likelihood
+    from .hsmm._forward_backward import hsmm_posterior as hsmm_posterior
+    from .hsmm._forward_backward import hsmm_viterbi as hsmm_viterbi
+    from .hsmm._forward_backward import observation_log_likelihood as observation_log_likelihood
+    from .hsmm._hsmm import LeftRightHSMM as LeftRightHSMM
+    from .hsmm._hsmm import concatenate as concatenate
+    from .hsmm._mlpg import mlpg as mlpg
     from .io.bvh import read_bvh as read_bvh
     from .io.bvh import write_bvh as write_bvh
     from .io.database import BuildReport as BuildReport
@@ -155,6 +87,74 @@ if TYPE_CHECKING:
     from .io.model_file import load_model as load_model
     from .io.model_file import load_model_metadata as load_model_metadata
     from .io.model_file import save_model as save_model
+    from .model._model import HTS_WINDOWS as HTS_WINDOWS
+    from .model._model import GaitModel as GaitModel
+    from .motion._feet import find_feet as find_feet
+    from .motion._feet import foot_joints as foot_joints
+    from .motion._feet import locomotion_joints as locomotion_joints
+    from .motion._feet import side_of as side_of
+    from .motion._kinematics import forward_kinematics as forward_kinematics
+    from .motion._motion import Motion as Motion
+    from .motion._motion import Skeleton as Skeleton
+    from .motion._motion import normalize_heading as normalize_heading
+    from .motion._root import root_trajectory as root_trajectory
+    from .motion._root import stance_foot_slip as stance_foot_slip
+    from .motion._rotations import euler_to_matrix as euler_to_matrix
+    from .motion._rotations import expmap_to_matrix as expmap_to_matrix
+    from .motion._rotations import expmap_to_quaternion as expmap_to_quaternion
+    from .motion._rotations import make_expmap_continuous as make_expmap_continuous
+    from .motion._rotations import matrix_to_euler as matrix_to_euler
+    from .motion._rotations import matrix_to_expmap as matrix_to_expmap
+    from .motion._rotations import matrix_to_quaternion as matrix_to_quaternion
+    from .motion._rotations import quaternion_to_expmap as quaternion_to_expmap
+    from .motion._rotations import quaternion_to_matrix as quaternion_to_matrix
+    from .synthesis._batch import synthesize_batch as synthesize_batch
+    from .synthesis._control import SpeedFit as SpeedFit
+    from .synthesis._control import estimate_interp as estimate_interp
+    from .synthesis._control import estimate_mix as estimate_mix
+    from .synthesis._control import fit_interp_to_speed as fit_interp_to_speed
+    from .synthesis._control import relaxed_speed as relaxed_speed
+    from .synthesis._control import step_duration_statistics as step_duration_statistics
+    from .synthesis._control import step_durations as step_durations
+    from .synthesis._control import walking_speed as walking_speed
+    from .synthesis._interpolation import interpolate as interpolate
+    from .synthesis._interpolation import mix as mix
+    from .synthesis._limits import JointLimits as JointLimits
+    from .synthesis._limits import apply_joint_limits as apply_joint_limits
+    from .synthesis._limits import count_limit_violations as count_limit_violations
+    from .synthesis._limits import learn_joint_limits as learn_joint_limits
+    from .synthesis._profile import SpeedProfileFit as SpeedProfileFit
+    from .synthesis._profile import estimate_interp_profile as estimate_interp_profile
+    from .synthesis._profile import fit_speed_profile as fit_speed_profile
+    from .synthesis._profile import profile_frames as profile_frames
+    from .synthesis._profile import profile_speeds as profile_speeds
+    from .synthesis._profile import synthesize_profile as synthesize_profile
+    from .synthesis._synthesis import SynthesisArrays as SynthesisArrays
+    from .synthesis._synthesis import SynthesizedWalk as SynthesizedWalk
+    from .synthesis._synthesis import duration_pmf_mean as duration_pmf_mean
+    from .synthesis._synthesis import integer_durations as integer_durations
+    from .synthesis._synthesis import measure_slip as measure_slip
+    from .synthesis._synthesis import state_durations as state_durations
+    from .synthesis._synthesis import synthesize as synthesize
+    from .synthesis._synthesis import synthesize_arrays as synthesize_arrays
+    from .synthesis._synthesis import walk_labels as walk_labels
+    from .training._adaptation import AdaptationConfig as AdaptationConfig
+    from .training._adaptation import AdaptationDetails as AdaptationDetails
+    from .training._adaptation import GaitTransform as GaitTransform
+    from .training._adaptation import adapt as adapt
+    from .training._adaptation import adapt_all as adapt_all
+    from .training._adaptation import adapt_all_details as adapt_all_details
+    from .training._adaptation import adaptive_training as adaptive_training
+    from .training._adaptation import apply_transform as apply_transform
+    from .training._adaptation import select_model as select_model
+    from .training._adaptation import train_gait_models as train_gait_models
+    from .training._checkpoint import Checkpoint as Checkpoint
+    from .training._checkpoint import load_checkpoint as load_checkpoint
+    from .training._checkpoint import save_checkpoint as save_checkpoint
+    from .training._em import EMProgress as EMProgress
+    from .training._em import fit_average_model as fit_average_model
+    from .training._em import take_features as take_features
+    from .training._em import train_average_model as train_average_model
 
 
 def _exports() -> dict[str, str]:

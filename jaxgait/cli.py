@@ -231,7 +231,7 @@ def _walk_table(rows) -> str:
 def _synth_row(model, interp, n_steps):
     import numpy as np
 
-    from ._synthesis import synthesize
+    from .synthesis._synthesis import synthesize
 
     walk = synthesize(model, n_steps=n_steps)
     b = walk.boundaries
@@ -302,12 +302,12 @@ def cmd_demo(args) -> int:
     import jax
     import numpy as np
 
-    from ._adaptation import train_gait_models
-    from ._interpolation import interpolate
-    from ._synthetic import synthetic_database
+    from .data._synthetic import synthetic_database
     from .io.bvh import write_bvh
     from .io.database import GaitDatabase
     from .io.model_file import save_model
+    from .synthesis._interpolation import interpolate
+    from .training._adaptation import train_gait_models
 
     out.mkdir(parents=True, exist_ok=True)
     n_subjects = args.subjects or (6 if args.small else 41)
@@ -507,8 +507,8 @@ def cmd_train(args) -> int:
     out = _free(args.out, args.overwrite)
     style, n_takes, n_subjects = _training_style(database, args.style)
 
-    from ._em import train_average_model
     from .io.model_file import save_model
+    from .training._em import train_average_model
 
     _stage(f"training the average model on {n_takes} {style!r} takes of {n_subjects} subjects "
            f"(at most {args.iterations} EM iterations)")
@@ -534,9 +534,9 @@ def cmd_adapt(args) -> int:
     if bad or not by:
         raise CLIError(f"--by {args.by!r}: group by subject, style or subject,style")
 
-    from ._adaptation import adapt_all
     from .io.database import GaitDatabase
     from .io.model_file import load_model, load_model_metadata, save_model
+    from .training._adaptation import adapt_all
 
     _stage(f"loading {average_path}")
     average = load_model(average_path)
@@ -574,8 +574,8 @@ def _speed_range(model_a, model_b, n_steps):
     """Relaxed speeds (m/s) at the ends of the interp range --speed searches."""
     import jax.numpy as jnp
 
-    from ._control import _relaxed_frames, relaxed_speed
-    from ._synthesis import walk_labels
+    from .synthesis._control import _relaxed_frames, relaxed_speed
+    from .synthesis._synthesis import walk_labels
 
     labels = jnp.asarray(walk_labels(n_steps, "left", model_a.step_names, model_a.trained_steps))
     n_frames = _relaxed_frames(model_a, model_b, labels, *SPEED_BOUNDS)
@@ -604,10 +604,10 @@ def cmd_synth(args) -> int:
         raise CLIError(f"--speed-profile needs at least 3 steps (start, steady, stop); "
                        f"--steps is {n_steps}")
 
-    from ._interpolation import interpolate
-    from ._synthesis import synthesize
     from .io.bvh import write_bvh
     from .io.model_file import load_model
+    from .synthesis._interpolation import interpolate
+    from .synthesis._synthesis import synthesize
 
     _stage(f"loading {path}")
     if args.model_b:
@@ -642,7 +642,7 @@ def cmd_synth(args) -> int:
         return _synth_profile(args, model_a, model_b, profile, n_steps, what, out, gif)
     interp = 0.5 if args.interp is None else args.interp
     if args.speed is not None:
-        from ._control import fit_interp_to_speed
+        from .synthesis._control import fit_interp_to_speed
 
         if model_a is model_b:
             raise CLIError("--speed interpolates two models: give a bank with --subject, or "
@@ -687,9 +687,9 @@ def _synth_profile(args, model_a, model_b, profile, n_steps, what, out, gif) -> 
 
     import numpy as np
 
-    from ._profile import fit_speed_profile
     from .errors import ConfigurationError, ConvergenceWarning
     from .io.bvh import write_bvh
+    from .synthesis._profile import fit_speed_profile
 
     spec = (":" if profile[0] == "ramp" else ",").join(f"{v:g}" for v in profile[1:])
     if profile[0] == "ramp":
@@ -846,11 +846,11 @@ def _info_database(path: Path) -> int:
 
 
 def _info_bvh(path: Path, length_unit) -> int:
-    from ._control import walking_speed
-    from ._feet import find_feet
-    from ._steps import detect_steps
+    from .data._steps import detect_steps
     from .errors import JaxgaitError
     from .io.bvh import read_bvh
+    from .motion._feet import find_feet
+    from .synthesis._control import walking_speed
 
     motion = read_bvh(path, length_unit=length_unit)
     skel = motion.skeleton

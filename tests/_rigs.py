@@ -24,7 +24,7 @@ rotation orders, 6 channels on every joint (Bandai-Namco), a static dummy root w
 carrying the translation (Character Creator's ``RL_BoneRoot``). :func:`variant_database_entries`
 writes a small synthetic database through a variant, as ``build_database`` entries.
 
-Everything here is independent of the library's rig code (``jaxgait._rig``) and forward
+Everything here is independent of the library's rig code (``jaxgait.motion._rig``) and forward
 kinematics: rotations go through ``scipy.spatial.transform.Rotation``, world positions through
 :func:`world_positions` (our own loop over joints), so that tests can use it as an oracle.
 """

@@ -17,13 +17,17 @@ PKG = Path(__file__).resolve().parents[1] / "jaxgait"
 LAYERS: dict[str, tuple[str, ...]] = {
     "foundations": ("errors", "_types", "_version", "_progress", "_linalg", "_sharding",
                     "_xla_flags", "_buckets", "io._atomic"),
-    "numerical core": ("_hsmm", "_duration", "_forward_backward", "_features", "_mlpg"),
-    "motion": ("_rotations", "_kinematics", "_motion", "_feet", "_rig", "io.bvh"),
-    "data": ("_steps", "_validation", "_root", "_prepare", "io.database", "_synthetic"),
-    "model": ("_model", "io.model_file", "io"),
-    "training": ("_em", "_checkpoint", "_adaptation"),
-    "synthesis and control": ("_interpolation", "_limits", "_synthesis", "_batch", "_control",
-                              "_profile"),
+    "numerical core": ("hsmm", "hsmm._hsmm", "hsmm._duration", "hsmm._forward_backward",
+                       "hsmm._features", "hsmm._mlpg"),
+    "motion": ("motion", "motion._rotations", "motion._kinematics", "motion._motion",
+               "motion._feet", "motion._rig", "motion._root", "io.bvh"),
+    "data": ("data", "data._steps", "data._validation", "data._prepare", "io.database",
+             "data._synthetic"),
+    "model": ("model", "model._model", "io.model_file", "io"),
+    "training": ("training", "training._em", "training._checkpoint", "training._adaptation"),
+    "synthesis and control": ("synthesis", "synthesis._interpolation", "synthesis._limits",
+                              "synthesis._synthesis", "synthesis._batch", "synthesis._control",
+                              "synthesis._profile"),
     "front ends": ("render", "render._stick", "render._plots", "render._figures",
                    "render._animation", "cli", "__main__", "internal", ""),
 }
@@ -78,8 +82,8 @@ GRAPH = {m: _imports(m, p) for m, p in MODULES.items()}
 
 def test_the_scan_sees_the_imports():
     """The parser finds real edges (a broken resolver must not make the checks vacuous)."""
-    assert any(t == "_features" for t, _ in GRAPH["_mlpg"])
-    assert any(t == "_em" for t, _ in GRAPH["_adaptation"])
+    assert any(t == "hsmm._features" for t, _ in GRAPH["hsmm._mlpg"])
+    assert any(t == "training._em" for t, _ in GRAPH["training._adaptation"])
     assert any(t == "io._atomic" for t, _ in GRAPH["io.bvh"])
     assert sum(len(v) for v in GRAPH.values()) > 150
 
@@ -98,7 +102,7 @@ def test_imports_go_down_the_layers(module):
 
 
 def test_numerical_core_imports_only_foundations():
-    core = LEVEL["_hsmm"]
+    core = LEVEL["hsmm._hsmm"]
     bad = [(m, t) for m in LAYERS["numerical core"] for t, _ in GRAPH[m]
            if LEVEL[t] not in (LEVEL["errors"], core)]
     assert not bad, bad

@@ -1,5 +1,5 @@
-"""The one foot / side / joint-selection rule (jaxgait._feet): naming conventions built into small
-skeletons, tricky names, the real rigs in ../shared/data, overrides and error messages."""
+"""The one foot / side / joint-selection rule (jaxgait.motion._feet): naming conventions built into
+small skeletons, tricky names, the real rigs in ../shared/data, overrides and error messages."""
 
 from __future__ import annotations
 

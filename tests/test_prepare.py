@@ -1,7 +1,7 @@
 """Take conversion (issue 11): rig-independent features, slicing, heading, durations, step models.
 
 Oracles: the rig variants of tests/_rigs.py are built with scipy and their own forward
-kinematics (not jaxgait._rig); brute-force sums for the duration pmf; the straight take for
+kinematics (not jaxgait.motion._rig); brute-force sums for the duration pmf; the straight take for
 the curved one.
 """
 

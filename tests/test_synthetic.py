@@ -1,7 +1,7 @@
 """The synthetic walker: anthropometry, speed effects from the gait literature, foot contacts.
 
 Oracles: jaxgait's own JAX forward kinematics and rotation conversions (independent of the
-generator's numpy mirror), the published trends named in jaxgait/_synthetic.py's docstring,
+generator's numpy mirror), the published trends named in jaxgait/data/_synthetic.py's docstring,
 and Winter's segment fractions of height.
 """
 

@@ -62,9 +62,9 @@ from typing import Literal
 
 import numpy as np
 
-from .._motion import Motion, Skeleton, matrices_to_continuous_expmaps
-from .._rig import axis_matrices, to_source
 from ..errors import BVHError, ConfigurationError
+from ..motion._motion import Motion, Skeleton, matrices_to_continuous_expmaps
+from ..motion._rig import axis_matrices, to_source
 from ._atomic import atomic_path
 
 __all__ = ["read_bvh", "write_bvh", "LENGTH_UNITS"]

@@ -33,8 +33,8 @@ from typing import Any, NamedTuple
 import h5py
 import numpy as np
 
-from .._motion import Motion, Skeleton
 from ..errors import DatabaseError, JaxgaitError, SchemaVersionError
+from ..motion._motion import Motion, Skeleton
 from ._atomic import atomic_path
 
 __all__ = [
@@ -342,7 +342,7 @@ class GaitDatabase:
     @_damaged_file_errors
     def load(self, key: TakeKey | Sequence) -> Take:
         """Read one take back (motion, skeleton, step segmentation, attributes)."""
-        from .._steps import StepSegmentation
+        from ..data._steps import StepSegmentation
 
         key = TakeKey(str(key[0]), str(key[1]), int(key[2]))
         name = f"takes/{key.subject}/{key.style}/{key.take}"
@@ -428,9 +428,9 @@ def build_database(
     report = jaxgait.build_database("mine.h5", [("walk.bvh", "anna", "slow")], progress=False)
     ```
     """
-    from .._motion import normalize_heading
     from .._progress import progress_bar as tqdm
-    from .._steps import detect_steps
+    from ..data._steps import detect_steps
+    from ..motion._motion import normalize_heading
     from .bvh import read_bvh
 
     entries = list(entries)

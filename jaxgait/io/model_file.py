@@ -34,10 +34,10 @@ from typing import Any
 import h5py
 import numpy as np
 
-from .._model import GaitModel
-from .._motion import Skeleton
 from .._version import __version__
 from ..errors import JaxgaitError, ModelFileError, SchemaVersionError
+from ..model._model import GaitModel
+from ..motion._motion import Skeleton
 from ._atomic import atomic_path
 
 __all__ = ["save_model", "load_model", "load_model_metadata", "MODEL_SCHEMA_VERSION"]

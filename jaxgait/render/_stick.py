@@ -32,10 +32,10 @@ except ImportError as err:  # pragma: no cover - exercised only without the extr
     ) from err
 
 from .._buckets import power_of_two
-from .._feet import side_of
 from .._types import FORWARD_AXIS, UP_AXIS
 from ..errors import ConfigurationError, JaxgaitError, ShapeError
 from ..io._atomic import atomic_path
+from ..motion._feet import side_of
 from ._figures import checked_folder
 
 __all__ = [
@@ -77,7 +77,7 @@ _HEAD = re.compile(r"head", re.IGNORECASE)
 def limb_side(name: str) -> int:
     """0 for a left-side joint, 1 for right, 2 for the trunk, judged from the joint's name.
 
-    The library's one side rule (:func:`jaxgait._feet.side_of`): ``LeftArm`` / ``left_arm``,
+    The library's one side rule (:func:`jaxgait.motion._feet.side_of`): ``LeftArm`` / ``left_arm``,
     ``Foot_L`` / ``hand.l``, ``LHip`` / ``L_Hip``, ``CC_Base_L_Foot``, ``Bip01 L Thigh``,
     ``lfemur`` and the same for the right side; ``Clavicle`` or ``Pelvis`` are trunk.
     """
@@ -133,7 +133,7 @@ def _frame_bucket(n_frames: int) -> int:
 def _jitted_world_transforms():
     import jax
 
-    from .._kinematics import world_transforms
+    from ..motion._kinematics import world_transforms
 
     return jax.jit(world_transforms, static_argnums=0)
 
@@ -141,7 +141,7 @@ def _jitted_world_transforms():
 def world_points(motion) -> np.ndarray:
     """`(frames, joints + end_sites, 3)` world positions of joints then End Sites (float64).
 
-    The library's forward kinematics (:func:`jaxgait._kinematics.world_transforms`, the same
+    The library's forward kinematics (:func:`jaxgait.motion._kinematics.world_transforms`, the same
     recursion as :func:`jaxgait.forward_kinematics`), jitted once per frame-count bucket; End
     Sites are ``p[parent] + R_w[parent] @ offset`` on the host.
     """
@@ -244,7 +244,7 @@ def resolve_contacts(motion, contacts) -> np.ndarray | None:
     if contacts is False:
         return None
     if contacts is None:
-        from .. import _steps
+        from ..data import _steps
 
         detect = getattr(_steps, "foot_contacts", None)
         if detect is None:

@@ -26,7 +26,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .errors import TrainingDataError
+from ..errors import TrainingDataError
 
 __all__ = ["validate_training_takes"]
 
@@ -96,7 +96,8 @@ def validate_training_takes(
 
     **Arguments:**
 
-    - `takes`: :class:`jaxgait._em.TrainingTake` objects (``static`` `(frames, static_feat)`,
+    - `takes`: :class:`jaxgait.training._em.TrainingTake` objects
+      (``static`` `(frames, static_feat)`,
       ``labels``, ``boundaries``, ``key``) or database :class:`jaxgait.Take` objects.
     - `n_states`: states per step model.
     - `model`: optional :class:`jaxgait.GaitModel` the takes will be used with (checks the

@@ -65,9 +65,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ._kinematics import compose_transforms
-from ._motion import Motion, Skeleton
-from .errors import ConfigurationError
+from ..errors import ConfigurationError
+from ..motion._kinematics import compose_transforms
+from ..motion._motion import Motion, Skeleton
 
 __all__ = [
     "SYNTHETIC_JOINTS",
@@ -1033,8 +1033,8 @@ def synthetic_database(
     path = jaxgait.synthetic_database("walks.h5", key=jax.random.key(0))
     ```
     """
-    from ._progress import progress_bar as tqdm
-    from .io.database import GaitDatabase
+    from .._progress import progress_bar as tqdm
+    from ..io.database import GaitDatabase
 
     if int(n_subjects) < 1 or int(takes_per_style) < 1:
         raise ConfigurationError("n_subjects and takes_per_style must be >= 1")

@@ -50,7 +50,7 @@ import re
 from collections.abc import Mapping, Sequence
 from typing import Literal
 
-from .errors import ConfigurationError
+from ..errors import ConfigurationError
 
 __all__ = [
     "FootJoints",

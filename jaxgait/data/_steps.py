@@ -31,10 +31,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._feet import FeetOverride, find_feet
-from ._kinematics import world_transforms_numpy
-from ._types import UP_AXIS
-from .errors import ConfigurationError, ShapeError, TrainingDataError
+from .._types import UP_AXIS
+from ..errors import ConfigurationError, ShapeError, TrainingDataError
+from ..motion._feet import FeetOverride, find_feet
+from ..motion._kinematics import world_transforms_numpy
 
 __all__ = [
     "STEP_MODELS",
@@ -71,7 +71,7 @@ class StepSegmentation:
     - `labels`: `steps` names from :data:`STEP_MODELS`.
     - `contacts`: `(frames, 2)` bool foot contacts ``[left, right]`` of the whole take.
 
-    See the module documentation of ``jaxgait._steps`` for where boundaries are.
+    See the module documentation of ``jaxgait.data._steps`` for where boundaries are.
     """
 
     boundaries: np.ndarray

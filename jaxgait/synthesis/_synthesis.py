@@ -5,7 +5,7 @@ step models' 5-state chains are concatenated, every state gets a duration, the f
 sequence of Gaussian means and variances is built, ONE maximum-likelihood parameter generation
 (MLPG) over the whole walk turns it into a smooth static trajectory (so steps join smoothly,
 the deltas tie neighbouring frames together), the static features are the joints' exponential
-maps, and the root's translation is rebuilt from the feet (:mod:`jaxgait._root`).
+maps, and the root's translation is rebuilt from the feet (:mod:`jaxgait.motion._root`).
 
 Durations (:func:`state_durations`):
 
@@ -51,14 +51,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._buckets import round_up
-from ._features import window_valid_mask
-from ._kinematics import world_transforms_numpy
-from ._limits import JointLimits, apply_joint_limits
-from ._mlpg import mlpg
-from ._model import GaitModel
-from ._motion import Motion
-from ._root import (
+from .._buckets import round_up
+from .._types import Array, ArrayLike, Bool, DurationRule, FirstFoot, Float, Int, PRNGKeyArray
+from ..errors import ConfigurationError, ShapeError
+from ..hsmm._features import window_valid_mask
+from ..hsmm._mlpg import mlpg
+from ..model._model import GaitModel
+from ..motion._kinematics import world_transforms_numpy
+from ..motion._motion import Motion
+from ..motion._root import (
     boundary_responsibilities,
     foot_joints,
     foot_points,
@@ -66,8 +67,7 @@ from ._root import (
     stance_foot_slip,
     stance_from_boundaries,
 )
-from ._types import Array, ArrayLike, Bool, DurationRule, FirstFoot, Float, Int, PRNGKeyArray
-from .errors import ConfigurationError, ShapeError
+from ._limits import JointLimits, apply_joint_limits
 
 __all__ = [
     "walk_labels",
@@ -99,7 +99,7 @@ def walk_labels(
     (e.g. a cyclic walk ``left, right, left, ...`` from data that starts and ends mid-walk).
     ``n_steps >= 2``.
     """
-    from ._steps import STEP_MODELS
+    from ..data._steps import STEP_MODELS
 
     names = tuple(step_names) if step_names is not None else STEP_MODELS
     if first_foot not in ("left", "right"):
@@ -209,7 +209,7 @@ def duration_pmf_mean(
     max_duration`` (the Gaussian discretised and truncated to that support, see
     :func:`jaxgait.duration_log_pmf`); the Gaussian's own mean when ``max_duration`` is None.
     Differentiable in both parameters."""
-    from ._duration import duration_log_pmf
+    from ..hsmm._duration import duration_log_pmf
 
     mean = jnp.asarray(mean)
     if max_duration is None:
@@ -267,7 +267,7 @@ def steady_speed(
     """Horizontal speed (m/s) along the path over the steady steps (all but the first and last).
 
     With ``r_ti`` the membership of the interval ``[t, t + 1)`` in step ``i`` (one-hot, or the
-    sigmoid memberships of :func:`jaxgait._root.boundary_responsibilities` with
+    sigmoid memberships of :func:`jaxgait.motion._root.boundary_responsibilities` with
     ``temperature``), step ``i``'s displacement is ``d_i = sum_t r_ti (root[t+1] - root[t])_xz``
     and ``speed = fps * sum_{i=1}^{n-2} |d_i| / sum_t sum_{i=1}^{n-2} r_ti``: the path between
     step boundaries, as :func:`jaxgait.walking_speed` measures it.
@@ -425,7 +425,7 @@ def decouple_padding(mean, var, static_pad, inert):
 def state_of_frame(ends: Float[Array, " states"], n_frames: int) -> Int[Array, " frames"]:
     """The state of every frame on the integer path: ``s`` with ``ends[s-1] <= t + 1/2 <
     ends[s]`` (frames past the walk stay in the last state), the index of the one-hot row of
-    :func:`jaxgait._root.boundary_responsibilities`."""
+    :func:`jaxgait.motion._root.boundary_responsibilities`."""
     t = jnp.arange(n_frames, dtype=ends.dtype) + 0.5
     return jnp.sum(t[:, None] >= ends[None, :-1], axis=1)
 
@@ -494,7 +494,7 @@ class SynthesizedWalk:
 
     @property
     def steps(self):
-        from ._steps import StepSegmentation
+        from ..data._steps import StepSegmentation
 
         contacts = np.zeros((self.motion.n_frames, 2), bool)
         for i, lab in enumerate(self.labels):  # a step is named after its swinging foot
@@ -565,7 +565,7 @@ def measure_slip(
     (a heel point rigidly under the ankle at the ankle's rest height above the foot's lowest rest
     point, the toe joint, the toe tip) are computed in world coordinates by a float64 numpy
     forward kinematics, independent of the jitted root reconstruction, and the horizontal travel
-    of the lowest one is summed over the step (:func:`jaxgait._root.stance_foot_slip`).
+    of the lowest one is summed over the step (:func:`jaxgait.motion._root.stance_foot_slip`).
     """
     skel = motion.skeleton
     feet = foot_joints(skel.names, skel.parents, skel.end_site_parents, feet=feet)

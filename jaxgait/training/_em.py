@@ -22,15 +22,15 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from . import _linalg
-from ._duration import duration_log_pmf
-from ._features import delta_features, delta_features_numpy
-from ._forward_backward import hsmm_posterior
-from ._model import HTS_WINDOWS, GaitModel
-from ._motion import Motion, Skeleton
-from ._types import Array, Float, Int
-from ._version import __version__
-from .errors import ConfigurationError, TrainingDataError
+from .. import _linalg
+from .._types import Array, Float, Int
+from .._version import __version__
+from ..errors import ConfigurationError, TrainingDataError
+from ..hsmm._duration import duration_log_pmf
+from ..hsmm._features import delta_features, delta_features_numpy
+from ..hsmm._forward_backward import hsmm_posterior
+from ..model._model import HTS_WINDOWS, GaitModel
+from ..motion._motion import Motion, Skeleton
 
 __all__ = [
     "take_features",
@@ -91,7 +91,7 @@ class TrainingTake:
     recorded_path: float = 0.0
     rebuilt_path: float = 0.0
     """Steady-step root path of the recording, and of the root rebuilt from its stance feet
-    (metres; see :func:`jaxgait._prepare.contact_path_ratio`)."""
+    (metres; see :func:`jaxgait.data._prepare.contact_path_ratio`)."""
 
     @property
     def n_frames(self) -> int:
@@ -262,7 +262,7 @@ def gait_statistics(
     devices and the per-device sums added with one ``psum``. Not jitted on its own.
     """
     if mesh is not None:
-        from ._sharding import map_sum, pad_rows
+        from .._sharding import map_sum, pad_rows
 
         padded = pad_rows(batch, mesh.devices.size)
         n = batch.n_takes
@@ -572,7 +572,7 @@ def initial_model(
     moments of the segment lengths. A step model without data gets the global mean/variance
     and the average state duration (and is reported by the EM as empty).
     """
-    from ._steps import STEP_MODELS
+    from ..data._steps import STEP_MODELS
 
     step_names = tuple(STEP_MODELS if step_names is None else step_names)
     n_m = len(step_names)
@@ -633,7 +633,8 @@ def initial_model(
 
 
 def take_features_np(static: np.ndarray, windows=HTS_WINDOWS) -> np.ndarray:
-    """The delta features of a take on the host (:func:`jaxgait._features.delta_features_numpy`)."""
+    """The delta features of a take on the host
+    (:func:`jaxgait.hsmm._features.delta_features_numpy`)."""
     return delta_features_numpy(static, windows)
 
 
@@ -665,7 +666,7 @@ def stride_scale_of(takes: Sequence[TrainingTake]) -> float:
 
 def resolve_feet(skeleton: Skeleton, feet=None):
     """``((left ankle, left toe?), (right ankle, right toe?))`` joint names of a skeleton."""
-    from ._feet import foot_joints
+    from ..motion._feet import foot_joints
 
     try:
         fj = foot_joints(skeleton.names, skeleton.parents, skeleton.end_site_parents, feet=feet)
@@ -722,7 +723,7 @@ def fit_average_model(
     split the E-step's takes over the devices of a one-dimensional
     :class:`jax.sharding.Mesh` (:mod:`jaxgait._sharding`).
     """
-    from ._validation import validate_training_takes
+    from ..data._validation import validate_training_takes
 
     for msg in validate_training_takes(
         takes, n_states=init.n_states if init is not None else n_states, model=init
@@ -754,7 +755,7 @@ def fit_average_model(
     history: list[EMProgress] = []
     bar = None
     if progress:
-        from ._progress import progress_bar as tqdm
+        from .._progress import progress_bar as tqdm
 
         bar = tqdm(total=max_iterations, desc="EM (average model)", leave=False)
     prev = None
@@ -780,7 +781,7 @@ def fit_average_model(
             )
         rep = EMProgress(it, ll, ll / max(float(nf), 1.0), rel, empty, int(failed), int(n_bad))
         if rep.unconverged_durations:
-            from .errors import ConvergenceWarning
+            from ..errors import ConvergenceWarning
 
             warnings.warn(
                 f"EM iteration {it}: the duration BFGS of {rep.unconverged_durations} states "
@@ -813,13 +814,13 @@ def _as_training_takes(database, keys=None, *, style=None, subjects=None, step_n
     """Load takes of a GaitDatabase (or a path, or Take-like objects) as TrainingTakes.
 
     Without ``model`` the convention is fitted to these takes (common joint set, reference
-    pose, see :mod:`jaxgait._prepare`); with ``model`` the takes are converted into the model's
+    pose, see :mod:`jaxgait.data._prepare`); with ``model`` the takes are converted into the model's
     convention. Returns ``(takes, aligned skeleton of the first take, fps)``.
     """
     from contextlib import nullcontext
     from pathlib import Path
 
-    from ._steps import STEP_MODELS
+    from ..data._steps import STEP_MODELS
 
     if model is not None:
         step_names = model.step_names
@@ -827,7 +828,7 @@ def _as_training_takes(database, keys=None, *, style=None, subjects=None, step_n
     if isinstance(database, (list, tuple)):  # Take-like objects: .key, .motion, .steps
         database = _TakeList(database)
     if isinstance(database, (str, Path)):
-        from .io.database import GaitDatabase
+        from ..io.database import GaitDatabase
 
         ctx = GaitDatabase.open(database)
     else:
@@ -850,7 +851,7 @@ def _as_training_takes(database, keys=None, *, style=None, subjects=None, step_n
 
 def convert_takes(raw, *, step_names, model=None, joints=None, feet=None):
     """Take-like objects (``.key``, ``.motion``, ``.steps``) -> TrainingTakes (see _prepare)."""
-    from ._prepare import (
+    from ..data._prepare import (
         common_joint_set,
         contact_path_ratio,
         convert_take,
@@ -859,7 +860,7 @@ def convert_takes(raw, *, step_names, model=None, joints=None, feet=None):
         select_take_joints,
         warn_mapping,
     )
-    from ._rig import nearest_rotations, to_source
+    from ..motion._rig import nearest_rotations, to_source
 
     names = ["/".join(str(x) for x in k) if isinstance(k := getattr(t, "key", None), tuple)
              else str(k) for t in raw]
@@ -965,12 +966,12 @@ def train_average_model(
     - `callback`: called with an :class:`EMProgress` after every iteration;
       `progress`: show a tqdm bar.
     - `joints`: the joints to model (default: :func:`jaxgait.locomotion_joints` of the takes,
-      common to all of them; see :mod:`jaxgait._prepare`).
+      common to all of them; see :mod:`jaxgait.data._prepare`).
     - `feet`: foot joints override, e.g. ``("LeftFoot", "RightFoot")`` (default: by name).
     - `mesh`: a one-dimensional :class:`jax.sharding.Mesh`: the E-step's takes are split over
       its devices (same models as one device up to the order of sums).
 
-    Takes are converted as :mod:`jaxgait._prepare` describes: mapped onto one joint set, cut to
+    Takes are converted as :mod:`jaxgait.data._prepare` describes: mapped onto one joint set, cut to
     their labelled steps, heading removed per stride, rotations relative to the takes' mean
     pose (the model's ``source_frames``).
 

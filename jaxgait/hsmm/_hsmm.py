@@ -7,8 +7,8 @@ from collections.abc import Sequence
 import equinox as eqx
 import jax.numpy as jnp
 
-from ._types import Array, ArrayLike, Float
-from .errors import ShapeError
+from .._types import Array, ArrayLike, Float
+from ..errors import ShapeError
 
 __all__ = ["LeftRightHSMM", "concatenate"]
 

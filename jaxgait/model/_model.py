@@ -8,13 +8,13 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._features import HTS_WINDOWS
-from ._hsmm import LeftRightHSMM
-from ._motion import Skeleton
-from ._rig import nearest_rotations
-from ._steps import STEP_MODELS
-from ._types import Array, ArrayLike, Float, Int
-from .errors import ShapeError
+from .._types import Array, ArrayLike, Float, Int
+from ..data._steps import STEP_MODELS
+from ..errors import ShapeError
+from ..hsmm._features import HTS_WINDOWS
+from ..hsmm._hsmm import LeftRightHSMM
+from ..motion._motion import Skeleton
+from ..motion._rig import nearest_rotations
 
 __all__ = ["GaitModel", "HTS_WINDOWS"]
 
@@ -34,7 +34,7 @@ class GaitModel(eqx.Module):
     - `end_site_offsets`: `(*models, end_sites, 3)`.
     - `source_frames`: `(*models, joints, 3, 3)` the joint frames of the model's skeleton
       relative to the source rig (``Skeleton.source_frames``; identity unless the model was
-      trained in the aligned convention of :mod:`jaxgait._rig`, where they make the features
+      trained in the aligned convention of :mod:`jaxgait.motion._rig`, where they make the features
       the deviations from the training data's mean pose).
     - `stride_scale`: `(*models,)` the ratio of the training recordings' root path to the path
       their stance feet explain (1 for recordings whose feet do not slide); the synthesized

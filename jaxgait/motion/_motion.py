@@ -9,9 +9,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._buckets import power_of_two
+from .._buckets import power_of_two
+from ..errors import ShapeError
 from ._rotations import expmap_to_matrix_numpy
-from .errors import ShapeError
 
 __all__ = ["Skeleton", "Motion", "normalize_heading"]
 
@@ -241,8 +241,8 @@ class Motion:
         legs = motion.select_joints(["Hips", "LeftUpLeg", "LeftLeg", "LeftFoot"])
         ```
         """
+        from ..errors import ConfigurationError
         from ._kinematics import world_transforms_numpy
-        from .errors import ConfigurationError
 
         skel = self.skeleton
         if isinstance(names, str):

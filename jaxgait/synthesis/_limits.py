@@ -18,8 +18,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._types import Array, ArrayLike, Float, Int
-from .errors import ConfigurationError, ShapeError
+from .._types import Array, ArrayLike, Float, Int
+from ..errors import ConfigurationError, ShapeError
 
 __all__ = ["JointLimits", "learn_joint_limits", "apply_joint_limits", "count_limit_violations"]
 

@@ -11,7 +11,7 @@ a run killed while checkpointing leaves the previous checkpoint complete. Layout
     /extra            attrs: json values; datasets: numpy arrays (e.g. an optimiser state)
 
 Resuming the EM: the model of a checkpoint taken after ``k`` iterations, passed as ``init`` to
-:func:`jaxgait._em.fit_average_model` with ``max_iterations = n - k``, continues the same
+:func:`jaxgait.training._em.fit_average_model` with ``max_iterations = n - k``, continues the same
 deterministic iteration: the result equals an uninterrupted run of ``n`` iterations.
 """
 
@@ -26,11 +26,11 @@ from typing import Any
 import h5py
 import numpy as np
 
+from ..errors import JaxgaitError, ModelFileError, SchemaVersionError
+from ..io._atomic import atomic_path
+from ..io.model_file import _array_fields, _static_fields, model_from_fields
+from ..model._model import GaitModel
 from ._em import EMProgress
-from ._model import GaitModel
-from .errors import JaxgaitError, ModelFileError, SchemaVersionError
-from .io._atomic import atomic_path
-from .io.model_file import _array_fields, _static_fields, model_from_fields
 
 __all__ = ["Checkpoint", "save_checkpoint", "load_checkpoint", "CHECKPOINT_SCHEMA_VERSION"]
 

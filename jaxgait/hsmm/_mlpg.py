@@ -34,9 +34,9 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from .._types import Array, ArrayLike, Float
+from ..errors import ShapeError
 from ._features import HTS_WINDOWS, Windows, check_windows, window_valid_mask
-from ._types import Array, ArrayLike, Float
-from .errors import ShapeError
 
 __all__ = ["mlpg", "trajectory_log_density"]
 

@@ -35,7 +35,11 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from . import _linalg
+from .. import _linalg
+from .._types import Array, Blocking, Float, Int, Regression
+from ..data._validation import validate_training_takes
+from ..errors import ConfigurationError, TrainingDataError
+from ..model._model import GaitModel
 from ._em import (
     GaitStatistics,
     TakeBatch,
@@ -50,10 +54,6 @@ from ._em import (
     newton_polish,
     stride_scale_of,
 )
-from ._model import GaitModel
-from ._types import Array, Blocking, Float, Int, Regression
-from ._validation import validate_training_takes
-from .errors import ConfigurationError, TrainingDataError
 
 __all__ = [
     "GaitTransform",
@@ -471,7 +471,7 @@ class AdaptationConfig:
     - `solver_tolerance`, `solver_max_steps`: of the optimistix BFGS transform fits (default
       tolerance: 1e-4 for float32 models, which BFGS reaches in float32 arithmetic, 1e-8 for
       float64); a fit also counts as converged when its Newton decrement is at the dtype's
-      resolution (:func:`jaxgait._em.converged`), and the others are reported.
+      resolution (:func:`jaxgait.training._em.converged`), and the others are reported.
     """
 
     max_duration: int
@@ -793,7 +793,7 @@ def _settings(model: GaitModel, **stage) -> str:
     """The model's training record (json) with one more stage's settings."""
     import json
 
-    from ._version import __version__
+    from .._version import __version__
 
     record = json.loads(model.training) if model.training else {}
     record["jaxgait"] = __version__
@@ -901,7 +901,7 @@ def _report_unconverged(n_unconverged, keys, what: str) -> None:
     """Warn (ConvergenceWarning) naming the groups whose transform fits did not converge."""
     import warnings
 
-    from .errors import ConvergenceWarning
+    from ..errors import ConvergenceWarning
 
     counts = np.asarray(n_unconverged).reshape(-1)
     bad = [(k, int(c)) for k, c in zip(keys, counts) if c > 0]
@@ -999,7 +999,7 @@ def train_gait_models(
     fast_s01 = jaxgait.select_model(bank, keys, "s01", "fast")
     ```
     """
-    from ._progress import progress_bar as tqdm
+    from .._progress import progress_bar as tqdm
 
     takes, skeleton, fps = _as_training_takes(database, style=None, joints=joints, feet=feet)
     if max_duration is None:

@@ -58,10 +58,10 @@ import jax.numpy as jnp
 from jax import lax
 from jax.scipy.special import logsumexp
 
+from .._types import Array, ArrayLike, Bool, Float, Int
+from ..errors import ConfigurationError, ShapeError
 from ._duration import duration_log_pmf
 from ._hsmm import LeftRightHSMM
-from ._types import Array, ArrayLike, Bool, Float, Int
-from .errors import ConfigurationError, ShapeError
 
 __all__ = [
     "HSMMPosterior",

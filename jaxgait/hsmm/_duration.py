@@ -5,8 +5,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax.scipy.special import logsumexp
 
-from ._types import Array, ArrayLike, Float
-from .errors import ConfigurationError
+from .._types import Array, ArrayLike, Float
+from ..errors import ConfigurationError
 
 __all__ = ["duration_log_pmf"]
 

@@ -7,8 +7,8 @@ from typing import Protocol, runtime_checkable
 import jax.numpy as jnp
 import numpy as np
 
+from .._types import Array, ArrayLike, Float
 from ._rotations import expmap_to_matrix
-from ._types import Array, ArrayLike, Float
 
 
 @runtime_checkable

@@ -32,14 +32,14 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from ._buckets import round_up
-from ._features import delta_features
+from .._buckets import round_up
+from .._types import Array, ArrayLike, FirstFoot, Float, Int, Objective, Variances
+from ..errors import ConfigurationError, ShapeError
+from ..hsmm._features import delta_features
+from ..model._model import GaitModel
+from ..motion._motion import Motion
 from ._interpolation import interpolate, mix
-from ._model import GaitModel
-from ._motion import Motion
 from ._synthesis import _soft_durations, state_durations, synthesize_arrays, walk_labels
-from ._types import Array, ArrayLike, FirstFoot, Float, Int, Objective, Variances
-from .errors import ConfigurationError, ShapeError
 
 __all__ = [
     "walking_speed",
@@ -56,7 +56,7 @@ __all__ = [
 def _boundaries_of(motion: Motion, steps) -> np.ndarray:
     if steps is None:
         try:
-            from ._steps import detect_steps  # the data engineer's step detector
+            from ..data._steps import detect_steps  # the data engineer's step detector
         except ImportError:
             raise ConfigurationError(
                 "walking_speed needs the step boundaries of the motion (steps=...); "
@@ -183,7 +183,7 @@ def _outcome(sol) -> tuple[bool, str]:
 def _report(ok: bool, what: str, throw: bool) -> None:
     import warnings
 
-    from .errors import ConvergenceError, ConvergenceWarning
+    from ..errors import ConvergenceError, ConvergenceWarning
 
     if ok:
         return
@@ -339,9 +339,9 @@ def _root_find(fn, args, y0, bounds, rtol, atol, max_steps):
 
 # ------------------------------------------------------------------ estimation
 def _observations_and_labels(model: GaitModel, motion, labels, steps, return_boundaries=False):
-    """Features of an observed walk in the model's convention (see :mod:`jaxgait._prepare`)."""
-    from ._prepare import convert_take
-    from ._rig import nearest_rotations
+    """Features of an observed walk in the model's convention (see :mod:`jaxgait.data._prepare`)."""
+    from ..data._prepare import convert_take
+    from ..motion._rig import nearest_rotations
 
     boundaries = None
     if hasattr(motion, "motion") and hasattr(motion, "boundaries"):  # a SynthesizedWalk
@@ -350,7 +350,7 @@ def _observations_and_labels(model: GaitModel, motion, labels, steps, return_bou
         motion = motion.motion
     if labels is None:
         if steps is None:
-            from ._steps import detect_steps
+            from ..data._steps import detect_steps
 
             steps = detect_steps(motion, feet=model.feet)
         labels = getattr(steps, "labels", steps)
@@ -379,7 +379,7 @@ _PAD = 128
 
 
 def _log_likelihood(model: GaitModel, labels, obs, mask, max_duration):
-    from ._forward_backward import hsmm_log_likelihood
+    from ..hsmm._forward_backward import hsmm_log_likelihood
 
     return hsmm_log_likelihood(model.chain(labels), obs, max_duration=max_duration, mask=mask)
 
@@ -456,7 +456,7 @@ class _TrajectoryObjective(eqx.Module):
     The walk's step lengths ``T_i`` are observed (its boundaries); each step's state durations
     fill it by rate control, the frame-level Gaussians follow with soft state boundaries
     (smooth in ``t``), and the static trajectory ``c`` is scored by the trajectory HMM's
-    density (:func:`jaxgait._mlpg.trajectory_log_density`). The step lengths are scored by
+    density (:func:`jaxgait.hsmm._mlpg.trajectory_log_density`). The step lengths are scored by
     their Gaussians ``N(T_i; sum_s m_s, sum_s v_s)`` (the step's duration pdf, states
     independent).
 
@@ -474,9 +474,9 @@ class _TrajectoryObjective(eqx.Module):
     temperature: float = eqx.field(static=True, default=0.25)
 
     def __call__(self, t, args):
-        from ._features import window_valid_mask
-        from ._mlpg import mlpg, trajectory_log_density
-        from ._root import boundary_responsibilities
+        from ..hsmm._features import window_valid_mask
+        from ..hsmm._mlpg import mlpg, trajectory_log_density
+        from ..motion._root import boundary_responsibilities
         from ._synthesis import duration_pmf_mean
 
         a, b, labels, obs, mask, step_frames, scale = args
@@ -576,7 +576,7 @@ def estimate_interp(
     - `model_a`, `model_b`: single models.
     - `motion`: the observed walk: a :class:`jaxgait.SynthesizedWalk` (its own steps are
       used), or a recorded :class:`Motion` on any rig with the models' joints (converted into
-      the models' convention, see :mod:`jaxgait._prepare`).
+      the models' convention, see :mod:`jaxgait.data._prepare`).
     - `labels` / `steps`: its step labels (names or indices), or a segmentation with
       ``.labels``; default ``detect_steps(motion)``.
     - `bounds`, `grid_points`: the coarse scan.
@@ -595,7 +595,7 @@ def estimate_interp(
       ``c_bar`` the MLPG mean of ``interpolate(a, b, t)``, the frame-level pdfs aligned to the
       walk's own step boundaries (per-step rate control), plus the step lengths'
       log-likelihood, computed in O(frames) from MLPG's banded factor
-      (:func:`jaxgait._mlpg.trajectory_log_density`); ``"auto"`` (default): the trajectory
+      (:func:`jaxgait.hsmm._mlpg.trajectory_log_density`); ``"auto"`` (default): the trajectory
       objective when the walk's step boundaries are known (a SynthesizedWalk, or ``steps=``
       with boundaries), else the HSMM one. Why: the HSMM objective scores frame means, but an
       MLPG walk is smoothed away from them, more so the further one extrapolates; the

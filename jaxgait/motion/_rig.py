@@ -30,9 +30,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import ShapeError
 from ._motion import Motion, Skeleton, matrices_to_continuous_expmaps, on_frames
 from ._rotations import expmap_to_matrix_numpy
-from .errors import ShapeError
 
 __all__ = [
     "local_matrices",

@@ -29,10 +29,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from .._types import Array, ArrayLike, Bool, Float, Int
+from ..errors import ShapeError
 from ._feet import FootJoints, foot_joints
 from ._rotations import _SMALL
-from ._types import Array, ArrayLike, Bool, Float, Int
-from .errors import ShapeError
 
 __all__ = ["foot_joints", "foot_points", "root_trajectory", "stance_foot_slip", "FootJoints"]
 
@@ -41,7 +41,7 @@ _CONTACT_SOFTNESS = 0.001  # metres: temperature of the soft minimum over foot p
 
 def _rodrigues_entries(x, y, z):
     """Rotation matrix entries ``R[i][k]`` of exponential maps with components ``x, y, z``
-    (arrays of one shape): the formula of :func:`jaxgait._rotations.expmap_to_matrix`,
+    (arrays of one shape): the formula of :func:`jaxgait.motion._rotations.expmap_to_matrix`,
     ``I + a K + b K^2``, written out entry by entry."""
     theta2 = x * x + y * y + z * z
     small = theta2 < _SMALL**2
@@ -67,7 +67,7 @@ def _mat_vec(rot, v):
 def _chain_transforms(parents, offsets, rotations, joints):
     """World rotations and positions (root at the origin) of ``joints`` and their ancestors.
 
-    The composition of :func:`jaxgait._kinematics.world_transforms` restricted to the chains
+    The composition of :func:`jaxgait.motion._kinematics.world_transforms` restricted to the chains
     that lead to ``joints`` and written per entry: a rotation is a 3 x 3 tuple of `(frames,)`
     arrays, a position a 3-tuple, so every operation is elementwise over frames (and over the
     walks of a batch under vmap). Measured (benchmarks/README.md, bench_synthesis): the

@@ -6,7 +6,7 @@ models against a reference) and over a grid of interp values, so that ``models x
 walks cost one compilation and one dispatch: its stages vmapped per walk, with one MLPG over
 all walks (walks folded into MLPG's ``static_feat`` axis) in between. Walks have different
 lengths; all are padded to one static ``n_frames`` (the longest walk of the grid, rounded up),
-and padding never changes a walk (see :mod:`jaxgait._synthesis`), so every row equals the
+and padding never changes a walk (see :mod:`jaxgait.synthesis._synthesis`), so every row equals the
 single call.
 
 **Several devices.** Pass ``mesh=jax.sharding.Mesh(jax.devices(), ("models",))``: the bank is
@@ -32,9 +32,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from .._types import ArrayLike, FirstFoot, Float
+from ..errors import ShapeError
+from ..hsmm._mlpg import mlpg
+from ..model._model import GaitModel
 from ._interpolation import interpolate
-from ._mlpg import mlpg
-from ._model import GaitModel
 from ._synthesis import (
     SynthesisArrays,
     finish_walk,
@@ -44,8 +46,6 @@ from ._synthesis import (
     synthesize_arrays,
     walk_labels,
 )
-from ._types import ArrayLike, FirstFoot, Float
-from .errors import ShapeError
 
 __all__ = ["synthesize_batch", "batch_frames"]
 

@@ -20,13 +20,14 @@ from collections.abc import Sequence
 import jax.numpy as jnp
 import numpy as np
 
-from ._types import Array, ArrayLike, Bool, Float, Int
-from .errors import ConfigurationError, ShapeError
+from .._types import Array, ArrayLike, Bool, Float, Int
+from ..errors import ConfigurationError, ShapeError
 
 HTS_WINDOWS: tuple[tuple[float, ...], ...] = ((1.0,), (-0.5, 0.0, 0.5), (1.0, -2.0, 1.0))
 """HTS's windows: static, delta = [-0.5, 0, 0.5], delta-delta = [1, -2, 1] (centred)."""
 
-__all__ = ["Windows", "check_windows", "delta_features", "delta_features_numpy", "window_valid_mask"]
+__all__ = ["Windows", "check_windows", "delta_features", "delta_features_numpy",
+           "window_valid_mask"]
 
 Windows = tuple[tuple[float, ...], ...]
 """A static window set: a tuple of windows, each a tuple of an odd number of coefficients."""

@@ -18,8 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from ._types import Array, ArrayLike, Float
-from .errors import ConfigurationError
+from .._types import Array, ArrayLike, Float
+from ..errors import ConfigurationError
 
 __all__ = [
     "expmap_to_quaternion",

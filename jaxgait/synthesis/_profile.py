@@ -32,10 +32,12 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from ._buckets import round_up
+from .._buckets import round_up
+from .._types import Array, ArrayLike, FirstFoot, Float
+from ..errors import ConfigurationError, ShapeError
+from ..model._model import GaitModel
+from ..motion._root import boundary_responsibilities
 from ._interpolation import interpolate
-from ._model import GaitModel
-from ._root import boundary_responsibilities
 from ._synthesis import (
     SynthesizedWalk,
     _soft_durations,
@@ -45,8 +47,6 @@ from ._synthesis import (
     state_durations,
     synthesize_arrays,
 )
-from ._types import Array, ArrayLike, FirstFoot, Float
-from .errors import ConfigurationError, ShapeError
 
 __all__ = [
     "walk_model",
@@ -184,7 +184,7 @@ def synthesize_profile(
         n_valid = int(out.n_valid)
     if n_valid > n_frames:
         raise ConfigurationError(f"pad_to={pad_to} is shorter than the walk ({n_valid} frames)")
-    from ._motion import Motion
+    from ..motion._motion import Motion
 
     motion = Motion(model_a.skeleton, model_a.fps, np.asarray(root)[:n_valid],
                     np.asarray(out.rotations)[:n_valid])
@@ -374,7 +374,7 @@ class _ProfileLikelihood(eqx.Module):
     max_duration: int = eqx.field(static=True)
 
     def __call__(self, t, args):
-        from ._forward_backward import hsmm_log_likelihood
+        from ..hsmm._forward_backward import hsmm_log_likelihood
 
         a, b, labels, obs, mask, variance, scale = args
         wm, _ = walk_model(a, b, t, labels)

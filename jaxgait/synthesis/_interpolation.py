@@ -29,9 +29,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._model import GaitModel
-from ._types import ArrayLike, Float, VarianceRule
-from .errors import ConfigurationError, ShapeError
+from .._types import ArrayLike, Float, VarianceRule
+from ..errors import ConfigurationError, ShapeError
+from ..model._model import GaitModel
 
 __all__ = ["interpolate", "mix", "VARIANCE_RULES"]
 

@@ -16,7 +16,7 @@ estimating the interp of a recorded walk) converts them here, in this order:
    the pelvis' side-to-side sway), interpolated linearly over frames; the root rotation becomes
    ``R_Y(-psi(t)) R_root(t)``, so curved takes (turns, figure-eights) give the same root
    features as straight ones.
-4. **Aligned joint frames** (:mod:`jaxgait._rig`): local rotations relative to the model's
+4. **Aligned joint frames** (:mod:`jaxgait.motion._rig`): local rotations relative to the model's
    reference (mean) pose, ``R'_j = C_p^T R_j C_j``, as exponential maps of angle in
    ``[0, pi]``. The reference is the per-joint mean rotation of the average model's training
    frames, so features stay far from the branch cut at pi on any rig, on one branch across the
@@ -31,9 +31,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._buckets import power_of_two
-from ._motion import Motion, Skeleton
-from ._rig import (
+from .._buckets import power_of_two
+from .._types import UP_AXIS
+from ..errors import TrainingDataError
+from ..motion._motion import Motion, Skeleton
+from ..motion._rig import (
     aligned_frames,
     axis_matrices,
     change_frames,
@@ -41,8 +43,6 @@ from ._rig import (
     mean_rotations,
     to_source,
 )
-from ._types import UP_AXIS
-from .errors import TrainingDataError
 
 __all__ = [
     "JointMapping",
@@ -107,7 +107,7 @@ def common_joint_set(
 
     **Returns:** a :class:`JointMapping`.
     """
-    from ._feet import locomotion_joints
+    from ..motion._feet import locomotion_joints
 
     if not skeletons:
         raise TrainingDataError("no takes to find a common joint set in")
@@ -231,7 +231,7 @@ def fit_reference_frames(skeleton: Skeleton, matrices: Sequence[np.ndarray]) -> 
     """The aligned convention's frame changes ``C`` from the takes' prepared local rotations.
 
     ``A_j`` = the mean rotation of joint ``j`` over every frame of every take
-    (:func:`jaxgait._rig.mean_rotations`), ``C = aligned_frames(parents, A)``.
+    (:func:`jaxgait.motion._rig.mean_rotations`), ``C = aligned_frames(parents, A)``.
     """
     stacked = np.concatenate([np.asarray(m) for m in matrices], axis=0)
     return aligned_frames(skeleton.parents, mean_rotations(stacked))
@@ -275,7 +275,7 @@ def warn_mapping(mapping: JointMapping, *, quiet_if_identical: bool = True) -> N
 
 
 def _contact_path(parents, es_parents, feet, offsets, es_offsets, rotations, ends, swing_left):
-    from ._root import foot_points, root_trajectory, stance_from_boundaries
+    from ..motion._root import foot_points, root_trajectory, stance_from_boundaries
 
     pts = foot_points(parents, offsets, es_parents, es_offsets, rotations, feet)
     stance = stance_from_boundaries(ends, swing_left, rotations.shape[0])
@@ -303,7 +303,7 @@ def contact_path_ratio(
     import jax
     import jax.numpy as jnp
 
-    from ._feet import foot_joints
+    from ..motion._feet import foot_joints
 
     global _contact_path_jit
     if _contact_path_jit is None:
