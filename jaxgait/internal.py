@@ -68,7 +68,7 @@ from .training._em import update_durations as update_durations
 
 # helpers that are private in their modules, under plain names
 adapt_group = _adaptation_module._adapt_group
-as_training_takes = _em_module._as_training_takes
+as_training_takes = _em_module.as_training_takes
 batch_core = _batch_module._batch_core
 block_sums = _forward_backward_module._block_sums
 cumsum_frames = _forward_backward_module._cumsum_frames

@@ -48,11 +48,11 @@ MODEL_SCHEMA_VERSION = 2
 _FORMAT = "jaxgait-model"
 
 
-def _array_fields() -> list[str]:
+def array_fields() -> list[str]:
     return [f.name for f in dataclasses.fields(GaitModel) if not f.metadata.get("static", False)]
 
 
-def _static_fields() -> list[str]:
+def static_fields() -> list[str]:
     return [f.name for f in dataclasses.fields(GaitModel) if f.metadata.get("static", False)]
 
 
@@ -81,8 +81,8 @@ def save_model(
     if not isinstance(model, GaitModel):
         raise ModelFileError(f"save_model expects a GaitModel; got {type(model).__name__}")
     path = Path(path)
-    arrays = {name: np.asarray(getattr(model, name)) for name in _array_fields()}
-    statics = {name: getattr(model, name) for name in _static_fields()}
+    arrays = {name: np.asarray(getattr(model, name)) for name in array_fields()}
+    statics = {name: getattr(model, name) for name in static_fields()}
     metadata = dict(metadata or {})
     if model.training and "training" not in metadata:  # how it was trained, for jaxgait info
         metadata["training"] = json.loads(model.training)
@@ -222,7 +222,7 @@ def load_model(path: str | os.PathLike) -> GaitModel:
             raise ModelFileError(f"{path}: the /arrays group is missing (damaged file)")
         group = f["arrays"]
         arrays = {}
-        for name in _array_fields():
+        for name in array_fields():
             if name not in group:
                 raise ModelFileError(f"{path}: dataset /arrays/{name} is missing (damaged file)")
             try:
@@ -230,7 +230,7 @@ def load_model(path: str | os.PathLike) -> GaitModel:
             except (OSError, KeyError) as e:
                 raise ModelFileError(f"{path}: dataset /arrays/{name} is unreadable: {e}") from None
         statics = {}
-        for name in _static_fields():
+        for name in static_fields():
             if name not in f.attrs:
                 raise ModelFileError(f"{path}: root attribute {name!r} is missing (damaged file)")
             try:

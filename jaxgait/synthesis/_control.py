@@ -39,7 +39,7 @@ from ..hsmm._features import delta_features
 from ..model._model import GaitModel
 from ..motion._motion import Motion
 from ._interpolation import interpolate, mix
-from ._synthesis import _soft_durations, state_durations, synthesize_arrays, walk_labels
+from ._synthesis import soft_durations, state_durations, synthesize_arrays, walk_labels
 
 __all__ = [
     "walking_speed",
@@ -55,13 +55,8 @@ __all__ = [
 
 def _boundaries_of(motion: Motion, steps) -> np.ndarray:
     if steps is None:
-        try:
-            from ..data._steps import detect_steps  # the data engineer's step detector
-        except ImportError:
-            raise ConfigurationError(
-                "walking_speed needs the step boundaries of the motion (steps=...); "
-                "automatic step detection (jaxgait.detect_steps) is not available"
-            ) from None
+        from ..data._steps import detect_steps
+
         steps = detect_steps(motion)
     b = np.asarray(getattr(steps, "boundaries", steps), dtype=np.int64)
     if b.ndim != 1 or b.shape[0] < 4:
@@ -133,7 +128,7 @@ def _relaxed_speed(model_a, model_b, interp, labels, n_frames, temperature):
 
 def _relaxed_frames(model_a, model_b, labels, lo, hi) -> int:
     # durations are affine in interp, so the longest walk on [lo, hi] is at an end.
-    lengths = [float(jnp.sum(_soft_durations(state_durations(interpolate(model_a, model_b, t),
+    lengths = [float(jnp.sum(soft_durations(state_durations(interpolate(model_a, model_b, t),
                                                              labels)))) for t in (lo, hi)]
     return round_up(max(lengths) + 8, 32)  # a multiple of 32: fewer compilations
 
@@ -442,12 +437,12 @@ def _rate_durations(chain_mean, chain_var, step_frames, n_states):
     """State durations that fill each observed step: ``d_s = m_s + rho_i v_s`` with
     ``rho_i = (T_i - sum m) / sum v`` per step (HTS's rate control, per step), smoothly
     kept above one frame."""
-    from ._synthesis import _soft_durations
+    from ._synthesis import soft_durations
 
     m = chain_mean.reshape(-1, n_states)
     v = chain_var.reshape(-1, n_states)
     rho = (step_frames - m.sum(-1)) / v.sum(-1)
-    return _soft_durations((m + rho[:, None] * v).reshape(-1))
+    return soft_durations((m + rho[:, None] * v).reshape(-1))
 
 
 class _TrajectoryObjective(eqx.Module):

@@ -40,10 +40,10 @@ from ..motion._root import boundary_responsibilities
 from ._interpolation import interpolate
 from ._synthesis import (
     SynthesizedWalk,
-    _soft_durations,
     integer_durations,
     measure_slip,
     model_walk_labels,
+    soft_durations,
     state_durations,
     synthesize_arrays,
 )
@@ -119,7 +119,7 @@ def _labels_for(model_a, n_steps, first_foot) -> tuple[int, ...]:
 def _frames_for(model_a, model_b, interps, labels, relaxed) -> int:
     wm, _ = walk_model(model_a, model_b, interps, labels)
     d = state_durations(wm, jnp.arange(len(labels)))
-    n = float(jnp.sum(_soft_durations(d))) if relaxed else int(jnp.sum(integer_durations(d)))
+    n = float(jnp.sum(soft_durations(d))) if relaxed else int(jnp.sum(integer_durations(d)))
     return round_up(n + (2 if relaxed else 0), 32)
 
 

@@ -233,7 +233,7 @@ def integer_durations(durations: Float[ArrayLike, " states"]) -> Int[Array, " st
     return jnp.diff(ends, prepend=jnp.zeros((1,), jnp.int32))
 
 
-def _soft_durations(d: Array) -> Array:
+def soft_durations(d: Array) -> Array:
     # a smooth ``max(d, 1)``: equal to d (to 1e-7) for d >= 5, at least 1 everywhere.
     return 1.0 + jax.nn.softplus(_SOFT_MIN_SHARPNESS * (d - 1.0)) / _SOFT_MIN_SHARPNESS
 
@@ -384,7 +384,7 @@ def walk_ends(
             f"durations must have shape ({n_states},) (steps x states of the walk); got {d.shape}"
         )
     if relaxed:
-        d = _soft_durations(d)
+        d = soft_durations(d)
         tau: float | None = float(temperature)
     else:
         d = integer_durations(d).astype(d.dtype)
@@ -652,7 +652,7 @@ def synthesize(
         std = jnp.sqrt(model.chain(labels).duration_variance)
         d = d + std * jax.random.normal(dur_key, d.shape, d.dtype)
     if relaxed:
-        n_frames = int(np.ceil(float(jnp.sum(_soft_durations(d)))))
+        n_frames = int(np.ceil(float(jnp.sum(soft_durations(d)))))
     else:
         n_frames = int(jnp.sum(integer_durations(d)))
     # pad to a multiple of 32 frames so that walks of similar length share one compilation

@@ -44,7 +44,7 @@ from ._em import (
     GaitStatistics,
     TakeBatch,
     TrainingTake,
-    _as_training_takes,
+    as_training_takes,
     converged,
     convert_takes,
     fit_average_model,
@@ -813,7 +813,7 @@ def _with_group_offsets(bank: GaitModel, average: GaitModel, groups) -> GaitMode
 
 
 def _group_database(database, by, model) -> dict:
-    takes, _, _ = _as_training_takes(database, style=None, model=model)
+    takes, _, _ = as_training_takes(database, style=None, model=model)
     groups: dict = {}
     for t in takes:
         k = tuple(getattr(t.key, f) for f in by)
@@ -1001,7 +1001,7 @@ def train_gait_models(
     """
     from .._progress import progress_bar as tqdm
 
-    takes, skeleton, fps = _as_training_takes(database, style=None, joints=joints, feet=feet)
+    takes, skeleton, fps = as_training_takes(database, style=None, joints=joints, feet=feet)
     if max_duration is None:
         max_duration = max_duration_for(takes, 5)
     fields = ("subject", "style", "take")

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import JaxgaitError, ModelFileError, SchemaVersionError
 from ..io._atomic import atomic_path
-from ..io.model_file import _array_fields, _static_fields, model_from_fields
+from ..io.model_file import array_fields, model_from_fields, static_fields
 from ..model._model import GaitModel
 from ._em import EMProgress
 
@@ -98,8 +98,8 @@ def save_checkpoint(
     if not isinstance(model, GaitModel):
         raise ModelFileError(f"save_checkpoint expects a GaitModel; got {type(model).__name__}")
     path = Path(path)
-    arrays = {name: np.asarray(getattr(model, name)) for name in _array_fields()}
-    statics = {name: json.dumps(getattr(model, name)) for name in _static_fields()}
+    arrays = {name: np.asarray(getattr(model, name)) for name in array_fields()}
+    statics = {name: json.dumps(getattr(model, name)) for name in static_fields()}
     extra = dict(extra or {})
     try:
         history_text = _history_json(history)
@@ -172,8 +172,8 @@ def load_checkpoint(path: str | os.PathLike) -> Checkpoint:
                     f"{CHECKPOINT_SCHEMA_VERSION} ({why})"
                 )
             g = f["model"]
-            arrays = {n: np.asarray(g["arrays"][n][...]) for n in _array_fields()}
-            statics = {n: json.loads(g.attrs[n]) for n in _static_fields()}
+            arrays = {n: np.asarray(g["arrays"][n][...]) for n in array_fields()}
+            statics = {n: json.loads(g.attrs[n]) for n in static_fields()}
             batch_shape = tuple(json.loads(g.attrs["batch_shape"]))
             iteration = int(f.attrs["iteration"])
             history = _history_from_json(f.attrs["history"])

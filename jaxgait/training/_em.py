@@ -809,7 +809,7 @@ def fit_average_model(
 
 
 # --------------------------------------------------------------------------- from a database
-def _as_training_takes(database, keys=None, *, style=None, subjects=None, step_names=None,
+def as_training_takes(database, keys=None, *, style=None, subjects=None, step_names=None,
                        model=None, joints=None, feet=None):
     """Load takes of a GaitDatabase (or a path, or Take-like objects) as TrainingTakes.
 
@@ -981,7 +981,7 @@ def train_average_model(
     average = jaxgait.train_average_model("gait.h5", style="normal", max_iterations=3)
     ```
     """
-    takes, skeleton, fps = _as_training_takes(database, style=style, subjects=subjects,
+    takes, skeleton, fps = as_training_takes(database, style=style, subjects=subjects,
                                               joints=joints, feet=feet)
     model, _ = fit_average_model(
         takes, skeleton, fps=fps, max_duration=max_duration, max_iterations=max_iterations,
