@@ -29,9 +29,9 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from .._buckets import round_up
 from .._types import ArrayLike, FirstFoot, Float
 from ..errors import ShapeError
 from ..hsmm._mlpg import mlpg
@@ -128,7 +128,7 @@ def batch_frames(bank_a: GaitModel, bank_b: GaitModel, interps, labels) -> int:
     """The static frame count that holds every walk of the grid (rounded up to 32)."""
     n = int(jnp.max(_walk_lengths(bank_a, bank_b, jnp.asarray(interps, bank_a.mean.dtype),
                                   jnp.asarray(labels))))
-    return int(np.ceil(n / FRAME_BUCKET) * FRAME_BUCKET)
+    return round_up(n, FRAME_BUCKET)
 
 
 def _pad_models(bank: GaitModel, n: int) -> GaitModel:
@@ -200,7 +200,7 @@ def synthesize_batch(
         raise ShapeError(f"mesh must be one-dimensional (its axis shards models); got "
                          f"{mesh.axis_names}")
     n_dev = mesh.devices.size
-    padded = int(np.ceil(n_models / n_dev) * n_dev)
+    padded = round_up(n_models, n_dev)
     sharding = NamedSharding(mesh, PartitionSpec(mesh.axis_names[0]))
     replicated = NamedSharding(mesh, PartitionSpec())
 

@@ -361,7 +361,7 @@ def _observations_and_labels(model: GaitModel, motion, labels, steps, return_bou
     obs = delta_features(static, windows=model.windows)
     # pad to a multiple of 128 frames (masked), so walks of similar length share one compilation
     n = obs.shape[0]
-    padded = int(np.ceil(n / _PAD) * _PAD)
+    padded = round_up(n, _PAD)
     obs = jnp.concatenate([obs, jnp.zeros((padded - n, obs.shape[1]), obs.dtype)], axis=0)
     mask = jnp.arange(padded) < n
     if return_boundaries:

@@ -25,7 +25,6 @@ Durations: :math:`d \\sim \\mathcal N(\\alpha_c m_s + \\delta_c, \\alpha_c^2 v_s
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -36,6 +35,7 @@ import numpy as np
 import optimistix as optx
 
 from .. import _linalg
+from .._buckets import round_up
 from .._types import Array, Blocking, Float, Int, Regression
 from ..data._validation import validate_training_takes
 from ..errors import ConfigurationError, TrainingDataError
@@ -600,8 +600,8 @@ def _map_groups(fn, batches: TakeBatch, group_chunk: int):
 def _stack_batches(
     groups: Sequence[Sequence[TrainingTake]], windows, dtype, pad=None
 ) -> TakeBatch:
-    t = _round_up_all([tk.n_frames for g in groups for tk in g], 32)
-    steps = _round_up_all([len(tk.labels) for g in groups for tk in g], 4)
+    t = round_up(max(tk.n_frames for g in groups for tk in g), 32)
+    steps = round_up(max(len(tk.labels) for g in groups for tk in g), 4)
     # at least 3 takes per group (weight-0 copies): XLA:CPU (jax 0.10.2) segfaults running the
     # groups-vmapped adaptation when the inner takes axis has size 2
     k = max(3, max(len(g) for g in groups))
@@ -612,10 +612,6 @@ def _stack_batches(
         for g in groups
     ]
     return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *batches)
-
-
-def _round_up_all(values, multiple):
-    return int(multiple * math.ceil(max(values) / multiple))
 
 
 def adapt(
@@ -662,7 +658,7 @@ def _config(average, groups, max_duration, config, options) -> AdaptationConfig:
     if max_duration is None:
         max_duration = max(
             max_duration_for([t for g in groups for t in g], average.n_states),
-            _round_up_all([2.5 * float(jnp.max(average.duration_mean))], 4),
+            round_up(2.5 * float(jnp.max(average.duration_mean)), 4),
         )
     if config is None:
         config = AdaptationConfig(max_duration=int(max_duration), **options)

@@ -23,6 +23,7 @@ import numpy as np
 import optimistix as optx
 
 from .. import _linalg
+from .._buckets import round_up
 from .._types import Array, Float, Int
 from .._version import __version__
 from ..errors import ConfigurationError, TrainingDataError
@@ -117,10 +118,6 @@ class TakeBatch(eqx.Module):
         return self.observations.shape[0]
 
 
-def _round_up(n: int, multiple: int) -> int:
-    return int(multiple * math.ceil(max(n, 1) / multiple))
-
-
 def make_batch(
     takes: Sequence[TrainingTake],
     *,
@@ -135,8 +132,8 @@ def make_batch(
         raise TrainingDataError("no takes to train on")
     t_max = max(t.n_frames for t in takes)
     l_max = max(len(t.labels) for t in takes)
-    n_frames = _round_up(t_max, 32) if n_frames is None else n_frames
-    n_steps = _round_up(l_max, 4) if n_steps is None else n_steps
+    n_frames = round_up(max(t_max, 1), 32) if n_frames is None else n_frames
+    n_steps = round_up(max(l_max, 1), 4) if n_steps is None else n_steps
     n_takes = len(takes) if n_takes is None else n_takes
     if n_frames < t_max or n_steps < l_max or n_takes < len(takes):
         raise ConfigurationError(
@@ -548,7 +545,7 @@ def max_duration_for(takes: Sequence[TrainingTake], n_states: int, *, factor: fl
     duration), times ``factor``, rounded up to a multiple of 4.
     """
     longest = max(int(np.max(np.diff(t.boundaries))) for t in takes)
-    return _round_up(int(math.ceil(factor * longest / n_states)), 4)
+    return round_up(max(math.ceil(factor * longest / n_states), 1), 4)
 
 
 def initial_model(
