@@ -17,6 +17,9 @@ from .data._prepare import heading_per_stride as heading_per_stride
 from .data._prepare import prepared_matrices as prepared_matrices
 from .data._prepare import select_take_joints as select_take_joints
 from .data._steps import walk_span as walk_span
+from .data._takes import TrainingTake as TrainingTake
+from .data._takes import as_training_takes as as_training_takes
+from .data._takes import convert_takes as convert_takes
 from .hsmm import _forward_backward as _forward_backward_module
 from .hsmm._mlpg import trajectory_log_density as trajectory_log_density
 from .io import _atomic as _atomic_module
@@ -43,7 +46,6 @@ from .synthesis._profile import walk_model as walk_model
 from .synthesis._synthesis import frame_gaussians as frame_gaussians
 from .synthesis._synthesis import model_walk_labels as model_walk_labels
 from .training import _adaptation as _adaptation_module
-from .training import _em as _em_module
 from .training._adaptation import cmllr_statistics as cmllr_statistics
 from .training._adaptation import fit_cmllr as fit_cmllr
 from .training._adaptation import fit_duration_transform as fit_duration_transform
@@ -51,9 +53,7 @@ from .training._adaptation import fit_mllr_mean as fit_mllr_mean
 from .training._adaptation import identity_transform as identity_transform
 from .training._adaptation import map_update as map_update
 from .training._em import GaitStatistics as GaitStatistics
-from .training._em import TrainingTake as TrainingTake
 from .training._em import converged as converged
-from .training._em import convert_takes as convert_takes
 from .training._em import gait_statistics as gait_statistics
 from .training._em import global_variance_floor as global_variance_floor
 from .training._em import initial_model as initial_model
@@ -68,7 +68,7 @@ from .training._em import update_durations as update_durations
 
 # helpers that are private in their modules, under plain names
 adapt_group = _adaptation_module._adapt_group
-as_training_takes = _em_module.as_training_takes
+
 batch_core = _batch_module._batch_core
 block_sums = _forward_backward_module._block_sums
 cumsum_frames = _forward_backward_module._cumsum_frames

@@ -22,7 +22,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "motion": ("motion", "motion._rotations", "motion._kinematics", "motion._motion",
                "motion._feet", "motion._rig", "motion._root", "io.bvh"),
     "data": ("data", "data._steps", "data._validation", "data._prepare", "io.database",
-             "data._synthetic"),
+             "data._takes", "data._synthetic"),
     "model": ("model", "model._model", "io.model_file", "io"),
     "training": ("training", "training._em", "training._checkpoint", "training._adaptation"),
     "synthesis and control": ("synthesis", "synthesis._interpolation", "synthesis._limits",

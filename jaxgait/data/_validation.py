@@ -96,7 +96,7 @@ def validate_training_takes(
 
     **Arguments:**
 
-    - `takes`: :class:`jaxgait.training._em.TrainingTake` objects
+    - `takes`: :class:`jaxgait.data._takes.TrainingTake` objects
       (``static`` `(frames, static_feat)`,
       ``labels``, ``boundaries``, ``key``) or database :class:`jaxgait.Take` objects.
     - `n_states`: states per step model.

@@ -37,16 +37,14 @@ import optimistix as optx
 from .. import _linalg
 from .._buckets import round_up
 from .._types import Array, Blocking, Float, Int, Regression
+from ..data._takes import TrainingTake, as_training_takes, convert_takes
 from ..data._validation import validate_training_takes
 from ..errors import ConfigurationError, TrainingDataError
 from ..model._model import GaitModel
 from ._em import (
     GaitStatistics,
     TakeBatch,
-    TrainingTake,
-    as_training_takes,
     converged,
-    convert_takes,
     fit_average_model,
     gait_statistics,
     make_batch,

@@ -26,6 +26,7 @@ from .. import _linalg
 from .._buckets import round_up
 from .._types import Array, Float, Int
 from .._version import __version__
+from ..data._takes import TrainingTake, as_training_takes
 from ..errors import ConfigurationError, TrainingDataError
 from ..hsmm._duration import duration_log_pmf
 from ..hsmm._features import delta_features, delta_features_numpy
@@ -73,32 +74,6 @@ def take_features(
 
 
 # ------------------------------------------------------------------------------------ data
-@dataclass(frozen=True)
-class TrainingTake:
-    """One take prepared for training (host side, numpy).
-
-    - `static`: `(frames, static_feat)` exponential maps.
-    - `labels`: `(steps,)` indices into the model's step names.
-    - `boundaries`: `(steps + 1,)` step boundaries (frame indices).
-    - `key`: identifies the take in messages (e.g. a ``TakeKey``).
-    """
-
-    static: np.ndarray
-    labels: np.ndarray
-    boundaries: np.ndarray
-    key: object = None
-    skeleton: Skeleton | None = None
-    """The take's own skeleton in the model's convention (its limb lengths), if known."""
-    recorded_path: float = 0.0
-    rebuilt_path: float = 0.0
-    """Steady-step root path of the recording, and of the root rebuilt from its stance feet
-    (metres; see :func:`jaxgait.data._prepare.contact_path_ratio`)."""
-
-    @property
-    def n_frames(self) -> int:
-        return int(self.static.shape[0])
-
-
 class TakeBatch(eqx.Module):
     """Takes padded to a common length, for vmapping: frames and steps are valid prefixes.
 
@@ -803,128 +778,6 @@ def fit_average_model(
     if bar is not None:
         bar.close()
     return model, history
-
-
-# --------------------------------------------------------------------------- from a database
-def as_training_takes(database, keys=None, *, style=None, subjects=None, step_names=None,
-                       model=None, joints=None, feet=None):
-    """Load takes of a GaitDatabase (or a path, or Take-like objects) as TrainingTakes.
-
-    Without ``model`` the convention is fitted to these takes (common joint set, reference
-    pose, see :mod:`jaxgait.data._prepare`); with ``model`` the takes are converted into the model's
-    convention. Returns ``(takes, aligned skeleton of the first take, fps)``.
-    """
-    from contextlib import nullcontext
-    from pathlib import Path
-
-    from ..data._steps import STEP_MODELS
-
-    if model is not None:
-        step_names = model.step_names
-    step_names = tuple(STEP_MODELS if step_names is None else step_names)
-    if isinstance(database, (list, tuple)):  # Take-like objects: .key, .motion, .steps
-        database = _TakeList(database)
-    if isinstance(database, (str, Path)):
-        from ..io.database import GaitDatabase
-
-        ctx = GaitDatabase.open(database)
-    else:
-        ctx = nullcontext(database)
-    with ctx as db:
-        if keys is None:
-            keys = db.takes(style=style) if subjects is None else [
-                k for s in subjects for k in db.takes(subject=s, style=style)
-            ]
-        if not keys:
-            avail = ""
-            if hasattr(db, "styles"):
-                avail = f"; the database has styles {db.styles} and subjects {db.subjects}"
-            raise TrainingDataError(
-                f"no takes in the database for style={style!r}, subjects={subjects!r}{avail}"
-            )
-        raw = [db.load(k) for k in keys]
-    return convert_takes(raw, step_names=step_names, model=model, joints=joints, feet=feet)
-
-
-def convert_takes(raw, *, step_names, model=None, joints=None, feet=None):
-    """Take-like objects (``.key``, ``.motion``, ``.steps``) -> TrainingTakes (see _prepare)."""
-    from ..data._prepare import (
-        common_joint_set,
-        contact_path_ratio,
-        convert_take,
-        fit_reference_frames,
-        prepared_matrices,
-        select_take_joints,
-        warn_mapping,
-    )
-    from ..motion._rig import nearest_rotations, to_source
-
-    names = ["/".join(str(x) for x in k) if isinstance(k := getattr(t, "key", None), tuple)
-             else str(k) for t in raw]
-    for t, name in zip(raw, names):
-        unknown = [lab for lab in t.steps.labels if lab not in step_names]
-        if unknown:
-            raise TrainingDataError(
-                f"take {name}: step label {unknown[0]!r} is not one of the model's step names "
-                f"{step_names}; relabel the take or train with matching step_names"
-            )
-    if model is None:
-        mapping = common_joint_set([t.motion.skeleton for t in raw], names, joints=joints,
-                                   feet=feet)
-        warn_mapping(mapping)
-        joint_names = mapping.joint_names
-        selected = [select_take_joints(t.motion, joint_names, n) for t, n in zip(raw, names)]
-        selected = [to_source(m) for m in selected]
-        frames = fit_reference_frames(
-            selected[0].skeleton,
-            [prepared_matrices(m, t.steps.boundaries)[0] for m, t in zip(selected, raw)],
-        )
-    else:
-        if model.batch_shape:
-            raise TrainingDataError("takes are converted with ONE model, not a bank")
-        joint_names = model.joint_names
-        selected = [t.motion for t in raw]
-        frames = nearest_rotations(model.source_frames)
-    out, skeleton, fps = [], None, None
-    use_feet = model.feet if model is not None and feet is None else feet
-    for t, m, name in zip(raw, selected, names):
-        static, b, skel = convert_take(m, t.steps.boundaries, frames, joint_names, name=name)
-        labels = np.array([step_names.index(n) for n in t.steps.labels], np.int32)
-        sel = select_take_joints(t.motion, joint_names, name)
-        rec, reb = contact_path_ratio(static, skel, t.steps.boundaries, t.steps.labels,
-                                      sel.root_positions, feet=use_feet)
-        out.append(TrainingTake(static, labels, b, getattr(t, "key", None), skel, rec, reb))
-        if skeleton is None:
-            skeleton, fps = skel, float(m.fps)
-        elif abs(float(m.fps) - fps) > 1e-6 * fps:
-            raise TrainingDataError(
-                f"take {name} runs at {m.fps:g} fps and the first take at {fps:g} fps; a model "
-                "has one frame rate (resample the takes first)"
-            )
-    return out, skeleton, fps
-
-
-class _TakeList:
-    """A list of Take-like objects (``.key`` with subject/style, ``.motion``, ``.steps``)
-    standing in for a GaitDatabase."""
-
-    def __init__(self, takes):
-        self._takes = {t.key: t for t in takes}
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-    def takes(self, subject=None, style=None):
-        return [
-            k for k in self._takes
-            if (subject is None or k.subject == subject) and (style is None or k.style == style)
-        ]
-
-    def load(self, key):
-        return self._takes[key]
 
 
 def train_average_model(
