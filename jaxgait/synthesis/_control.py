@@ -23,6 +23,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -242,8 +243,33 @@ def fit_interp_to_speed(
     rtol = default_tol if rtol is None else rtol
     atol = default_tol if atol is None else atol
 
-    ends = [float(relaxed_speed(model_a, model_b, jnp.asarray(b, dtype), labels,
-                                n_frames=n_frames, temperature=temperature)) for b in bounds]
+    def speed_at(t):
+        return float(relaxed_speed(model_a, model_b, jnp.asarray(t, dtype), labels,
+                                   n_frames=n_frames, temperature=temperature))
+
+    # Far extrapolation can make a walk undefined (variances so small that MLPG's float32
+    # system is singular: NaN, seen at interp -2 on trained synthetic models): such a bound
+    # moves towards ``init`` until the speed is defined, and the user is told.
+    bounds = tuple(float(b) for b in bounds)
+    ends = []
+    for i, b in enumerate(bounds):
+        v, moved = speed_at(b), b
+        for _ in range(8):
+            if np.isfinite(v):
+                break
+            moved = 0.5 * (moved + float(init))
+            v = speed_at(moved)
+        if not np.isfinite(v):
+            raise ConfigurationError(
+                f"fit_interp_to_speed: the walk of these two models is undefined (NaN) from "
+                f"interp {b:g} to {moved:g}; check the models (jaxgait info) or narrow bounds=")
+        if moved != b:
+            warnings.warn(
+                f"fit_interp_to_speed: the walk is undefined (NaN) at interp {b:g} (variances "
+                f"too small for float32 MLPG that far out); searching up to {moved:g} instead",
+                stacklevel=2)
+            bounds = (moved, bounds[1]) if i == 0 else (bounds[0], moved)
+        ends.append(v)
     lo, hi = min(ends), max(ends)
     if not lo <= float(target_speed) <= hi:
         raise ConfigurationError(

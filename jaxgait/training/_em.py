@@ -399,6 +399,12 @@ def update_durations(
     v_opt = min_duration_variance + jnp.exp(sol.value[1])
     cands_m = jnp.stack([duration_mean, m_mom, m_opt])
     cands_v = jnp.stack([jnp.maximum(duration_variance, min_duration_variance), v_mom, v_opt])
+    # A state whose durations are spread over the whole support has a flat auxiliary function
+    # in the variance as it grows (the pmf tends to the uniform one), so BFGS wanders off to
+    # 1e16 and runs that differ by rounding (one device or a mesh) end far apart. Beyond
+    # (10 max_duration)^2 the pmf is uniform within 0.5 %: cap there (Q is unchanged at that
+    # precision, and the model stays finite and reproducible).
+    cands_v = jnp.minimum(cands_v, jnp.asarray((10.0 * max_duration) ** 2, dtype))
     qs = jax.vmap(lambda m, v: _duration_q(m, v, hist, max_duration))(cands_m, cands_v)
     qs = jnp.where(jnp.isfinite(qs), qs, -jnp.inf)
     best = jnp.argmax(qs)
