@@ -129,6 +129,21 @@ def test_help_version_and_quiet_flags(capsys):
     assert rc == 0 and out.strip() == f"jaxgait {importlib.metadata.version('jaxgait')}"
 
 
+def test_a_closed_pipe_ends_quietly(tmp_path, monkeypatch, capsys):
+    """``jaxgait info walk.bvh | head -1``: the reader goes away; no traceback, exit 141."""
+    motion, _ = jaxgait.synthetic_take(0, "normal", key=jax.random.key(0))
+    path = tmp_path / "walk.bvh"
+    jaxgait.write_bvh(path, motion)
+
+    class ClosedPipe(io.StringIO):
+        def write(self, text):
+            raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(sys, "stdout", ClosedPipe())
+    assert main(["info", str(path)]) == 141
+    assert capsys.readouterr().err == ""
+
+
 def test_cli_module_is_light():
     """cli.py alone (without the package __init__) imports neither jax nor numpy to --help."""
     code = (
