@@ -85,6 +85,17 @@ def _one_line(text: str) -> str:
 
 
 # ------------------------------------------------------------------------------ argument types
+def _up_axis(value: str) -> str:
+    """One of ``jaxgait.io.bvh.UP_AXES`` (``+z`` is ``z``)."""
+    from .io.bvh import UP_AXES
+
+    axis = value.strip().lower().lstrip("+")
+    if axis not in UP_AXES:
+        raise argparse.ArgumentTypeError(f"unknown up axis {value!r}: use one of "
+                                         f"{', '.join(UP_AXES)}")
+    return axis
+
+
 def _length_unit(value: str):
     """A unit name of ``jaxgait.io.bvh.LENGTH_UNITS`` or a positive number of metres per unit."""
     try:
@@ -468,7 +479,8 @@ def cmd_import(args) -> int:
     # build_database prints its report when a file fails; the command prints each failure once
     # itself (on stderr, with the summary), so the library's copy is dropped.
     with contextlib.redirect_stdout(io.StringIO()):
-        report = build_database(out, entries, length_unit=args.length_unit, feet=args.feet,
+        report = build_database(out, entries, length_unit=args.length_unit,
+                                up_axis=args.up_axis, feet=args.feet,
                                 overwrite=args.overwrite, progress=_Out.bars())
     _say(f"wrote {out}: {len(report.stored)} takes")
     if report.failures:
@@ -502,6 +514,39 @@ def _training_style(path, style):
         return style, len(db.takes(style=style)), len(db.subjects)
 
 
+def _source_conventions(database, style) -> dict:
+    """The length unit and up axis of a style's takes, when they all share one (else none):
+    ``synth`` writes its BVH in them by default."""
+    from .io.database import GaitDatabase
+
+    units, ups = set(), set()
+    with GaitDatabase.open(database) as db:
+        for k in db.takes(style=style):
+            motion = db.load(k).motion
+            numeric = motion.length_unit.endswith("m/unit")  # an explicit scale, "0.0254 m/unit"
+            units.add(float(motion.length_unit.split()[0]) if numeric
+                      else motion.length_unit.split()[0])
+            ups.add(motion.up_axis)
+    out = {}
+    if len(units) == 1:
+        out["length_unit"] = units.pop()
+    if len(ups) == 1:
+        out["up_axis"] = ups.pop()
+    return out
+
+
+def _output_conventions(path, args) -> tuple:
+    """``(length_unit, up_axis)`` for the written BVH: the options, else the training data's
+    (recorded by ``train``, kept by ``adapt``), else metres and Y up."""
+    from .io.model_file import load_model_metadata
+
+    training = load_model_metadata(path).get("training") or {}
+    training = training.get("average_training") or training
+    unit = args.length_unit if args.length_unit is not None else training.get("length_unit")
+    up = args.up_axis if args.up_axis is not None else training.get("up_axis")
+    return unit, up
+
+
 def cmd_train(args) -> int:
     database = _existing(args.database, "database file")
     out = _free(args.out, args.overwrite)
@@ -519,7 +564,8 @@ def cmd_train(args) -> int:
     model = result[0] if isinstance(result, tuple) else result
     training = {"command": "train", "database": str(database), "style": style,
                 "max_iterations": args.iterations, "joints": list(model.joint_names),
-                "feet": [list(side) for side in model.feet] if model.feet else None}
+                "feet": [list(side) for side in model.feet] if model.feet else None,
+                **_source_conventions(database, style)}
     save_model(out, model, metadata={"training": training})
     _say(f"wrote the average model ({style} takes, {model.n_joints} joints) to {out}")
     return 0
@@ -666,7 +712,8 @@ def cmd_synth(args) -> int:
     how = f"sampled, seed {0 if args.seed is None else args.seed}" if args.sample else "mean"
     _stage(f"synthesizing {n_steps} steps at interp {interp:+.3f} ({how})")
     walk = synthesize(interpolate(model_a, model_b, interp), n_steps=n_steps, key=key)
-    write_bvh(out, walk.motion, length_unit=args.length_unit)
+    unit, up = _output_conventions(path, args)
+    write_bvh(out, walk.motion, length_unit=unit, up_axis=up)
     _say(
         f"wrote {out}: {walk.motion.n_frames} frames, {len(walk.labels)} steps, "
         f"speed {walk.speed:.2f} m/s, interp {interp:+.3f}"
@@ -716,7 +763,8 @@ def _synth_profile(args, model_a, model_b, profile, n_steps, what, out, gif) -> 
         speed = "start" if i == 0 else "stop" if i == n_steps - 1 else f"{v:.3f}"
         _say(f"{i:4d} | {targets[i]:12.3f} | {speed:>11} | {t:+.3f}")
     walk = fit.walk
-    write_bvh(out, walk.motion, length_unit=args.length_unit)
+    unit, up = _output_conventions(Path(args.model), args)
+    write_bvh(out, walk.motion, length_unit=unit, up_axis=up)
     _say(f"wrote {out}: {walk.motion.n_frames} frames, {len(walk.labels)} steps, speeds "
          f"{np.nanmin(fit.speeds):.2f} to {np.nanmax(fit.speeds):.2f} m/s, largest error "
          f"{100 * rel.max():.1f} % of the target (steady steps)")
@@ -739,7 +787,7 @@ def cmd_info(args) -> int:
     with open(path, "rb") as f:
         head = f.read(16)
     if path.suffix.lower() == ".bvh" or head.lstrip().upper().startswith(b"HIERARCHY"):
-        return _info_bvh(path, args.length_unit)
+        return _info_bvh(path, args.length_unit, args.up_axis)
     import h5py
 
     try:
@@ -815,12 +863,13 @@ def _info_database(path: Path) -> int:
     with GaitDatabase.open(path) as db:
         keys = db.takes()
         subjects, styles = db.subjects, db.styles
-        frames, fps, units, steps, labels = [], set(), set(), [], Counter()
+        frames, fps, units, ups, steps, labels = [], set(), set(), set(), [], Counter()
         for k in keys:
             take = db.load(k)
             frames.append(take.motion.n_frames)
             fps.add(float(take.motion.fps))
             units.add(take.motion.length_unit)
+            ups.add(take.motion.up_axis.upper())
             steps.append(take.steps.n_steps)
             labels.update(take.steps.labels)
     _say(f"{path}: jaxgait gait database, {len(keys)} takes, {len(subjects)} subjects, "
@@ -831,6 +880,7 @@ def _info_database(path: Path) -> int:
         _say(f"  frames   : {sum(frames)} in all, {_range(frames)} per take")
         _say(f"  fps      : {_range(sorted(fps))}")
         _say(f"  length   : {', '.join(sorted(units))} (stored in metres)")
+        _say(f"  up axis  : {', '.join(sorted(ups))} in the files (stored Y up)")
         _say(f"  steps    : {sum(steps)} in all, {_range(steps)} per take")
         _say("  labels   : " + ", ".join(f"{name} {n}" for name, n in sorted(labels.items())))
         counts = Counter((k.subject, k.style) for k in keys)
@@ -845,14 +895,14 @@ def _info_database(path: Path) -> int:
     return 0
 
 
-def _info_bvh(path: Path, length_unit) -> int:
+def _info_bvh(path: Path, length_unit, up_axis=None) -> int:
     from .data._steps import detect_steps
     from .errors import JaxgaitError
     from .io.bvh import read_bvh
     from .motion._feet import find_feet
     from .synthesis._control import walking_speed
 
-    motion = read_bvh(path, length_unit=length_unit)
+    motion = read_bvh(path, length_unit=length_unit, up_axis=up_axis)
     skel = motion.skeleton
     _say(f"{path}: BVH file, {motion.n_frames} frames at {motion.fps:g} fps "
          f"({motion.n_frames / motion.fps:.2f} s)")
@@ -860,6 +910,9 @@ def _info_bvh(path: Path, length_unit) -> int:
     scale = motion.length_scale
     _say(f"  length  : {motion.length_unit}"
          + (f", {scale:g} m per file unit" if scale is not None else ""))
+    _say(f"  up axis : {'+' if not motion.up_axis.startswith('-') else ''}{motion.up_axis.upper()}"
+         + (" (given)" if up_axis is not None else " (inferred from the body)")
+         + ("" if motion.up_axis == "y" else ", read as Y up"))
     try:
         feet = find_feet(skel)
         _say(f"  feet    : left {'+'.join(feet[0])}, right {'+'.join(feet[1])}")
@@ -936,6 +989,9 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--length-unit", type=_length_unit, default=None, metavar="UNIT",
                    help="the files' length unit (m, cm, mm, in, ft, cmu) or metres per file "
                    "unit (default: inferred from the body's size)")
+    i.add_argument("--up-axis", type=_up_axis, default=None, metavar="AXIS",
+                   help="the files' up axis (y, z, x, -y, -z, -x; default: inferred from the "
+                   "body); takes are stored Y up")
     i.add_argument("--feet", type=_feet, help=feet_help)
     i.set_defaults(func=cmd_import)
 
@@ -987,6 +1043,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="BVH file to write")
     s.add_argument("--length-unit", type=_length_unit, default=None, metavar="UNIT",
                    help="length unit of the written BVH (default: the training data's)")
+    s.add_argument("--up-axis", type=_up_axis, default=None, metavar="AXIS",
+                   help="up axis of the written BVH (y, z, ...; default: the training data's)")
     s.add_argument("--gif", help="also write an animated GIF of the walk (matplotlib, imageio)")
     s.set_defaults(func=cmd_synth)
 
@@ -995,6 +1053,8 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("file")
     n.add_argument("--length-unit", type=_length_unit, default=None, metavar="UNIT",
                    help="a BVH file's length unit (default: inferred)")
+    n.add_argument("--up-axis", type=_up_axis, default=None, metavar="AXIS",
+                   help="a BVH file's up axis (default: inferred from the body)")
     n.set_defaults(func=cmd_info)
     return p
 

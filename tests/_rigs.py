@@ -450,6 +450,27 @@ def scaled(motion: Motion, unit: str) -> Motion:
     return dataclasses.replace(motion, length_unit=unit, length_scale=None)
 
 
+# The rotation that takes +Y to each axis (scipy, independent of jaxgait's own table).
+UP_ROTATIONS = {
+    "y": Rotation.identity(), "-y": Rotation.from_euler("x", 180, degrees=True),
+    "z": Rotation.from_euler("x", 90, degrees=True),
+    "-z": Rotation.from_euler("x", -90, degrees=True),
+    "x": Rotation.from_euler("z", -90, degrees=True),
+    "-x": Rotation.from_euler("z", 90, degrees=True),
+}
+
+
+def up_axis(motion: Motion, axis: str) -> Motion:
+    """The same motion in a world whose up axis is ``axis`` (``"z"``, ``"-x"``, ...): every world
+    position is rotated by the rotation taking +Y to ``axis`` (the root's rotation and position;
+    bones and joint frames unchanged), as a Z-up exporter writes it."""
+    q = UP_ROTATIONS[axis].as_matrix()
+    rot = motion.rotations.copy()
+    root = motion.skeleton.parents.index(-1)
+    rot[:, root] = _continuous_rotvecs((q @ _matrices(rot[:, root]))[:, None])[:, 0]
+    return dataclasses.replace(motion, rotations=rot, root_positions=motion.root_positions @ q.T)
+
+
 def start_mid_walk(motion: Motion, steps) -> Motion:
     """The take from its second heel strike to its second last (frames
     ``boundaries[2] .. boundaries[-2]``, both included): it starts and ends walking. ``steps``

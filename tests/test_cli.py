@@ -212,6 +212,8 @@ def test_commands_use_a_persistent_compilation_cache(tmp_path):
      ["--feet", "LeftFoot,RightFoot"]),
     (["import", "f", "--mapping", "m.csv", "--out", "o.h5", "--length-unit", "-3"],
      ["positive"]),
+    (["import", "f", "--mapping", "m.csv", "--out", "o.h5", "--up-axis", "w"],
+     ["--up-axis", "'w'", "y, z, x"]),
     (["train", "db.h5", "--out", "a.h5", "--joints", ","], ["--joints"]),
     (["train", "db.h5", "--out", "a.h5", "--iterations", "0"], ["at least 1"]),
     ([], ["COMMAND"]),
@@ -364,6 +366,7 @@ def test_info_bvh(bvh_folder, capsys):
     assert f"({motion.n_frames / motion.fps:.2f} s)" in out
     assert f"joints  : {motion.skeleton.n_joints} (Hips, " in out
     assert f"length  : {motion.length_unit}" in out and "cm" in out
+    assert "up axis : +Y (inferred from the body)" in out
     assert "feet    : left LeftFoot+LeftToe, right RightFoot+RightToe" in out
     assert f"steps   : {steps.n_steps} (start_" in out
     assert f"speed   : {jaxgait.walking_speed(motion, steps):.2f} m/s" in out
@@ -384,6 +387,7 @@ def test_info_database(tiny_db, capsys):
     assert "styles   : fast, normal, slow" in out
     assert f"frames   : {frames} in all" in out and "fps      : 30" in out
     assert f"steps    : {steps} in all" in out and "length   : m" in out
+    assert "up axis  : Y in the files (stored Y up)" in out
     assert "start_left" in out and "stop_right" in out
     table = out[out.index("takes per subject x style"):].splitlines()
     assert table[1].split() == ["subject", "fast", "normal", "slow"]
@@ -405,7 +409,8 @@ def test_train_and_adapt_flags(models, capsys):
                   "5 states each", "trained steps : start_left", "max_duration  : ",
                   "feet          : left LeftFoot+LeftToe", "stride_scale  : ",
                   f"jaxgait       : {importlib.metadata.version('jaxgait')}",
-                  "training      : command=train", "style=normal", "max_iterations=2"):
+                  "training      : command=train", "style=normal", "max_iterations=2",
+                  "length_unit=m", "up_axis=y"):
         assert field in out, (field, out)
     rc, out, err = run(capsys, "info", bank)
     assert rc == 0, err
@@ -453,6 +458,38 @@ def test_synth_interp_quiet_and_units(models, tmp_path, capsys):
     assert_one_line_error(rc, err, "no model for subject 'nobody'", "subjects: s01")
     rc, _, err = run(capsys, "synth", bank, "--out", tmp_path / "n.bvh")
     assert_one_line_error(rc, err, "--subject", "subjects: s01")
+
+
+def test_z_up_files_import_and_walks_write_back_z_up(models, tmp_path, capsys):
+    from _rigs import up_axis, write_rig_bvh
+
+    subject = jaxgait.synthetic_subject(0, key=jax.random.key(1))
+    motion, _ = jaxgait.synthetic_take(subject, "slow", take=0, key=jax.random.key(2))
+    path = write_rig_bvh(tmp_path / "zup.bvh", up_axis(motion, "z"), "cm")
+    rc, out, err = run(capsys, "info", path)
+    assert rc == 0, err
+    assert "up axis : +Z (inferred from the body), read as Y up" in out
+    assert "steps   : " in out and "speed   : " in out
+    (tmp_path / "m.csv").write_text("file,subject,style\nzup.bvh,anna,slow\n")
+    rc, out, err = run(capsys, "import", tmp_path, "--mapping", tmp_path / "m.csv",
+                       "--out", tmp_path / "db.h5")
+    assert rc == 0, err
+    rc, out, err = run(capsys, "info", tmp_path / "db.h5")
+    assert "up axis  : Z in the files (stored Y up)" in out and "length   : cm (inferred)" in out
+    # a bank whose training data was cm and Z up: synth writes its BVH in cm, Z up, by default
+    _, _, bank, _ = models
+    meta = jaxgait.load_model_metadata(bank)
+    meta["training"]["average_training"].update(length_unit="cm", up_axis="z")
+    zbank = jaxgait.save_model(tmp_path / "zbank.h5", jaxgait.load_model(bank), metadata=meta)
+    for name, extra in (("z.bvh", []), ("y.bvh", ["--up-axis", "y", "--length-unit", "m"])):
+        rc, out, err = run(capsys, "synth", zbank, "--subject", "s01", "--steps", 6,
+                           "--out", tmp_path / name, *extra)
+        assert rc == 0, err
+    z = jaxgait.read_bvh(tmp_path / "z.bvh", up_axis="y", length_unit="cm")
+    y = jaxgait.read_bvh(tmp_path / "y.bvh", up_axis="y", length_unit="m")
+    np.testing.assert_allclose(z.root_positions[:, 2], y.root_positions[:, 1], atol=1e-6)
+    np.testing.assert_allclose(z.root_positions[:, 1], -y.root_positions[:, 2], atol=1e-6)
+    assert jaxgait.read_bvh(tmp_path / "z.bvh").up_axis == "z"
 
 
 def test_synth_sample_seed(models, tmp_path, capsys):

@@ -84,7 +84,10 @@ def test_z_up_file(unit, walker, tmp_path):
     write_bvh(path, z_up, length_unit=unit)
     motion = read_bvh(path)
     assert motion.length_unit == f"{unit} (inferred)"
-    np.testing.assert_allclose(_hips_height(motion, axis=2), _hips_height(walker), rtol=1e-6)
+    assert motion.up_axis == "z"  # and read back Y up (tests/test_up_axis.py)
+    np.testing.assert_allclose(_hips_height(motion), _hips_height(walker), rtol=1e-6)
+    as_is = read_bvh(path, up_axis="y")
+    np.testing.assert_allclose(_hips_height(as_is, axis=2), _hips_height(walker), rtol=1e-6)
 
 
 def _t_pose(walker: jaxgait.Motion, n_frames: int) -> jaxgait.Motion:

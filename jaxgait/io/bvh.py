@@ -47,12 +47,28 @@ times apart (cm, in, cmu, ft, m) or 10 (mm, cm). A body in cm that measures unde
 child, a crouch, a crawl, a sitting pose, a skeleton without legs or head) reads as inches; one
 in inches under ~1.0 m reads as cmu; a very tall body (or one with long props) can read as the
 next smaller unit. For such files pass ``length_unit=`` (a unit name, or metres per unit).
+
+Up axis
+-------
+jaxgait works Y-up. Motion capture is also stored Z-up (3ds Max, some Blender and Unreal
+exports) or, rarely, along another axis; without ``up_axis`` :func:`read_bvh` infers it from
+the body: over the frames used for the size, the mean vector from the midpoint of the two
+ankles (:func:`jaxgait.find_feet`, or ``feet=``) to the joint their chains meet at (the pelvis)
+points up, about 0.9 m along the vertical and a few centimetres along each horizontal. The up
+axis is the signed coordinate axis of that vector's largest component, accepted when that
+component is at least twice each other one. A file whose up axis is not +Y is turned to Y-up by
+one fixed rotation of the world (the root's rotation and position; every bone and joint frame is
+kept), and ``Motion.up_axis`` records the source axis so that :func:`write_bvh` can write it
+back. Without feet, or without a clear vertical, +Y is assumed (with a warning when the body's
+largest extent lies along another axis); pass ``up_axis=`` then.
+
 Parsing is linear in the file size and the MOTION block is converted by numpy in one call; the
 frame count in the header is checked against the data, never used to allocate memory.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import math
 import os
@@ -384,15 +400,7 @@ def _body_size(parents, offsets, local, es_parents, es_offsets) -> float:
     if local.shape[0] == 0:
         local = np.broadcast_to(np.eye(3), (1, n_joints, 3, 3))
     idx = np.unique(np.linspace(0, local.shape[0] - 1, _SIZE_FRAMES).round().astype(int))
-    local = local[idx]
-    rot = np.empty_like(local)
-    pos = np.zeros(local.shape[:2] + (3,))
-    for j, p in enumerate(parents):  # static tree walk, vectorised over frames
-        if p < 0:
-            rot[:, j] = local[:, j]
-        else:
-            rot[:, j] = rot[:, p] @ local[:, j]
-            pos[:, j] = pos[:, p] + rot[:, p] @ offsets[j]
+    rot, pos = _world_points(parents, offsets, local[idx])
     points = [pos]
     if len(es_parents):
         es_p = list(es_parents)
@@ -449,7 +457,93 @@ def _infer_unit(size: float, path) -> tuple[float, str]:
     return LENGTH_UNITS[unit], f"{unit} (inferred)"
 
 
-def read_bvh(path: str | os.PathLike, *, length_unit: str | float | None = None) -> Motion:
+UP_AXES = ("y", "z", "x", "-y", "-z", "-x")
+"""The up axes :func:`read_bvh` and :func:`write_bvh` accept (``"+z"`` is ``"z"``)."""
+
+# The rotation Q that takes each source up axis to +Y (a proper rotation: handedness kept).
+_TO_Y_UP = {
+    "y": np.eye(3),
+    "-y": np.diag([1.0, -1.0, -1.0]),
+    "z": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]),
+    "-z": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
+    "x": np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
+    "-x": np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
+}
+
+
+def _parse_up_axis(up_axis, what: str = "up_axis") -> str:
+    if isinstance(up_axis, str):
+        a = up_axis.strip().lower().lstrip("+")
+        if a in _TO_Y_UP:
+            return a
+    raise ConfigurationError(
+        f"{what}={up_axis!r}: pass one of {', '.join(UP_AXES)} (the file's up axis), or None "
+        "to infer it from the body"
+    )
+
+
+def _world_points(parents, offsets, local):
+    """World positions `(frames, joints, 3)` (root at the origin) of local rotations
+    `(frames, joints, 3, 3)` with constant `offsets`."""
+    rot = np.empty_like(local)
+    pos = np.zeros(local.shape[:2] + (3,))
+    for j, p in enumerate(parents):  # static tree walk, vectorised over frames
+        if p < 0:
+            rot[:, j] = local[:, j]
+        else:
+            rot[:, j] = rot[:, p] @ local[:, j]
+            pos[:, j] = pos[:, p] + rot[:, p] @ offsets[j]
+    return rot, pos
+
+
+def _infer_up_axis(names, parents, offsets, local, es_parents, feet, path) -> str:
+    """The signed axis from the ankles' midpoint to the pelvis (module documentation)."""
+    import warnings
+
+    from ..errors import JaxgaitError
+    from ..motion._feet import foot_joints
+
+    if local.shape[0] == 0:
+        return "y"
+    idx = np.unique(np.linspace(0, local.shape[0] - 1, _SIZE_FRAMES).round().astype(int))
+    _, pos = _world_points(parents, offsets, local[idx])
+    try:
+        (left, _, _), (right, _, _) = foot_joints(names, parents, es_parents, feet=feet)
+    except JaxgaitError:
+        extent = np.median(pos.max(axis=1) - pos.min(axis=1), axis=0)
+        if int(np.argmax(extent)) != 1:
+            warnings.warn(f"{path}: no feet found to tell the up axis; assuming +Y although the "
+                          f"body is largest along {'XYZ'[int(np.argmax(extent))]}: pass "
+                          "up_axis= (and feet= to name the feet)", stacklevel=3)
+        return "y"
+
+    def chain(j):
+        out = []
+        while j >= 0:
+            out.append(j)
+            j = parents[j]
+        return out
+
+    right_chain = set(chain(right))
+    pelvis = next(j for j in chain(left) if j in right_chain)
+    v = np.mean(pos[:, pelvis] - 0.5 * (pos[:, left] + pos[:, right]), axis=0)
+    a = int(np.argmax(np.abs(v)))
+    others = np.delete(np.abs(v), a)
+    if not np.abs(v[a]) >= 2.0 * others.max() or not np.abs(v[a]) > 0:
+        warnings.warn(f"{path}: cannot tell the up axis (mean pelvis - ankles vector "
+                      f"{np.round(v, 4).tolist()} in file units); assuming +Y: pass up_axis=",
+                      stacklevel=3)
+        return "y"
+    return ("" if v[a] > 0 else "-") + "xyz"[a]
+
+
+def read_bvh(
+    path: str | os.PathLike,
+    *,
+    length_unit: str | float | None = None,
+    up_axis: str | None = None,
+    feet=None,
+) -> Motion:
     """Read a BVH file into a :class:`jaxgait.Motion` (metres, exponential maps, continuous).
 
     A joint with rotation channels ``(a_1, a_2, a_3)`` about axes ``(A_1, A_2, A_3)`` (in the
@@ -465,6 +559,11 @@ def read_bvh(path: str | os.PathLike, *, length_unit: str | float | None = None)
       ``"mm"``, ``"in"``/``"inch"``, ``"ft"``, ``"cmu"``; case-insensitive), a positive number
       of metres per file unit (e.g. ``0.0254``), or ``None`` to infer it from the body's size
       (module documentation). Recorded in ``Motion.length_unit`` and ``Motion.length_scale``.
+    - `up_axis`: the file's up axis, one of ``UP_AXES`` (``"y"``, ``"z"``, ``"x"``, ``"-y"``,
+      ``"-z"``, ``"-x"``), or ``None`` to infer it from the body (module documentation). The
+      motion returned is Y-up; ``Motion.up_axis`` records the file's axis.
+    - `feet`: the foot joints, as for :func:`jaxgait.find_feet`, when their names are not
+      recognised (used only to infer the up axis here).
 
     **Returns:** a :class:`jaxgait.Motion` with `root_positions` `(frames, 3)` and `rotations`
     `(frames, joints, 3)`; joints in the file's order (less folded static ancestors).
@@ -477,6 +576,7 @@ def read_bvh(path: str | os.PathLike, *, length_unit: str | float | None = None)
     motion = jaxgait.read_bvh("walk.bvh")            # e.g. Motion(273 frames at 30 fps, ...)
     motion.length_unit, motion.length_scale           # ("cm (inferred)", 0.01)
     inches = jaxgait.read_bvh("walk.bvh", length_unit="in")   # or length_unit=0.0254
+    motion.up_axis                                    # "y" ("z" for a Z-up file, now Y-up)
     ```
     """
     path = Path(path)
@@ -596,8 +696,19 @@ def read_bvh(path: str | os.PathLike, *, length_unit: str | float | None = None)
     fps = 1.0 / frame_time
     if abs(fps - round(fps)) < 1e-4 * fps:  # "Frame Time: 0.0333333" means 30 fps
         fps = float(round(fps))
+    names = tuple(joints[c].name for c in keep)
+    if up_axis is None:
+        up = _infer_up_axis(names, new_parents, offsets, local_kept, es_parents, feet, path)
+    else:
+        up = _parse_up_axis(up_axis)
+    root_translation = np.array(root_translation) * metres
+    if up != "y":  # one rotation of the world: the root's rotation and position
+        q = _TO_Y_UP[up]
+        local_kept = local_kept.copy()
+        local_kept[:, 0] = q @ local_kept[:, 0]
+        root_translation = root_translation @ q.T
     rotations = matrices_to_continuous_expmaps(local_kept)
-    return Motion(skeleton, fps, np.array(root_translation) * metres, rotations, unit, metres)
+    return Motion(skeleton, fps, root_translation, rotations, unit, metres, up)
 
 
 def _below(parents, c: int, a: int) -> bool:
@@ -666,6 +777,7 @@ def write_bvh(
     *,
     length_unit: str | float | None = None,
     frames: Literal["source", "model"] = "source",
+    up_axis: str | None = None,
     precision: int = 9,
 ) -> None:
     """Write a :class:`jaxgait.Motion` as a standard BVH file (atomically).
@@ -690,6 +802,8 @@ def write_bvh(
       ``LENGTH_UNITS`` or metres per unit); default: the unit the motion was read in
       (``motion.length_scale``, else the first word of ``motion.length_unit``), metres otherwise.
     - `frames`: ``"source"`` (the source rig's joint frames) or ``"model"`` (the skeleton's).
+    - `up_axis`: the file's up axis (one of ``UP_AXES``); default: the axis the motion was read
+      in (``motion.up_axis``: a Z-up file is written back Z-up; synthesized walks are Y-up).
     - `precision`: significant digits of every number.
 
     **Returns:** nothing.
@@ -706,6 +820,16 @@ def write_bvh(
     metres = _unit_of(motion, length_unit)
     if frames == "source" and not motion.skeleton.is_source:
         motion = to_source(motion)
+    up = _parse_up_axis(motion.up_axis if up_axis is None else up_axis)
+    if up != "y":  # back to the file's world: p = Q^T p', R_root = Q^T R'_root
+        from ..motion._rotations import expmap_to_matrix_numpy
+
+        q = _TO_Y_UP[up]
+        r0 = motion.skeleton.parents.index(-1)
+        rot = motion.rotations.copy()
+        rot[:, r0] = matrices_to_continuous_expmaps(q.T @ expmap_to_matrix_numpy(rot[:, r0]))
+        motion = dataclasses.replace(motion, root_positions=motion.root_positions @ q,
+                                     rotations=rot)
     scale = 1.0 / metres
     skel = motion.skeleton
     children = [[] for _ in range(skel.n_joints)]

@@ -5,8 +5,9 @@ Layout (``schema_version`` 1)::
     /                               attrs: format="jaxgait-database", schema_version=1,
                                            created_by, any user metadata (json)
     /takes/<subject>/<style>/<take> one group per take, attrs: subject, style, take, fps,
-                                    length_unit, user attrs (json); datasets:
-        root_positions  (frames, 3)      metres
+                                    length_unit, up_axis (the source file's; optional,
+                                    "y" when absent), user attrs (json); datasets:
+        root_positions  (frames, 3)      metres, Y up
         rotations       (frames, joints, 3) exponential maps, radians
         boundaries      (steps + 1,)     step boundaries, frames
         labels          (steps,)         step model names (utf-8 strings)
@@ -280,6 +281,7 @@ class GaitDatabase:
         g.attrs["take"] = take
         g.attrs["fps"] = motion.fps
         g.attrs["length_unit"] = motion.length_unit
+        g.attrs["up_axis"] = motion.up_axis
         for k, v in _json_attrs(attrs, where).items():
             g.attrs["meta_" + k] = v
         g.create_dataset("root_positions", data=motion.root_positions, compression="gzip",
@@ -361,7 +363,8 @@ class GaitDatabase:
                 sk["end_site_offsets"][()],
             )
             motion = Motion(skeleton, float(g.attrs["fps"]), g["root_positions"][()],
-                            g["rotations"][()], str(g.attrs.get("length_unit", "m")))
+                            g["rotations"][()], str(g.attrs.get("length_unit", "m")),
+                            up_axis=str(g.attrs.get("up_axis", "y")))
             labels = tuple(x.decode() if isinstance(x, bytes) else str(x)
                            for x in g["labels"][()])
             steps = StepSegmentation(g["boundaries"][()].astype(np.int64), labels,
@@ -399,6 +402,7 @@ def build_database(
     entries: Iterable[tuple[str | os.PathLike, str, str]],
     *,
     length_unit: str | float | None = None,
+    up_axis: str | None = None,
     feet=None,
     overwrite: bool = False,
     progress: bool = True,
@@ -417,6 +421,8 @@ def build_database(
     - `entries`: ``(bvh_path, subject, style)`` tuples.
     - `length_unit`: the files' length unit, or metres per file unit (default: inferred per
       file from the body's size, see :func:`jaxgait.read_bvh`).
+    - `up_axis`: the files' up axis (``"y"``, ``"z"``, ...; default: inferred per file from
+      the body, see :func:`jaxgait.read_bvh`); every take is stored Y-up.
     - `feet`: foot joints override for step detection, e.g. ``("LeftFoot", "RightFoot")``
       (default: found by name, see :func:`jaxgait.find_feet`).
     - `overwrite`: replace an existing database.
@@ -442,7 +448,8 @@ def build_database(
     with GaitDatabase.create(path, overwrite=overwrite) as db:
         for bvh_path, subject, style in tqdm(entries, desc="importing BVH", disable=not progress):
             try:
-                motion = normalize_heading(read_bvh(bvh_path, length_unit=length_unit))
+                motion = normalize_heading(read_bvh(bvh_path, length_unit=length_unit,
+                                                    up_axis=up_axis, feet=feet))
                 steps = detect_steps(motion, feet=feet)
                 k = (str(subject), str(style))
                 n = counters.get(k, 0)

@@ -171,6 +171,9 @@ class Motion:
     """How the source file's lengths were interpreted (e.g. ``"cm (inferred)"``); data is in m."""
     length_scale: float | None = None
     """Metres per length unit of the source file (``None``: the unit named by ``length_unit``)."""
+    up_axis: str = "y"
+    """The source file's up axis (``"z"`` for a Z-up file, see :func:`jaxgait.read_bvh`); the
+    data is always Y-up, and :func:`jaxgait.write_bvh` can write it back in this axis."""
 
     def __post_init__(self):
         root = np.asarray(self.root_positions, dtype=np.float64)
@@ -212,7 +215,7 @@ class Motion:
         """Frames ``start:stop`` as a new Motion."""
         return Motion(
             self.skeleton, self.fps, self.root_positions[start:stop], self.rotations[start:stop],
-            self.length_unit, self.length_scale,
+            self.length_unit, self.length_scale, self.up_axis,
         )
 
     def select_joints(self, names, *, max_position_error: float = 1e-6) -> Motion:
@@ -301,7 +304,7 @@ class Motion:
         root_positions = pos_w[:, roots[0]]
         rotations = matrices_to_continuous_expmaps(local)
         return Motion(skeleton, self.fps, root_positions, rotations, self.length_unit,
-                      self.length_scale)
+                      self.length_scale, self.up_axis)
 
     def __repr__(self) -> str:
         return (
@@ -349,4 +352,4 @@ def normalize_heading(motion: Motion) -> Motion:
     m = expmap_to_matrix_numpy(rotations[:, root_joints])
     rotations[:, root_joints] = matrices_to_continuous_expmaps(rot @ m)
     return Motion(motion.skeleton, motion.fps, new_root, rotations, motion.length_unit,
-                  motion.length_scale)
+                  motion.length_scale, motion.up_axis)

@@ -122,7 +122,7 @@ def change_frames(
     )
     rot = principal_expmaps(new_r) if principal else matrices_to_continuous_expmaps(new_r)
     return Motion(skeleton, motion.fps, motion.root_positions, rot, motion.length_unit,
-                  motion.length_scale)
+                  motion.length_scale, motion.up_axis)
 
 
 def to_source(motion: Motion) -> Motion:
