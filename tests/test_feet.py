@@ -134,6 +134,31 @@ CONVENTIONS = {
         arm="{S}_UpperArm", forearm="{S}_Forearm", hand="{S}_Hand", upleg="{S}_Thigh",
         leg="{S}_Calf", foot="{S}_Foot", toe="{S}_ToeBase", extras=[("{S}_Thumb1", "{S}_Hand")],
     ),
+    # SMPL / SMPL-X (AMASS conversions) and Kinect: the joint named foot is the ball of the
+    # foot, below the one named ankle
+    "smpl": dict(
+        hips="Pelvis", spine="Spine1", neck="Neck", head="Head", shoulder="{S}_Collar",
+        arm="{S}_Shoulder", forearm="{S}_Elbow", hand="{S}_Wrist", upleg="{S}_Hip",
+        leg="{S}_Knee", foot="{S}_Ankle", toe="{S}_Foot", extras=[("{S}_Hand", "{S}_Wrist")],
+    ),
+    "smpl-x": dict(
+        hips="pelvis", spine="spine1", neck="neck", head="head", shoulder="{side}_collar",
+        arm="{side}_shoulder", forearm="{side}_elbow", hand="{side}_wrist", upleg="{side}_hip",
+        leg="{side}_knee", foot="{side}_ankle", toe="{side}_foot",
+        extras=[("{side}_index1", "{side}_wrist"), ("jaw", "head")],
+    ),
+    "kinect": dict(
+        hips="SpineBase", spine="SpineMid", neck="Neck", head="Head", shoulder="Shoulder{Side}",
+        arm="Elbow{Side}", forearm=None, hand="Wrist{Side}", upleg="Hip{Side}",
+        leg="Knee{Side}", foot="Ankle{Side}", toe="Foot{Side}",
+        extras=[("Hand{Side}", "Wrist{Side}"), ("HandTip{Side}", "Hand{Side}")],
+    ),
+    "unreal": dict(
+        hips="pelvis", spine="spine_01", neck="neck_01", head="head", shoulder="clavicle_{s}",
+        arm="upperarm_{s}", forearm="lowerarm_{s}", hand="hand_{s}", upleg="thigh_{s}",
+        leg="calf_{s}", foot="foot_{s}", toe="ball_{s}",
+        extras=[("calf_twist_01_{s}", "calf_{s}"), ("index_01_{s}", "hand_{s}")],
+    ),
     "unity humanoid": dict(
         hips="Hips", spine="Spine", neck="Neck", head="Head", shoulder="{Side}Shoulder",
         arm="{Side}UpperArm", forearm="{Side}LowerArm", hand="{Side}Hand",

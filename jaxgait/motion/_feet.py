@@ -196,7 +196,11 @@ def _side_joints(names: Sequence[str]) -> dict[str, list[tuple[int, list[str]]]]
 
 def _toe_of(ankle: int, names: Sequence[str], tree: _Tree) -> int | None:
     toes = [j for j, p in enumerate(tree.parents) if p == ankle]
-    toes = [j for j in toes if _is_toe(_parse(names[j])[1]) and not _is_helper(_parse(names[j])[1])]
+    children = [j for j in toes if not _is_helper(_parse(names[j])[1])]
+    toes = [j for j in children if _is_toe(_parse(names[j])[1])]
+    if not toes and _has(_parse(names[ankle])[1], ("ankle",)):
+        # SMPL's L_Ankle -> L_Foot, Kinect's AnkleLeft -> FootLeft: the foot is the ball
+        toes = [j for j in children if _is_foot(_parse(names[j])[1])]
     if not toes:
         return None
     return max(toes, key=lambda j: (tree.descendants[j], -j))
