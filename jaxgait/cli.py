@@ -166,6 +166,17 @@ def _speed_profile(value: str):
     return ("ramp" if ramp else "list", *speeds)
 
 
+def _positive(value: str) -> float:
+    """A positive finite number (a frame rate)."""
+    try:
+        x = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
+    if not (math.isfinite(x) and x > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {value!r}")
+    return x
+
+
 def _at_least(lo: int):
     def parse(value: str) -> int:
         try:
@@ -480,7 +491,7 @@ def cmd_import(args) -> int:
     # itself (on stderr, with the summary), so the library's copy is dropped.
     with contextlib.redirect_stdout(io.StringIO()):
         report = build_database(out, entries, length_unit=args.length_unit,
-                                up_axis=args.up_axis, feet=args.feet,
+                                up_axis=args.up_axis, fps=args.fps, feet=args.feet,
                                 overwrite=args.overwrite, progress=_Out.bars())
     _say(f"wrote {out}: {len(report.stored)} takes")
     if report.failures:
@@ -992,6 +1003,9 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--up-axis", type=_up_axis, default=None, metavar="AXIS",
                    help="the files' up axis (y, z, x, -y, -z, -x; default: inferred from the "
                    "body); takes are stored Y up")
+    i.add_argument("--fps", type=_positive, default=None,
+                   help="resample every take to this frame rate (default: keep each file's; "
+                   "takes of different rates need it)")
     i.add_argument("--feet", type=_feet, help=feet_help)
     i.set_defaults(func=cmd_import)
 

@@ -214,6 +214,8 @@ def test_commands_use_a_persistent_compilation_cache(tmp_path):
      ["positive"]),
     (["import", "f", "--mapping", "m.csv", "--out", "o.h5", "--up-axis", "w"],
      ["--up-axis", "'w'", "y, z, x"]),
+    (["import", "f", "--mapping", "m.csv", "--out", "o.h5", "--fps", "0"],
+     ["--fps", "positive"]),
     (["train", "db.h5", "--out", "a.h5", "--joints", ","], ["--joints"]),
     (["train", "db.h5", "--out", "a.h5", "--iterations", "0"], ["at least 1"]),
     ([], ["COMMAND"]),

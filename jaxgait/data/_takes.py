@@ -139,7 +139,8 @@ def convert_takes(raw, *, step_names, model=None, joints=None, feet=None):
         elif abs(float(m.fps) - fps) > 1e-6 * fps:
             raise TrainingDataError(
                 f"take {name} runs at {m.fps:g} fps and the first take at {fps:g} fps; a model "
-                "has one frame rate (resample the takes first)"
+                "has one frame rate: build the database with fps= (jaxgait import --fps 30), or "
+                "resample takes with Motion.resample"
             )
     return out, skeleton, fps
 

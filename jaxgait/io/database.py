@@ -403,6 +403,7 @@ def build_database(
     *,
     length_unit: str | float | None = None,
     up_axis: str | None = None,
+    fps: float | None = None,
     feet=None,
     overwrite: bool = False,
     progress: bool = True,
@@ -423,6 +424,9 @@ def build_database(
       file from the body's size, see :func:`jaxgait.read_bvh`).
     - `up_axis`: the files' up axis (``"y"``, ``"z"``, ...; default: inferred per file from
       the body, see :func:`jaxgait.read_bvh`); every take is stored Y-up.
+    - `fps`: resample every take to this frame rate (:meth:`jaxgait.Motion.resample`) before
+      its steps are detected; a model has one frame rate, so takes recorded at different rates
+      (CMU's 120 fps beside 30 fps data) need it. Default: keep each file's rate.
     - `feet`: foot joints override for step detection, e.g. ``("LeftFoot", "RightFoot")``
       (default: found by name, see :func:`jaxgait.find_feet`).
     - `overwrite`: replace an existing database.
@@ -448,8 +452,11 @@ def build_database(
     with GaitDatabase.create(path, overwrite=overwrite) as db:
         for bvh_path, subject, style in tqdm(entries, desc="importing BVH", disable=not progress):
             try:
-                motion = normalize_heading(read_bvh(bvh_path, length_unit=length_unit,
-                                                    up_axis=up_axis, feet=feet))
+                motion = read_bvh(bvh_path, length_unit=length_unit, up_axis=up_axis,
+                                  feet=feet)
+                if fps is not None:
+                    motion = motion.resample(fps)
+                motion = normalize_heading(motion)
                 steps = detect_steps(motion, feet=feet)
                 k = (str(subject), str(style))
                 n = counters.get(k, 0)

@@ -218,6 +218,60 @@ class Motion:
             self.length_unit, self.length_scale, self.up_axis,
         )
 
+    def resample(self, fps: float) -> Motion:
+        """The motion at another frame rate, over the same time span.
+
+        Frame ``k`` of the result is at time ``k / fps``, i.e. at ``u = k f0 / fps`` in frames
+        of this motion (``f0`` its frame rate), for every ``u <= frames - 1``. With
+        ``i = floor(u)`` and ``w = u - i``, the root position is interpolated linearly and every
+        joint's rotation by spherical linear interpolation of unit quaternions,
+        ``q = slerp(q_i, q_{i+1}; w)`` (the shorter arc), then back to continuous exponential
+        maps. Integer ratios (60 -> 30 fps) keep every other frame exactly.
+
+        **Arguments:**
+
+        - `fps`: the new frame rate (positive).
+
+        **Returns:** a new :class:`Motion` with the same skeleton and units.
+
+        ```python
+        motion_30 = jaxgait.read_bvh("walk_120fps.bvh").resample(30)
+        ```
+        """
+        fps = float(fps)
+        if not (np.isfinite(fps) and fps > 0):
+            raise ShapeError(f"resample: fps must be a positive number, got {fps!r}")
+        n = self.n_frames
+        if n == 0 or abs(fps - self.fps) <= 1e-9 * self.fps:
+            return Motion(self.skeleton, fps, self.root_positions, self.rotations,
+                          self.length_unit, self.length_scale, self.up_axis)
+        ratio = self.fps / fps
+        count = int(np.floor((n - 1) / ratio + 1e-9)) + 1
+        u = np.arange(count) * ratio
+        i = np.minimum(np.floor(u + 1e-9).astype(int), n - 1)
+        w = np.clip(u - i, 0.0, 1.0)
+        w = np.where(w < 1e-9, 0.0, w)
+        j = np.minimum(i + 1, n - 1)
+        root = (1 - w)[:, None] * self.root_positions[i] + w[:, None] * self.root_positions[j]
+        from ._rotations import expmap_to_quaternion, quaternion_to_matrix
+
+        q0 = on_frames(expmap_to_quaternion, self.rotations[i])
+        q1 = on_frames(expmap_to_quaternion, self.rotations[j])
+        dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+        q1 = np.where(dot < 0, -q1, q1)
+        dot = np.abs(dot)
+        angle = np.arccos(np.clip(dot, -1.0, 1.0))
+        sin = np.sin(angle)
+        ww = w[:, None, None]
+        small = sin < 1e-9  # (nearly) the same rotation: linear blend, renormalised
+        a = np.where(small, 1 - ww, np.sin((1 - ww) * angle) / np.where(small, 1.0, sin))
+        b = np.where(small, ww, np.sin(ww * angle) / np.where(small, 1.0, sin))
+        q = a * q0 + b * q1
+        q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        rotations = matrices_to_continuous_expmaps(on_frames(quaternion_to_matrix, q))
+        return Motion(self.skeleton, fps, root, rotations, self.length_unit, self.length_scale,
+                      self.up_axis)
+
     def select_joints(self, names, *, max_position_error: float = 1e-6) -> Motion:
         """Keep only the joints ``names`` (in skeleton order), with their world positions.
 
