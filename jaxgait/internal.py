@@ -46,6 +46,7 @@ from .synthesis._profile import walk_model as walk_model
 from .synthesis._synthesis import frame_gaussians as frame_gaussians
 from .synthesis._synthesis import model_walk_labels as model_walk_labels
 from .training import _adaptation as _adaptation_module
+from .training import _em as _em_module  # noqa: F401  (tests patch what it reads)
 from .training._adaptation import cmllr_statistics as cmllr_statistics
 from .training._adaptation import fit_cmllr as fit_cmllr
 from .training._adaptation import fit_duration_transform as fit_duration_transform
@@ -74,6 +75,7 @@ block_sums = _forward_backward_module._block_sums
 cumsum_frames = _forward_backward_module._cumsum_frames
 heel = _synthetic_module._heel
 host_tag = _atomic_module._host_tag
+temporary_pattern = _atomic_module._temporary_pattern
 pid_alive = _atomic_module._pid_alive
 seed_from_key = _synthetic_module._seed_from_key
 subject_from_seed = _synthetic_module._subject_from_seed

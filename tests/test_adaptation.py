@@ -3,8 +3,6 @@ duration transforms, MAP, adapted-vs-average on held-out takes, no recompilation
 
 from __future__ import annotations
 
-import sys
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -284,10 +282,13 @@ def _step_duration(model):
 def test_slow_models_have_longer_steps_and_new_style(pipeline):
     t, avg, bank, keys = (pipeline[k] for k in ("takes", "average", "bank", "keys"))
     # a new style (fast), adapted from the existing average model alone
+    reported = []
     fast_bank, fast_keys = adapt_all(
         avg, None, groups={(s, "fast"): [t[(s, "fast", k)] for k in range(3)] for s in SUBJECTS},
-        rounds=2,
+        rounds=2, callback=lambda done, total: reported.append((done, total)),
     )
+    # the compiled program reported each group as it finished (vmapped over the 3 groups)
+    assert reported == [(1, 3), (2, 3), (3, 3)]
     for s in SUBJECTS:
         slow = select_model(bank, keys, s, "slow")
         fast = select_model(fast_bank, fast_keys, s, "fast")
@@ -306,7 +307,7 @@ def test_adapt_does_not_recompile_per_subject(pipeline, monkeypatch):
     t, avg = pipeline["takes"], pipeline["average"]
     cfg = AdaptationConfig(max_duration=48, rounds=1)
     original = _adapt_group
-    ad = sys.modules[adapt.__module__]  # the module adapt and adapt_all read _adapt_group from
+    from jaxgait.internal import _adaptation_module as ad  # adapt(_all) read _adapt_group here
     traces = []
 
     def counted(*args, **kwargs):
@@ -320,7 +321,10 @@ def test_adapt_does_not_recompile_per_subject(pipeline, monkeypatch):
     assert len(traces) == 1  # traced (this config is new to the process), and only once
     monkeypatch.setattr(ad, "_adapt_group", eqx.debug.assert_max_traces(counted, max_traces=1))
     groups = {(s,): [t[(s, "fast", k)] for k in range(2)] for s in SUBJECTS}
-    bank, keys = adapt_all(avg, None, groups=groups, config=cfg, group_chunk=2)  # 2 chunks
+    reported = []
+    bank, keys = adapt_all(avg, None, groups=groups, config=cfg, group_chunk=2,  # 2 chunks
+                           callback=lambda done, total: reported.append(done))
+    assert reported == [1, 2, 3]  # the padding copy of the second chunk is not counted
     assert bank.batch_shape == (3,) and keys == [(s,) for s in SUBJECTS]
     assert len(traces) == 2  # the chunked adapt_all traced its group function once
 

@@ -26,13 +26,14 @@ from pathlib import Path
 
 import pytest
 
+from jaxgait.internal import _atomic_module as _atomic
 from jaxgait.internal import (
     atomic_path,
     remove_stale_temporaries,
 )
 from jaxgait.internal import host_tag as _host_tag
 from jaxgait.internal import pid_alive as _pid_alive
-from jaxgait.io import _atomic
+from jaxgait.internal import temporary_pattern as _temporary_pattern
 
 pytestmark = pytest.mark.skipif(os.name == "nt", reason="SIGKILL and pid probes are POSIX")
 
@@ -86,7 +87,7 @@ _HOLDER = _LOAD_ATOMIC + textwrap.dedent(
 
 def _temporaries(target: Path) -> dict[int, list[Path]]:
     """jaxgait temporary files of ``target`` by writer pid."""
-    pattern = _atomic._temporary_pattern(target.name)
+    pattern = _temporary_pattern(target.name)
     out: dict[int, list[Path]] = {}
     for p in target.parent.iterdir():
         m = pattern.fullmatch(p.name)

@@ -94,7 +94,7 @@ def test_a_new_bank_of_the_same_shapes_does_not_recompile(banks, monkeypatch):
         return frame_gaussians(*args, **kwargs)
 
     # the module synthesize_batch reads frame_gaussians from
-    batch_module = sys.modules[synthesize_batch.__module__]
+    from jaxgait.internal import _batch_module as batch_module
     monkeypatch.setattr(batch_module, "frame_gaussians", counting)
     grid = jnp.asarray([0.25, 0.75])  # a grid no other test compiles for
     first = synthesize_batch(a, b, grid, n_steps=5)

@@ -78,7 +78,9 @@ def _missing_tools() -> list[str]:
 def site(tmp_path_factory) -> Path:
     missing = _missing_tools()
     if missing:
-        pytest.skip(f"documentation tools not installed: {missing} (pip install -e '.[dev]')")
+        # dev dependencies: a missing one is a broken set-up, never a silently skipped check
+        pytest.fail(f"documentation tools not installed: {missing} (pip install -e '.[dev]')",
+                    pytrace=False)
     out = tmp_path_factory.mktemp("site")
     proc = subprocess.run(
         [sys.executable, "-m", "mkdocs", "build", "--strict", "--config-file",

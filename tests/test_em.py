@@ -159,9 +159,7 @@ def test_short_step_is_a_clear_error(fake):
 
 def test_jit_once_over_iterations(fake, monkeypatch):
     """The EM step is traced once for all iterations (same padded shapes)."""
-    import sys
-
-    _em = sys.modules[fit_average_model.__module__]  # the module the EM step reads it from
+    from jaxgait.internal import _em_module as _em  # the module the EM step reads it from
     traces = []
     real = _em.gait_statistics
 

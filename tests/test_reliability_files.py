@@ -213,9 +213,12 @@ def test_truncated_and_corrupted_databases(tmp_path, database_bytes):
         bad.write_bytes(bytes(d))
         out = _expect_clean(lambda: _read_everything(bad), bad, jaxgait.DatabaseError,
                             f"corruption {k}")
-        if isinstance(out, list):
+        if isinstance(out, list):  # the damage missed what is read: the takes are intact
+            assert len(out) > 0
             for take in out:
                 assert take.motion.rotations.shape[1:] == (18, 3)
+        else:  # or it is refused, naming the file
+            assert isinstance(out, jaxgait.DatabaseError)
 
 
 DATABASE_DAMAGE = {

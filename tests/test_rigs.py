@@ -119,7 +119,8 @@ def test_independent_writer_layouts_read_back(layout, take, tmp_path):
 
 
 def test_written_files_match_bvhio(take, tmp_path):
-    bvhio = pytest.importorskip("bvhio")
+    bvhio = pytest.importorskip("bvhio", reason="bvhio (the dev extra) is the independent reader "
+                                "these files are checked against")
     motion, steps = take
     for name in ("bandai_rig", "cc_rig", "all"):
         variant = VARIANTS[name](motion, steps).slice(0, 8)

@@ -24,7 +24,11 @@ ROOT = Path(__file__).resolve().parents[1]
 CONTRACT_FILES = ("tests/test_rotations.py", "tests/test_features.py", "tests/test_mlpg.py")
 WRONG_SHAPES_ON_PURPOSE = ("test_bad_windows_and_shapes", "test_shape_errors")
 
-pytest.importorskip("beartype", reason="beartype (the dev extra) runs the shape contracts")
+try:  # a dev dependency: its absence is a broken set-up, not a reason to skip the contracts
+    import beartype  # noqa: F401
+except ImportError:
+    pytest.fail("beartype (the dev extra: pip install -e '.[dev]') runs the shape contracts",
+                pytrace=False)
 
 
 @pytest.mark.slow

@@ -192,10 +192,13 @@ def _check_no_slip(motion, steps, where):
             on_heel = heel[a:e, 1] < 0.005  # heel on the ground
             on_toe = toe[a:e, 1] < mtp_h + 0.005  # toe joint on the ground
             assert on_heel.any() or on_toe.any(), (where, side, a)
+            checked = 0
             for pts, on in ((heel[a:e], on_heel), (toe[a:e], on_toe)):
-                if on.sum() > 1:
+                if on.sum() > 1:  # a point that stays on the ground for two frames or more
                     slip = np.ptp(pts[on][:, [0, 2]], axis=0).max()
                     assert slip < 0.01, (where, side, a, e, slip)
+                    checked += 1
+            assert checked >= 1, (where, side, a, e, "no foot point stayed on the ground")
     # feet above the floor (5 mm tolerance), every heel strike on it
     for side, (heel, _, tip) in enumerate(points):
         assert min(heel[:, 1].min(), tip[:, 1].min()) > -0.005, (where, side)

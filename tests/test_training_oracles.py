@@ -14,8 +14,6 @@ CMLLR recovery also show that a wrong Jacobian weight (beta x 0.8) misses their 
 
 from __future__ import annotations
 
-import sys
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -38,9 +36,8 @@ from jaxgait.internal import (
     max_duration_for,
     maximise,
 )
+from jaxgait.internal import _adaptation_module as _ad  # noqa: E402
 from jaxgait.internal import update_durations as _update_durations
-
-_ad = sys.modules[fit_cmllr.__module__]
 
 STATIC = ((1.0,),)  # one window: the observations are the static features themselves
 
@@ -182,6 +179,92 @@ def test_cmllr_recovers_known_transform(case, monkeypatch):
     monkeypatch.setattr(_ad, "cmllr_statistics", wrong_beta)
     err_wrong = _cmllr_error(model, stats, a_true, b_true)
     assert err_wrong > tol, (case, err, err_wrong)
+
+
+# -------------------------------------------------------- CSMAPLR: classes under a prior
+def _two_class_statistics(rng, *, transforms, frames=(2000, 2000)):
+    """Two step models ("a", "b") x 4 states, one joint: class c's data are x ~ N(mu, var)
+    mapped by the inverse of its own transform (o = A_c^-1 (x - b_c)), hard-aligned."""
+    n_n, f = 4, 3
+    mean = 3.0 * rng.normal(size=(2, n_n, f))
+    var = np.broadcast_to((0.3 * np.array([1.0, 0.6, 0.35])) ** 2, (2, n_n, f)).copy()
+    model = _model(np.full((2, n_n), 3.0), np.ones((2, n_n)), mean, var, _skeleton(1, rng),
+                   ("a", "b"))
+    obs, rows = [], []
+    for c, ((a_c, b_c), n_f) in enumerate(zip(transforms, frames, strict=True)):
+        x = mean[c].repeat(n_f, 0) + np.sqrt(var[c, 0]) * rng.normal(size=(n_n * n_f, f))
+        obs.append(np.linalg.solve(a_c, (x - b_c).T).T)
+        rows += [(c, s) for s in range(n_n) for _ in range(n_f)]
+    obs = np.concatenate(obs)
+    gamma = np.zeros((len(obs), 2, n_n))
+    for t, (c, s) in enumerate(rows):
+        gamma[t, c, s] = 1.0
+    return model, _statistics_from_posteriors(gamma, obs, np.zeros((2, n_n, 8)), 3)
+
+
+def _penalised_auxiliary(w, g, k, beta, tau, w_prior):
+    """-(beta log|det A| - w G w / 2 + w . k - tau |W - W_prior|^2 / 2) of one 3-block, numpy
+    (the CSMAPLR objective, Yamagishi et al. 2009, with HTS's prior covariance tau^-1 I)."""
+    w = w.reshape(3, 4)
+    sign, logdet = np.linalg.slogdet(w[:, :3])
+    if sign <= 0:
+        return np.inf
+    quad = np.einsum("ri,rij,rj->", w, g, w)
+    return -(beta * logdet - 0.5 * quad + np.sum(w * k) - 0.5 * tau * np.sum((w - w_prior) ** 2))
+
+
+def test_csmaplr_classes_recover_their_transforms_and_maximise_the_penalised_function():
+    """regression="step": each step model (class) gets its own transform, shrunk towards the
+    root's. Oracles: with a weak prior each class recovers the transform its data were made
+    with (two different ones); every fitted block maximises its penalised auxiliary function
+    (scipy BFGS on a numpy copy, started at the library's answer, finds no better point), the
+    root towards the identity and each class towards the root; a huge prior gives every class
+    the root's transform; a class with too little data uses the root's."""
+    import equinox as eqx
+    from scipy.optimize import minimize
+
+    fit = eqx.filter_jit(fit_cmllr)  # one compilation per option set, not op by op
+
+    rng = np.random.default_rng(3)
+    truth = [(np.eye(3) + 0.25 * rng.normal(size=(3, 3)), 0.4 * rng.normal(size=3))
+             for _ in range(2)]
+    model, stats = _two_class_statistics(rng, transforms=truth)
+    g, k, beta = (np.asarray(x) for x in _ad.cmllr_statistics(model, stats))
+    eye = np.concatenate([np.eye(3), np.zeros((3, 1))], 1)
+    kw = dict(regression="step", min_class_occupancy=jnp.asarray(50.0), rtol=1e-10, atol=1e-10,
+              max_steps=2000)
+    for tau in (1.0, 300.0):
+        a, bias, n_bad = fit(model, stats, prior_weight=jnp.asarray(tau), **kw)
+        assert int(n_bad) == 0
+        w = np.concatenate([np.asarray(a[:, 0]), np.asarray(bias[:, 0])[..., None]], -1)
+        # the root: the summed statistics, shrunk towards the identity
+        root = minimize(_penalised_auxiliary, eye.ravel(),
+                        args=(g.sum(0)[0], k.sum(0)[0], beta.sum(), tau, eye),
+                        method="BFGS", options={"gtol": 1e-9, "maxiter": 5000})
+        w_root = root.x.reshape(3, 4)
+        for c in range(2):
+            f_lib = _penalised_auxiliary(w[c], g[c, 0], k[c, 0], beta[c], tau, w_root)
+            best = minimize(_penalised_auxiliary, w[c].ravel(),
+                            args=(g[c, 0], k[c, 0], beta[c], tau, w_root), method="BFGS",
+                            options={"gtol": 1e-9, "maxiter": 5000})
+            assert best.fun >= f_lib - 1e-6 * abs(f_lib), (tau, c, f_lib, best.fun)
+            np.testing.assert_allclose(w[c], best.x.reshape(3, 4), atol=2e-4)
+        if tau == 1.0:  # 8000 frames a class: the prior barely moves them from their own
+            for c, (a_c, b_c) in enumerate(truth):
+                err = np.abs(w[c] - np.concatenate([a_c, b_c[:, None]], 1)).max()
+                assert err < 0.02, (c, err)
+            assert np.abs(w[0] - w[1]).max() > 0.2  # the two classes really differ
+    # a prior far above the data's weight (G ~ 1e6 here) ties every class to the root and the
+    # root to the identity; a class under min_class_occupancy uses the root's transform
+    a, bias, _ = fit(model, stats, prior_weight=jnp.asarray(1e11), **kw)
+    np.testing.assert_allclose(np.asarray(a[0]), np.asarray(a[1]), atol=1e-3)
+    np.testing.assert_allclose(np.asarray(a[0, 0]), np.eye(3), atol=1e-3)
+    a_g, b_g, _ = fit(model, stats, prior_weight=jnp.asarray(1.0),
+                      **{**kw, "regression": "global"})
+    a_s, b_s, _ = fit(model, stats, prior_weight=jnp.asarray(1.0),
+                      **{**kw, "min_class_occupancy": jnp.asarray(float(beta.max()) + 1.0)})
+    np.testing.assert_allclose(np.asarray(a_s), np.asarray(a_g), atol=1e-9)
+    np.testing.assert_allclose(np.asarray(b_s), np.asarray(b_g), atol=1e-9)
 
 
 # ---------------------------------------------------------------------------------- MAP
@@ -500,6 +583,12 @@ def test_an_impossible_take_adds_nothing_to_the_statistics():
         np.testing.assert_allclose(np.asarray(getattr(s_both, name)),
                                    np.asarray(getattr(s_alone, name)), rtol=1e-12, atol=1e-12,
                                    err_msg=name)
+    # takes go through in chunks of 1 .. all, the same sums; no chunk of 0
+    s_one = gait_statistics(model, make_batch([good, bad], **kw), max_duration=max_d,
+                            block_size=3, chunk=1)
+    np.testing.assert_allclose(np.asarray(s_one.blocks), np.asarray(s_both.blocks), rtol=1e-12)
+    with pytest.raises(jaxgait.ConfigurationError, match="chunk must be at least 1, got 0"):
+        gait_statistics(model, make_batch([good], **kw), max_duration=max_d, chunk=0)
 
 
 def test_max_duration_for_is_the_documented_cover():

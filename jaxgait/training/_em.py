@@ -233,6 +233,8 @@ def gait_statistics(
     :class:`jax.sharding.Mesh`, see :mod:`jaxgait._sharding`) the takes are split over its
     devices and the per-device sums added with one ``psum``. Not jitted on its own.
     """
+    if int(chunk) < 1:
+        raise ConfigurationError(f"gait_statistics: chunk must be at least 1, got {chunk}")
     if mesh is not None:
         from .._sharding import map_sum, pad_rows
 
