@@ -33,6 +33,7 @@ import math
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
 __all__ = ["main"]
@@ -166,6 +167,17 @@ def _speed_profile(value: str):
     return ("ramp" if ramp else "list", *speeds)
 
 
+def _finite(value: str) -> float:
+    """A finite number."""
+    try:
+        x = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
+    if not math.isfinite(x):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {value!r}")
+    return x
+
+
 def _positive(value: str) -> float:
     """A positive finite number (a frame rate)."""
     try:
@@ -199,6 +211,10 @@ def _free(path, overwrite: bool) -> Path:
         raise CLIError(f"{path} exists already; pass --overwrite to replace it")
     if path.is_dir():
         raise CLIError(f"{path} is a folder; give a file name")
+    folder = path.parent
+    if not folder.is_dir():
+        raise CLIError(f"{path}: the folder {folder} does not exist" if not folder.exists()
+                       else f"{path}: {folder} is not a folder")
     return path
 
 
@@ -426,10 +442,10 @@ def _demo_pictures(out: Path, db_path: Path, subject, walks, rows) -> list[Path]
     pics.append(p)
     for t in (0.0, 1.0, 2.0):
         p = fig_dir / f"strip_interp_{t:+.1f}.png"
-        render.save_strip(p, walks[t].motion)
+        render.save_strip(p, walks[t])
         pics.append(p)
     p = fig_dir / f"walk_interp_{1.0:+.1f}.gif"
-    render.save_animation(p, walks[1.0].motion)
+    render.save_animation(p, walks[1.0])
     pics.append(p)
     with GaitDatabase.open(db_path) as db:
         takes = {style: [(t.motion, t.steps) for t in (db.load(k) for k in
@@ -733,7 +749,7 @@ def cmd_synth(args) -> int:
         from . import render
 
         _stage(f"rendering {gif} ({walk.motion.n_frames} frames)")
-        render.save_animation(gif, walk.motion)
+        render.save_animation(gif, walk)
         _say(f"wrote {gif}")
     return 0
 
@@ -783,7 +799,7 @@ def _synth_profile(args, model_a, model_b, profile, n_steps, what, out, gif) -> 
         from . import render
 
         _stage(f"rendering {gif} ({walk.motion.n_frames} frames)")
-        render.save_animation(gif, walk.motion)
+        render.save_animation(gif, walk)
         _say(f"wrote {gif}")
     return 0
 
@@ -1043,8 +1059,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--subject", help="subject in the bank")
     s.add_argument("--style-a", default="slow", help="style at interp 0 (slow)")
     s.add_argument("--style-b", default="fast", help="style at interp 1 (fast)")
-    s.add_argument("--interp", type=float, default=None, help="interpolation factor (0.5)")
-    s.add_argument("--speed", type=float, help="target speed in m/s (fits interp)")
+    s.add_argument("--interp", type=_finite, default=None, help="interpolation factor (0.5)")
+    s.add_argument("--speed", type=_positive, help="target speed in m/s (fits interp)")
     s.add_argument("--speed-profile", type=_speed_profile, metavar="FROM:TO|V1,V2,...",
                    help="a walk that changes speed: a ramp of target speeds in m/s over the "
                    "steps (0.8:1.6) or one target per step (0.9,1.2,1.5,1.2); fits one interp "
@@ -1103,6 +1119,12 @@ def _use_compilation_cache() -> None:
     os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(COMPILATION_CACHE_BYTES))
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Library warnings as one ``warning:`` line on stderr (no source path, no code line);
+    shown under -q too: they are about the result."""
+    print(f"jaxgait: warning: {_one_line(message)}", file=sys.stderr, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -1111,7 +1133,9 @@ def main(argv: list[str] | None = None) -> int:
     from .errors import JaxgaitError
 
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            return int(args.func(args) or 0)
     except (CLIError, JaxgaitError) as e:
         print(f"jaxgait {args.command}: error: {_one_line(e)}", file=sys.stderr)
         return 1
@@ -1125,6 +1149,10 @@ def main(argv: list[str] | None = None) -> int:
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, sys.stdout.fileno())
         return 141  # 128 + SIGPIPE
+    except OSError as e:  # a file the command reads or writes: one line, no traceback
+        where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+        print(f"jaxgait {args.command}: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

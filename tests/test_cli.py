@@ -214,6 +214,8 @@ def test_commands_use_a_persistent_compilation_cache(tmp_path):
      ["positive"]),
     (["import", "f", "--mapping", "m.csv", "--out", "o.h5", "--up-axis", "w"],
      ["--up-axis", "'w'", "y, z, x"]),
+    (["synth", "m.h5", "--out", "w.bvh", "--interp", "nan"], ["--interp", "finite", "'nan'"]),
+    (["synth", "m.h5", "--out", "w.bvh", "--speed", "-1"], ["--speed", "positive"]),
     (["import", "f", "--mapping", "m.csv", "--out", "o.h5", "--fps", "0"],
      ["--fps", "positive"]),
     (["train", "db.h5", "--out", "a.h5", "--joints", ","], ["--joints"]),
@@ -492,6 +494,48 @@ def test_z_up_files_import_and_walks_write_back_z_up(models, tmp_path, capsys):
     np.testing.assert_allclose(z.root_positions[:, 2], y.root_positions[:, 1], atol=1e-6)
     np.testing.assert_allclose(z.root_positions[:, 1], -y.root_positions[:, 2], atol=1e-6)
     assert jaxgait.read_bvh(tmp_path / "z.bvh").up_axis == "z"
+
+
+def test_synth_user_mistakes_are_one_line(models, tmp_path, capsys):
+    db, avg, bank, _ = models
+    rc, _, err = run(capsys, "synth", bank, "--subject", "s01", "--out",
+                     tmp_path / "no_such_folder" / "w.bvh")
+    assert_one_line_error(rc, err, "no_such_folder", "does not exist")
+    rc, _, err = run(capsys, "train", db, "--out", tmp_path / "nowhere" / "a.h5")
+    assert_one_line_error(rc, err, "nowhere", "does not exist")
+    assert not (tmp_path / "nowhere").exists()
+    rc, _, err = run(capsys, "synth", bank, "--subject", "s01", "--steps", 100000,
+                     "--out", tmp_path / "long.bvh")
+    assert_one_line_error(rc, err, "100000 steps", "GB", "fewer steps")
+    rc, _, err = run(capsys, "synth", bank, "--subject", "s01", "--interp", "1e6",
+                     "--out", tmp_path / "far.bvh")
+    assert_one_line_error(rc, err, "non-finite poses", "interp")
+    assert not (tmp_path / "far.bvh").exists() and not (tmp_path / "long.bvh").exists()
+
+
+def test_library_warnings_print_as_one_line(tmp_path, capsys):
+    """A warning raised inside a command reaches stderr as one 'warning:' line, without the
+    source file and code line Python's default format adds."""
+    from jaxgait import cli
+
+    def warns(args):
+        import warnings
+
+        warnings.warn("first line\nsecond line", UserWarning, stacklevel=1)
+        return 0
+
+    parser = cli.build_parser()
+    args = parser.parse_args(["info", str(tmp_path)])
+    args.func = warns
+    original = cli.build_parser
+    try:
+        cli.build_parser = lambda: type("P", (), {"parse_args": lambda self, argv: args})()
+        rc = cli.main(["info", str(tmp_path)])
+    finally:
+        cli.build_parser = original
+    err = capsys.readouterr().err
+    assert rc == 0
+    assert err.strip().splitlines() == ["jaxgait: warning: first line; second line"], err
 
 
 def test_synth_sample_seed(models, tmp_path, capsys):

@@ -79,6 +79,9 @@ def test_estimate_refuses_what_would_not_fit_in_memory(trained):
     walk = jaxgait.synthesize(jaxgait.interpolate(slow, fast, 0.5), n_steps=8)
     with pytest.raises(jaxgait.ConfigurationError, match=r"GB .*max_duration="):
         jaxgait.estimate_interp(slow, fast, walk, objective="hsmm", max_duration=200_000)
+    bank, keys = trained
+    with pytest.raises(jaxgait.ConfigurationError, match=r"estimate_mix would need .* GB"):
+        jaxgait.estimate_mix(bank, walk, max_duration=200_000)
 
 
 def test_non_converged_fits_are_reported(trained, pipeline):
@@ -98,6 +101,9 @@ def test_non_converged_fits_are_reported(trained, pipeline):
         fit = jaxgait.fit_interp_to_speed(slow, fast, speed, max_steps=1, throw=False)
     assert not fit.converged and fit.result != "successful"
     good = jaxgait.fit_interp_to_speed(slow, fast, speed)  # default tolerances are reachable
+    bank, _ = trained
+    with pytest.warns(ConvergenceWarning, match="estimate_mix"):
+        jaxgait.estimate_mix(bank, walk, max_steps=1)
     # rel 2 %: the relaxed speed Newton solves for wiggles by about 1 % between interps 0.005
     # apart on these models (measured 1.1608, 1.1504, 1.1663 at 0.541, 0.546, 0.551), so a
     # converged interp sits within that of the target, not within 1e-3

@@ -3,7 +3,8 @@
 Collected: every ```python block in the docstring of every public name (``jaxgait.__all__``;
 for classes also their public methods and properties) and of the public modules
 (``jaxgait``, ``jaxgait.errors``, ``jaxgait.internal``, ``jaxgait.io``, ``jaxgait.cli``,
-``jaxgait.render``; and the public callables of ``jaxgait.render``). Each
+``jaxgait.render``; the public callables of ``jaxgait.render``, and the functions and
+classes of ``jaxgait.internal`` that are not public names). Each
 block runs in a fresh copy of ONE namespace, in its own temporary working folder; it may
 print, it must not raise (and must not use a deprecated jaxgait name). A failure names its
 docstring: ``test_docstring_example[<name>: block k]``.
@@ -85,6 +86,13 @@ def _documented() -> dict[str, str | None]:
                     docs[f"{name}.{attr}"] = member.__doc__
         elif callable(obj):  # constants (tuples, dicts) carry their type's docstring
             docs[name] = obj.__doc__
+    internal = importlib.import_module("jaxgait.internal")
+    public = {id(getattr(jaxgait, n)) for n in jaxgait.__all__}
+    for name in internal.__all__:  # the semi-private namespace's own functions and classes
+        obj = getattr(internal, name)
+        if (id(obj) not in public and not isinstance(obj, types.ModuleType)
+                and (callable(obj) or inspect.isclass(obj))):
+            docs.setdefault(f"jaxgait.internal.{name}", obj.__doc__)
     render = importlib.import_module("jaxgait.render")
     for name in dir(render):
         obj = getattr(render, name)

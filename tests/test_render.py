@@ -455,3 +455,32 @@ def test_synthetic_walk_contacts_sit_on_the_ground():
     assert colour_mask(image, RIGHT_COLOR).sum() > 500
     frames = render_frames(motion, every=10, contacts=contacts, size=(320, 240))
     assert frames.shape == (-(-motion.n_frames // 10), 240, 320, 3)
+
+
+def test_renderers_take_a_synthesized_walk_with_its_own_steps():
+    """A SynthesizedWalk is drawn with the stance feet its steps name (nothing re-detected)."""
+    import jax
+
+    from jaxgait import SynthesizedWalk, foot_contacts, synthetic_take
+    from jaxgait.render import plot_joint_curves
+
+    motion, steps = synthetic_take(0, "normal", n_steps=6, key=jax.random.key(0))
+    walk = SynthesizedWalk(motion, np.asarray(steps.boundaries), tuple(steps.labels),
+                           np.ones(5 * len(steps.labels)), 1.0, np.zeros(len(steps.labels)))
+    own = np.asarray(walk.steps.contacts)
+    detected = np.asarray(foot_contacts(motion))
+    assert not np.array_equal(own, detected)  # double support: the two can be told apart
+    strip = render_strip(walk, every=3)
+    np.testing.assert_array_equal(strip, render_strip(motion, every=3, contacts=own))
+    assert not np.array_equal(strip, render_strip(motion, every=3, contacts=detected))
+    frames = render_frames(walk, every=20, size=(320, 240))
+    np.testing.assert_array_equal(
+        frames, render_frames(motion, every=20, size=(320, 240), contacts=own))
+    fig_walk = plot_joint_curves({"normal": walk}, "LeftUpLeg")
+    fig_pair = plot_joint_curves({"normal": (walk.motion, walk.steps)}, "LeftUpLeg")
+    lines = [[ln.get_ydata() for ln in ax.get_lines()] for ax in fig_walk.axes]
+    want = [[ln.get_ydata() for ln in ax.get_lines()] for ax in fig_pair.axes]
+    assert sum(map(len, lines)) > 0
+    for a, b in zip(lines, want, strict=True):
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x, y)

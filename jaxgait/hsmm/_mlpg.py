@@ -303,6 +303,8 @@ def trajectory_log_density(
     **Returns:** the log density (scalar).
 
     ```python
+    from jaxgait.internal import trajectory_log_density
+
     chain = model.chain(labels)
     state_of_frame = jnp.repeat(jnp.arange(chain.n_states), 8)
     mu, var = chain.mean[state_of_frame], chain.variance[state_of_frame]

@@ -235,7 +235,7 @@ class Motion:
         **Returns:** a new :class:`Motion` with the same skeleton and units.
 
         ```python
-        motion_30 = jaxgait.read_bvh("walk_120fps.bvh").resample(30)
+        motion_24 = jaxgait.read_bvh("walk.bvh").resample(24)   # a 30 fps take at 24 fps
         ```
         """
         fps = float(fps)

@@ -24,14 +24,20 @@ _COMPONENTS = ("x", "y", "z")
 
 
 def _pairs(value, style: str) -> list:
-    """One style's walks as a list of ``(motion, steps)`` pairs."""
+    """One style's walks as a list of ``(motion, steps)`` pairs (a :class:`SynthesizedWalk`
+    gives its own motion and steps)."""
+    from ._stick import _is_walk
+
+    if _is_walk(value):
+        return [(value.motion, value.steps)]
     if isinstance(value, tuple) and len(value) == 2 and hasattr(value[1], "boundaries"):
         return [value]
-    pairs = list(value)
+    pairs = [(p.motion, p.steps) if _is_walk(p) else p for p in value]
     for p in pairs:
         if not (isinstance(p, tuple) and len(p) == 2 and hasattr(p[1], "boundaries")):
             raise ConfigurationError(
-                f"walks[{style!r}] must be a (motion, steps) pair or a list of them"
+                f"walks[{style!r}] must be a SynthesizedWalk, a (motion, steps) pair or a "
+                "list of them"
             )
     return pairs
 
@@ -57,8 +63,9 @@ def plot_joint_curves(
 
     **Arguments:**
 
-    - `walks`: style name -> a ``(motion, steps)`` pair or a list of them (e.g. the takes of
-      one subject from :func:`jaxgait.synthetic_take` or a database), in plotting order.
+    - `walks`: style name -> a :class:`jaxgait.SynthesizedWalk`, a ``(motion, steps)`` pair or
+      a list of them (e.g. the takes of one subject from :func:`jaxgait.synthetic_take` or a
+      database), in plotting order.
     - `joint`: joint name (e.g. ``"LeftLeg"``) or index.
     - `labels`: the step models to draw (``jaxgait.STEP_MODELS`` names).
     - `time`: ``"seconds"`` or ``"fraction"`` for the horizontal axis.

@@ -234,15 +234,23 @@ def stick_figure(motion) -> StickFigure:
     )
 
 
+def _is_walk(value) -> bool:
+    """A :class:`jaxgait.SynthesizedWalk` (its motion, boundaries and steps), by its fields."""
+    return all(hasattr(value, a) for a in ("motion", "boundaries", "labels", "steps"))
+
+
 def resolve_contacts(motion, contacts) -> np.ndarray | None:
     """`(frames, 2)` bool [left, right] contacts to display, or ``None`` to show none.
 
-    ``contacts=None`` asks :func:`jaxgait.foot_contacts` when the library has it (a skeleton it
-    cannot judge, e.g. one without feet, shows no contacts); ``False`` shows none; an array is
-    checked and used as it is.
+    ``contacts=None`` takes a :class:`jaxgait.SynthesizedWalk`'s own stance feet (its steps say
+    which foot is down; nothing is re-detected), and asks :func:`jaxgait.foot_contacts` for a
+    recorded motion (a skeleton it cannot judge, e.g. one without feet, shows no contacts);
+    ``False`` shows none; an array is checked and used as it is.
     """
     if contacts is False:
         return None
+    if contacts is None and _is_walk(motion):
+        return np.asarray(motion.steps.contacts, dtype=bool)
     if contacts is None:
         from ..data import _steps
 

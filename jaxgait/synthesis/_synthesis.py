@@ -544,6 +544,23 @@ class SynthesizedWalk:
                 f"{self.speed:.2f} m/s)")
 
 
+# frame x state tables (state of each frame, soft boundaries) are the largest arrays of a walk
+_MAX_FRAME_STATE_CELLS = 250_000_000  # ~1 GB in float32
+
+
+def _check_walk_size(n_frames: int, n_states: int, n_steps: int) -> None:
+    """Refuse a walk whose frame x state tables would not fit (a clear error, not an
+    allocation failure): about 3000 steps at once at 30 fps."""
+    cells = int(n_frames) * int(n_states)
+    if cells > _MAX_FRAME_STATE_CELLS:
+        raise ConfigurationError(
+            f"a walk of {n_steps} steps ({n_frames} frames x {n_states} states) needs about "
+            f"{4 * cells / 1e9:.1f} GB for its frame x state tables (limit "
+            f"{4 * _MAX_FRAME_STATE_CELLS / 1e9:.0f} GB): synthesize fewer steps at once, e.g. "
+            "consecutive walks of a few hundred steps"
+        )
+
+
 def _resolve_durations(model, labels, durations, total_frames, speed_factor):
     if isinstance(durations, str):
         return state_durations(model, labels, rule=durations, total_frames=total_frames,
@@ -660,8 +677,15 @@ def synthesize(
     padded = round_up(n_frames, 32) if pad_to is None else int(pad_to)
     if padded < n_frames:
         raise ConfigurationError(f"pad_to={pad_to} is shorter than the walk ({n_frames} frames)")
+    _check_walk_size(padded, len(labels) * model.n_states, n_steps)
     out = synthesize_arrays(model, labels, d, n_frames=padded, relaxed=relaxed,
                             temperature=temperature, key=traj_key, limits=limits)
+    if not (np.isfinite(np.asarray(out.rotations)).all()
+            and np.isfinite(np.asarray(out.root_positions)).all()):
+        raise ConfigurationError(
+            "the model gives a walk with non-finite poses (NaN or inf): an interp far outside "
+            "the data, or a model with non-finite parameters; interpolate within about -2 .. 3"
+        )
     skel = model.skeleton
     motion = Motion(skel, model.fps, np.asarray(out.root_positions)[:n_frames],
                     np.asarray(out.rotations)[:n_frames])

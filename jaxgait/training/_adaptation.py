@@ -562,11 +562,23 @@ def _bank_of(average: GaitModel, params) -> GaitModel:
     )
 
 
+# Progress of a running adapt_all: the compiled program calls _group_done once per group (a
+# host callback, the same function in every compilation, so nothing recompiles); it reports to
+# the innermost sink pushed here by adapt_all_details, and does nothing when there is none.
+_GROUP_SINKS: list[Callable[[], None]] = []
+
+
+def _group_done(_) -> None:
+    if _GROUP_SINKS:
+        _GROUP_SINKS[-1]()
+
+
 @eqx.filter_jit
 def _adapt_groups(average, batches: TakeBatch, config: AdaptationConfig, group_chunk: int):
     def one(b):
         # only non-empty arrays cross lax.map (zero-size leaves break its batching reshape)
         model, transform, lls = _adapt_group(average, b, config)
+        jax.debug.callback(_group_done, lls[-1])
         return (model.mean, model.variance, model.duration_mean, model.duration_variance), (
             transform, lls
         )
@@ -695,6 +707,8 @@ def adapt_all(
     group_chunk: int = 8,
     config: AdaptationConfig | None = None,
     pad: tuple[int, int, int] | None = None,
+    progress: bool = False,
+    callback: Callable[[int, int], None] | None = None,
     **options,
 ) -> tuple[GaitModel, list[tuple]]:
     """Adapt the average model to every group (default: subject x style) in one compiled call.
@@ -710,6 +724,9 @@ def adapt_all(
     - `by`: the take-key fields that define a group, e.g. ``("subject", "style")`` or
       ``("style",)``.
     - `groups`: instead of a database, ``{key: [TrainingTake, ...]}``.
+    - `progress`: a progress bar of the groups adapted (the compiled program reports each
+      group as it finishes).
+    - `callback`: called as ``callback(done, total)`` after each group.
     - other options (``pad``, ``config``, ...): see :func:`adapt` / :class:`AdaptationConfig`.
 
     **Returns:** ``(bank, keys)``: a GaitModel with a leading `models` axis and the list of
@@ -722,7 +739,8 @@ def adapt_all(
     """
     details = adapt_all_details(average_model, database, by=by, groups=groups,
                                 max_duration=max_duration, group_chunk=group_chunk,
-                                config=config, pad=pad, **options)
+                                config=config, pad=pad, progress=progress, callback=callback,
+                                **options)
     return details.bank, details.keys
 
 
@@ -752,6 +770,8 @@ def adapt_all_details(
     group_chunk: int = 8,
     config: AdaptationConfig | None = None,
     pad: tuple[int, int, int] | None = None,
+    progress: bool = False,
+    callback: Callable[[int, int], None] | None = None,
     **options,
 ) -> AdaptationDetails:
     """:func:`adapt_all`, also returning every group's transforms and per-round likelihoods.
@@ -773,9 +793,28 @@ def adapt_all_details(
                             model=average_model)
     config = _config(average_model, glist, max_duration, config, options)
     batches = _stack_batches(glist, average_model.windows, average_model.mean.dtype, pad)
-    bank, transforms, lls = _adapt_groups(
-        average_model, batches, config, max(1, min(group_chunk, len(keys)))
-    )
+    from .._progress import progress_bar
+
+    total = len(keys)
+    bar = progress_bar(total=total, desc="adapting", unit="group", disable=not progress)
+    done = [0]
+
+    def sink() -> None:  # once per group (chunks padded with copies report too: capped)
+        if done[0] < total:
+            done[0] += 1
+            bar.update(1)
+            if callback is not None:
+                callback(done[0], total)
+
+    _GROUP_SINKS.append(sink)
+    try:
+        bank, transforms, lls = _adapt_groups(
+            average_model, batches, config, max(1, min(group_chunk, len(keys)))
+        )
+        jax.effects_barrier()  # every callback has run
+    finally:
+        _GROUP_SINKS.remove(sink)
+        bar.close()
     bank = _with_group_offsets(bank, average_model, glist)
     bank = bank.replace(training=_settings(average_model, adaptation=config.__dict__,
                                            groups=len(keys)))
