@@ -632,7 +632,12 @@ def cmd_adapt(args) -> int:
     _stage(f"adapting the average model to {len(groups)} groups ({'x'.join(by)}); "
            "compiled once for all groups")
     t0 = time.perf_counter()
-    bank, keys = adapt_all(average, database, by=by)
+    def adapted(done: int, total: int) -> None:  # plain lines when not drawing a bar
+        if done == total or done % max(1, total // 10) == 0:
+            _stage(f"adapted {done}/{total} groups ({time.perf_counter() - t0:.0f} s)")
+
+    bank, keys = adapt_all(average, database, by=by, progress=_Out.bars(),
+                           callback=adapted if _Out.lines() else None)
     _stage(f"adapted {len(keys)} models in {time.perf_counter() - t0:.0f} s")
     training = {"command": "adapt", "database": str(database), "average": str(average_path),
                 "by": list(by),

@@ -404,6 +404,7 @@ def test_train_and_adapt_flags(models, capsys):
     assert_plain(streams["train"]["err"] + streams["adapt"]["err"])
     assert "EM iteration 1" in streams["train"]["err"]
     assert "adapting the average model to 3 groups" in streams["adapt"]["err"]
+    assert "adapted 3/3 groups" in streams["adapt"]["err"]  # progress from inside the program
     average = jaxgait.load_model(avg)
     assert average.joint_names == tuple(NO_ARMS.split(","))  # --joints
     assert average.feet == (("LeftFoot", "LeftToe"), ("RightFoot", "RightToe"))  # --feet

@@ -1070,7 +1070,7 @@ def train_gait_models(
         groups.setdefault(tuple(getattr(t.key, f) for f in by), []).append(t)
     bank, keys = adapt_all(
         average, None, groups=groups, max_duration=max_duration, group_chunk=group_chunk,
-        **adapt_options,
+        progress=progress, **adapt_options,
     )
     jax.block_until_ready(bank)
     bar.update(1)
