@@ -281,7 +281,8 @@ class GaitDatabase:
         g.attrs["take"] = take
         g.attrs["fps"] = motion.fps
         g.attrs["length_unit"] = motion.length_unit
-        g.attrs["up_axis"] = motion.up_axis
+        if motion.up_axis != "y":  # optional: absent means Y up (files of Y-up takes unchanged)
+            g.attrs["up_axis"] = motion.up_axis
         for k, v in _json_attrs(attrs, where).items():
             g.attrs["meta_" + k] = v
         g.create_dataset("root_positions", data=motion.root_positions, compression="gzip",
