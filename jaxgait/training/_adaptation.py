@@ -1070,7 +1070,7 @@ def train_gait_models(
         groups.setdefault(tuple(getattr(t.key, f) for f in by), []).append(t)
     bank, keys = adapt_all(
         average, None, groups=groups, max_duration=max_duration, group_chunk=group_chunk,
-        progress=progress, **adapt_options,
+        **adapt_options,  # no inner bar: the outer one says "adapting every group"
     )
     jax.block_until_ready(bank)
     bar.update(1)
