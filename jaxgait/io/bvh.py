@@ -484,16 +484,11 @@ def _parse_up_axis(up_axis, what: str = "up_axis") -> str:
 
 def _world_points(parents, offsets, local):
     """World positions `(frames, joints, 3)` (root at the origin) of local rotations
-    `(frames, joints, 3, 3)` with constant `offsets`."""
-    rot = np.empty_like(local)
-    pos = np.zeros(local.shape[:2] + (3,))
-    for j, p in enumerate(parents):  # static tree walk, vectorised over frames
-        if p < 0:
-            rot[:, j] = local[:, j]
-        else:
-            rot[:, j] = rot[:, p] @ local[:, j]
-            pos[:, j] = pos[:, p] + rot[:, p] @ offsets[j]
-    return rot, pos
+    `(frames, joints, 3, 3)` with constant `offsets`: the library's one forward kinematics."""
+    from ..motion._kinematics import compose_transforms
+
+    local = np.asarray(local, np.float64)
+    return compose_transforms(parents, local, offsets, np.zeros((local.shape[0], 3)), np)
 
 
 def _infer_up_axis(names, parents, offsets, local, es_parents, feet, path) -> str:
