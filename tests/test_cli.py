@@ -678,3 +678,31 @@ def test_progress_bars_need_no_ipywidgets():
                          timeout=60)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == "tqdm.std"
+
+
+@pytest.mark.slow
+def test_demo_small_runs_clean_and_walks_faster_with_interp(tmp_path):
+    """``jaxgait demo --small`` as a user runs it (a subprocess; pictures off to save time): it
+    exits 0, prints no warning about the library's own embedded data (issue 12 item 6: an
+    18-group adaptation once ended one transform fit short of its test and warned), writes the
+    models and walks it lists, and its walks speed up from each interp to the next, with the
+    anchors (interp 0 and 1) within 10 % of the subject's recorded slow and fast speeds."""
+    out = tmp_path / "demo"
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    proc = subprocess.run([sys.executable, "-m", "jaxgait", "demo", "--small", "--no-render",
+                           "--out", str(out)], capture_output=True, text=True, env=env,
+                          timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "warning" not in proc.stderr.lower(), proc.stderr
+    assert_plain(proc.stderr)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["n_models"] == 18
+    speeds = [r["speed"] for r in summary["rows"]]
+    assert np.all(np.diff(speeds) > 0), speeds
+    by_t = {r["interp"]: r["speed"] for r in summary["rows"]}
+    rec = summary["recorded_speed"]
+    assert abs(by_t[0.0] / rec["slow"] - 1) < 0.10, (by_t, rec)
+    assert abs(by_t[1.0] / rec["fast"] - 1) < 0.10, (by_t, rec)
+    for name in ("average_model.h5", "adapted_models.h5", "synthetic_gait.h5"):
+        assert (out / name).is_file(), name
+    assert len(list((out / "walks").glob("*.bvh"))) == len(summary["rows"])

@@ -67,6 +67,9 @@ def test_notebooks_committed_with_outputs_and_public_imports():
                 f"jaxgait.internal\n{cell.source}"
             )
             assert not [o for o in cell.outputs if o.output_type == "error"], path.name
+            shown = "".join(o.get("text", "") for o in cell.outputs if o.output_type == "stream")
+            assert "ConvergenceWarning" not in shown, (
+                f"{path.name} shows a solver that did not converge:\n{shown[:600]}")
         assert any("image/png" in o.get("data", {}) for c in code for o in c.outputs), (
             f"{path.name} holds no pictures"
         )

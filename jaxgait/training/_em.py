@@ -289,16 +289,18 @@ def _duration_q(mean, var, hist, max_duration):
     return jnp.sum(hist * logp)
 
 
-def newton_polish(objective, sol, args, *, exact_hessian_size: int = 64):
-    """``sol`` with its value moved by one exact Newton step, kept only where it lowers the
-    objective (fits of ONE array of at most ``exact_hessian_size`` parameters; others are
-    returned as they are).
+def newton_polish(objective, sol, args, *, exact_hessian_size: int = 64, steps: int = 3):
+    """``sol`` with its value moved by ``steps`` exact Newton steps, each kept only where it
+    lowers the objective (fits of ONE array of at most ``exact_hessian_size`` parameters; others
+    are returned as they are).
 
     BFGS in float32 stops where rounding leaves its line search no decrease, sometimes just
     short of the Newton-decrement test of :func:`converged`; from there the exact Newton step of
     these small, smooth fits (CMLLR blocks of a joint, duration transforms) is the quadratically
     convergent finish. A Hessian that is not positive definite, or a step that does not lower
-    the objective, leaves the value unchanged.
+    the objective, leaves the value unchanged. One step was not always enough: in the 18-group
+    run of ``jaxgait demo --small`` one transform fit of one group was still short of the test
+    after it (a ConvergenceWarning about the library's own data); with three, every fit passes.
     """
     y = sol.value
     leaves = jax.tree_util.tree_leaves(y)
@@ -310,13 +312,16 @@ def newton_polish(objective, sol, args, *, exact_hessian_size: int = 64):
     def fun(v):
         return objective(v.reshape(shape), args)
 
-    grad = jax.grad(fun)(flat)
-    hess = jax.hessian(fun)(flat)
-    step = _linalg.cholesky_solve(_linalg.cholesky(0.5 * (hess + hess.T)), grad)
-    new = flat - step
-    f_new = fun(new)
-    better = jnp.all(jnp.isfinite(new)) & jnp.isfinite(f_new) & (f_new <= fun(flat))
-    value = jnp.where(better, new, flat).reshape(shape)
+    def newton(_, v):
+        grad = jax.grad(fun)(v)
+        hess = jax.hessian(fun)(v)
+        step = _linalg.cholesky_solve(_linalg.cholesky(0.5 * (hess + hess.T)), grad)
+        new = v - step
+        f_new = fun(new)
+        better = jnp.all(jnp.isfinite(new)) & jnp.isfinite(f_new) & (f_new <= fun(v))
+        return jnp.where(better, new, v)
+
+    value = jax.lax.fori_loop(0, steps, newton, flat).reshape(shape)
     return eqx.tree_at(lambda s: s.value, sol, jax.tree_util.tree_unflatten(
         jax.tree_util.tree_structure(y), [value]))
 
