@@ -52,6 +52,7 @@ def main():
     times["load takes"] = time.perf_counter() - t0
     frames = sum(t.n_frames for t in takes)
     print(f"{len(takes)} takes, {frames} frames, max_duration {max_duration}")
+    config = jaxgait.AdaptationConfig(max_duration=max_duration, rounds=args.rounds)
 
     t0 = time.perf_counter()
     normal = [t for t in takes if t.key.style == "normal"]
@@ -66,7 +67,7 @@ def main():
         sat_groups.setdefault(t.key.subject, []).append(t)
     if args.sat_iterations:
         average = adaptive_training(average, sat_groups, iterations=args.sat_iterations,
-                                       max_duration=max_duration, rounds=args.rounds)
+                                    config=config)
         jax.block_until_ready(average)
     times[f"adaptive training ({args.sat_iterations} it, {len(sat_groups)} subjects)"] = (
         time.perf_counter() - t0)
@@ -75,8 +76,7 @@ def main():
     groups = {}
     for t in takes:
         groups.setdefault((t.key.subject, t.key.style), []).append(t)
-    details = adapt_all_details(average, None, groups=groups, max_duration=max_duration,
-                                rounds=args.rounds)
+    details = adapt_all_details(average, None, groups=groups, config=config)
     bank, keys, lls = details.bank, details.keys, details.loglik_per_round
     jax.block_until_ready(bank)
     times[f"adapt_all ({len(keys)} models)"] = time.perf_counter() - t0

@@ -19,6 +19,7 @@ from jaxgait import (
     select_model,
     train_gait_models,
 )
+from jaxgait.errors import ConfigurationError
 from jaxgait.internal import adapt_group as _adapt_group
 from jaxgait.internal import (
     cmllr_statistics,
@@ -240,7 +241,8 @@ def pipeline():
     train = [t for (s, st, k), t in takes.items() if k < 3 and st != "fast"]
     seen = []
     average, bank, keys = train_gait_models(
-        train, sat_iterations=1, em_iterations=4, progress=False, rounds=2,
+        train, sat_iterations=1, em_iterations=4, progress=False,
+        adaptation=AdaptationConfig(rounds=2),
         em_callback=seen.append,
     )
     return dict(takes=takes, average=average, bank=bank, keys=keys, progress=seen)
@@ -285,7 +287,8 @@ def test_slow_models_have_longer_steps_and_new_style(pipeline):
     reported = []
     fast_bank, fast_keys = adapt_all(
         avg, None, groups={(s, "fast"): [t[(s, "fast", k)] for k in range(3)] for s in SUBJECTS},
-        rounds=2, callback=lambda done, total: reported.append((done, total)),
+        config=AdaptationConfig(rounds=2),
+        callback=lambda done, total: reported.append((done, total)),
     )
     # the compiled program reported each group as it finished (vmapped over the 3 groups)
     assert reported == [(1, 3), (2, 3), (3, 3)]
@@ -327,6 +330,27 @@ def test_adapt_does_not_recompile_per_subject(pipeline, monkeypatch):
     assert reported == [1, 2, 3]  # the padding copy of the second chunk is not counted
     assert bank.batch_shape == (3,) and keys == [(s,) for s in SUBJECTS]
     assert len(traces) == 2  # the chunked adapt_all traced its group function once
+
+
+def test_adaptation_options_come_as_one_config(pipeline):
+    """Options are one AdaptationConfig (issue 16 item 5): keyword options are refused by the
+    signature, a config of another type names the right one, and a config whose
+    ``max_duration`` is None gets the one the takes need (at least 2.5 x the longest mean
+    state duration of the model)."""
+    t, avg = pipeline["takes"], pipeline["average"]
+    takes = [t[(SUBJECTS[0], "fast", k)] for k in range(2)]
+    with pytest.raises(TypeError):
+        adapt(avg, takes, rounds=1)
+    with pytest.raises(ConfigurationError, match="must be an AdaptationConfig"):
+        adapt(avg, takes, config={"rounds": 1})
+    from jaxgait.internal import _adaptation_module as ad
+
+    conv = _to_training_takes(takes, avg)
+    cfg = ad._config(avg, [conv], AdaptationConfig(rounds=1))
+    assert cfg.rounds == 1 and isinstance(cfg.max_duration, int)
+    assert cfg.max_duration >= 2.5 * float(np.max(np.asarray(avg.duration_mean)))
+    assert cfg.max_duration >= max(int(np.diff(c.boundaries).max()) for c in conv) / avg.n_states
+    assert ad._config(avg, [conv], AdaptationConfig(max_duration=40)).max_duration == 40
 
 
 # ------------------------------------------------------------------------ real motion capture

@@ -112,4 +112,5 @@ def test_non_converged_fits_are_reported(trained, pipeline):
         jaxgait.fit_interp_to_speed(slow, fast, 25.0)
     path, average = pipeline[0], pipeline[1]
     with pytest.warns(ConvergenceWarning, match="adapt_all: optimistix stopped"):
-        jaxgait.adapt_all(average, path, solver_max_steps=1, rounds=1)
+        jaxgait.adapt_all(average, path, config=jaxgait.AdaptationConfig(solver_max_steps=1,
+                                                                         rounds=1))

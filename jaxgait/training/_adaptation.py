@@ -25,6 +25,7 @@ Durations: :math:`d \\sim \\mathcal N(\\alpha_c m_s + \\delta_c, \\alpha_c^2 v_s
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -463,7 +464,9 @@ class AdaptationConfig:
     - `map_tau`, `map_duration_tau`: MAP prior weights (``None``: no MAP);
       `map_variances`: also MAP-update the variances (off by default: with a few takes per
       group they overfit, held-out likelihood drops).
-    - `max_duration`: longest state duration (frames).
+    - `max_duration`: longest state duration (frames); ``None`` (the default): from the takes
+      being adapted (``max_duration_for``), and at least 2.5 x the model's longest mean state
+      duration.
     - `variance_floor_ratio`: adapted variances are floored per dimension at this ratio of
       the smallest variance the average model has in that dimension.
     - `solver_tolerance`, `solver_max_steps`: of the optimistix BFGS transform fits (default
@@ -472,7 +475,7 @@ class AdaptationConfig:
       resolution (:func:`jaxgait.training._em.converged`), and the others are reported.
     """
 
-    max_duration: int
+    max_duration: int | None = None
     blocking: Blocking = "joint"
     regression: Regression = "step"
     prior_weight: float = 100.0
@@ -628,10 +631,8 @@ def adapt(
     average_model: GaitModel,
     takes,
     *,
-    max_duration: int | None = None,
     config: AdaptationConfig | None = None,
     pad: tuple[int, int, int] | None = None,
-    **options,
 ) -> GaitModel:
     """Adapt the average model to one subject x style's takes (CSMAPLR + durations + MAP).
 
@@ -643,9 +644,8 @@ def adapt(
     - `average_model`: one GaitModel (the average / canonical model).
     - `takes`: a sequence of :class:`TrainingTake` or of database ``Take`` objects
       (``.motion``, ``.steps``).
-    - `max_duration`: longest state duration (default: from the takes, see
-      ``max_duration_for``, and at least 2.5 x the model's longest mean duration).
-    - `config` or keyword `options`: :class:`AdaptationConfig` fields.
+    - `config`: an :class:`AdaptationConfig` (default: its defaults; the longest state
+      duration then comes from the takes).
     - `pad`: ``(frames, steps, takes)`` to pad to at least: calls with the same padding and
       config (e.g. a loop over subjects) share one compilation.
 
@@ -657,23 +657,27 @@ def adapt(
     """
     takes = _to_training_takes(takes, average_model)
     validate_training_takes(takes, n_states=average_model.n_states, model=average_model)
-    config = _config(average_model, [takes], max_duration, config, options)
+    config = _config(average_model, [takes], config)
     batches = _stack_batches([takes], average_model.windows, average_model.mean.dtype, pad)
     model, transforms, _ = _adapt_groups(average_model, batches, config, 1)
     _report_unconverged(transforms.n_unconverged, ["the takes"], "adapt")
     return _with_group_offsets(model, average_model, [takes])[0]
 
 
-def _config(average, groups, max_duration, config, options) -> AdaptationConfig:
-    if max_duration is None:
+def _config(average, groups, config) -> AdaptationConfig:
+    """``config`` (default: ``AdaptationConfig()``) with its ``max_duration`` resolved."""
+    if config is None:
+        config = AdaptationConfig()
+    if not isinstance(config, AdaptationConfig):
+        raise ConfigurationError(
+            f"config must be an AdaptationConfig, got {type(config).__name__}: e.g. "
+            "config=jaxgait.AdaptationConfig(rounds=2, map_tau=None)")
+    if config.max_duration is None:
         max_duration = max(
             max_duration_for([t for g in groups for t in g], average.n_states),
             round_up(2.5 * float(jnp.max(average.duration_mean)), 4),
         )
-    if config is None:
-        config = AdaptationConfig(max_duration=int(max_duration), **options)
-    elif options:
-        raise ConfigurationError("give either config= or keyword options, not both")
+        config = dataclasses.replace(config, max_duration=int(max_duration))
     return config
 
 
@@ -703,13 +707,11 @@ def adapt_all(
     *,
     by: Sequence[str] = ("subject", "style"),
     groups: dict | None = None,
-    max_duration: int | None = None,
     group_chunk: int = 8,
     config: AdaptationConfig | None = None,
     pad: tuple[int, int, int] | None = None,
     progress: bool = False,
     callback: Callable[[int, int], None] | None = None,
-    **options,
 ) -> tuple[GaitModel, list[tuple]]:
     """Adapt the average model to every group (default: subject x style) in one compiled call.
 
@@ -727,7 +729,7 @@ def adapt_all(
     - `progress`: a progress bar of the groups adapted (the compiled program reports each
       group as it finishes).
     - `callback`: called as ``callback(done, total)`` after each group.
-    - other options (``pad``, ``config``, ...): see :func:`adapt` / :class:`AdaptationConfig`.
+    - `config`, `pad`: see :func:`adapt` (one :class:`AdaptationConfig` for every group).
 
     **Returns:** ``(bank, keys)``: a GaitModel with a leading `models` axis and the list of
     group keys (tuples of the ``by`` fields) in bank order: ``bank[keys.index(("s03",
@@ -738,9 +740,8 @@ def adapt_all(
     ```
     """
     details = adapt_all_details(average_model, database, by=by, groups=groups,
-                                max_duration=max_duration, group_chunk=group_chunk,
-                                config=config, pad=pad, progress=progress, callback=callback,
-                                **options)
+                                group_chunk=group_chunk, config=config, pad=pad,
+                                progress=progress, callback=callback)
     return details.bank, details.keys
 
 
@@ -766,13 +767,11 @@ def adapt_all_details(
     *,
     by: Sequence[str] = ("subject", "style"),
     groups: dict | None = None,
-    max_duration: int | None = None,
     group_chunk: int = 8,
     config: AdaptationConfig | None = None,
     pad: tuple[int, int, int] | None = None,
     progress: bool = False,
     callback: Callable[[int, int], None] | None = None,
-    **options,
 ) -> AdaptationDetails:
     """:func:`adapt_all`, also returning every group's transforms and per-round likelihoods.
 
@@ -791,7 +790,7 @@ def adapt_all_details(
     glist = [_to_training_takes(groups[k], average_model) for k in keys]
     validate_training_takes([t for g in glist for t in g], n_states=average_model.n_states,
                             model=average_model)
-    config = _config(average_model, glist, max_duration, config, options)
+    config = _config(average_model, glist, config)
     batches = _stack_batches(glist, average_model.windows, average_model.mean.dtype, pad)
     from .._progress import progress_bar
 
@@ -953,12 +952,10 @@ def adaptive_training(
     groups: dict,
     *,
     iterations: int = 2,
-    max_duration: int | None = None,
     variance_floor: Array | None = None,
     group_chunk: int = 8,
     config: AdaptationConfig | None = None,
     callback: Callable[[int, float], None] | None = None,
-    **options,
 ) -> GaitModel:
     """Speaker-adaptive training: re-estimate the canonical model given per-group transforms.
 
@@ -968,7 +965,8 @@ def adaptive_training(
     the durations from :math:`(d - \\delta)/\\alpha`), so that the canonical model explains
     what the transforms leave.
 
-    **Arguments:** `groups`: ``{key: [TrainingTake, ...]}``; `iterations`: 0 turns SAT off.
+    **Arguments:** `groups`: ``{key: [TrainingTake, ...]}``; `iterations`: 0 turns SAT off;
+    `config`: the :class:`AdaptationConfig` of the transform fits (MAP is not used here).
 
     **Returns:** the canonical GaitModel.
     """
@@ -976,7 +974,7 @@ def adaptive_training(
     glist = [_to_training_takes(groups[k], average_model) for k in keys]
     validate_training_takes([t for g in glist for t in g], n_states=average_model.n_states,
                             model=average_model)
-    config = _config(average_model, glist, max_duration, config, options)
+    config = _config(average_model, glist, config)
     batches = _stack_batches(glist, average_model.windows, average_model.mean.dtype)
     if variance_floor is None:
         variance_floor = 1e-3 * jnp.min(average_model.variance, axis=(0, 1))
@@ -1006,7 +1004,7 @@ def train_gait_models(
     joints: Sequence[str] | None = None,
     feet=None,
     mesh=None,
-    **adapt_options,
+    adaptation: AdaptationConfig | None = None,
 ):
     """The paper's training pipeline in one call: average model, SAT, one adapted model per group.
 
@@ -1023,7 +1021,8 @@ def train_gait_models(
     - `mesh`: a one-dimensional :class:`jax.sharding.Mesh`: the average model's EM E-step
       splits its takes over the devices (:mod:`jaxgait._sharding`); adaptive training and
       adaptation run on one device (their groups are chunked, ``group_chunk``).
-    - `adapt_options`: :class:`AdaptationConfig` fields.
+    - `adaptation`: the :class:`AdaptationConfig` of SAT and of the adaptation (default: its
+      defaults; a ``max_duration`` of ``None`` becomes this function's).
 
     **Returns:** ``(average_model, bank, keys)``; ``bank[i]`` is the model of ``keys[i]``.
 
@@ -1047,6 +1046,9 @@ def train_gait_models(
         raise TrainingDataError(
             f"no takes of style {average_style!r} for the average model; the database has "
             f"styles {styles} (pass average_style=)")
+    adaptation = AdaptationConfig() if adaptation is None else adaptation
+    if isinstance(adaptation, AdaptationConfig) and adaptation.max_duration is None:
+        adaptation = dataclasses.replace(adaptation, max_duration=int(max_duration))
     bar = tqdm(total=3, desc="train_gait_models", disable=not progress)
     bar.set_postfix_str("average model (EM)")
     average, _ = fit_average_model(
@@ -1060,8 +1062,8 @@ def train_gait_models(
         for t in avg_takes:
             sat_groups.setdefault(t.key.subject, []).append(t)
         average = adaptive_training(
-            average, sat_groups, iterations=sat_iterations, max_duration=max_duration,
-            group_chunk=group_chunk, **adapt_options,
+            average, sat_groups, iterations=sat_iterations, group_chunk=group_chunk,
+            config=adaptation,
         )
     bar.update(1)
     bar.set_postfix_str("adapting every group")
@@ -1069,8 +1071,8 @@ def train_gait_models(
     for t in takes:
         groups.setdefault(tuple(getattr(t.key, f) for f in by), []).append(t)
     bank, keys = adapt_all(
-        average, None, groups=groups, max_duration=max_duration, group_chunk=group_chunk,
-        **adapt_options,  # no inner bar: the outer one says "adapting every group"
+        average, None, groups=groups, group_chunk=group_chunk, config=adaptation,
+        # no inner bar: the outer one says "adapting every group"
     )
     jax.block_until_ready(bank)
     bar.update(1)
