@@ -140,14 +140,10 @@ if TYPE_CHECKING:
     from .synthesis._synthesis import walk_labels as walk_labels
     from .training._adaptation import AdaptationConfig as AdaptationConfig
     from .training._adaptation import AdaptationDetails as AdaptationDetails
-    from .training._adaptation import GaitTransform as GaitTransform
     from .training._adaptation import adapt as adapt
     from .training._adaptation import adapt_all as adapt_all
     from .training._adaptation import adapt_all_details as adapt_all_details
-    from .training._adaptation import adaptive_training as adaptive_training
-    from .training._adaptation import apply_transform as apply_transform
     from .training._adaptation import select_model as select_model
-    from .training._adaptation import train_gait_models as train_gait_models
     from .training._checkpoint import Checkpoint as Checkpoint
     from .training._checkpoint import load_checkpoint as load_checkpoint
     from .training._checkpoint import save_checkpoint as save_checkpoint
@@ -155,6 +151,10 @@ if TYPE_CHECKING:
     from .training._em import fit_average_model as fit_average_model
     from .training._em import take_features as take_features
     from .training._em import train_average_model as train_average_model
+    from .training._pipeline import train_gait_models as train_gait_models
+    from .training._sat import adaptive_training as adaptive_training
+    from .training._transforms import GaitTransform as GaitTransform
+    from .training._transforms import apply_transform as apply_transform
 
 
 def _exports() -> dict[str, str]:

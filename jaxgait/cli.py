@@ -345,7 +345,7 @@ def cmd_demo(args) -> int:
     from .io.database import GaitDatabase
     from .io.model_file import save_model
     from .synthesis._interpolation import interpolate
-    from .training._adaptation import train_gait_models
+    from .training._pipeline import train_gait_models
 
     out.mkdir(parents=True, exist_ok=True)
     n_subjects = args.subjects or (6 if args.small else 41)

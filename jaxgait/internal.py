@@ -45,14 +45,11 @@ from .synthesis._profile import step_speeds as step_speeds
 from .synthesis._profile import walk_model as walk_model
 from .synthesis._synthesis import frame_gaussians as frame_gaussians
 from .synthesis._synthesis import model_walk_labels as model_walk_labels
-from .training import _adaptation as _adaptation_module
+from .training import _adaptation as _adaptation_module  # noqa: F401  (tests patch it)
 from .training import _em as _em_module  # noqa: F401  (tests patch what it reads)
-from .training._adaptation import cmllr_statistics as cmllr_statistics
-from .training._adaptation import fit_cmllr as fit_cmllr
-from .training._adaptation import fit_duration_transform as fit_duration_transform
-from .training._adaptation import fit_mllr_mean as fit_mllr_mean
-from .training._adaptation import identity_transform as identity_transform
-from .training._adaptation import map_update as map_update
+from .training import _transforms as _transforms_module  # noqa: F401  (tests read it)
+from .training._adaptation import adapt_group as adapt_group
+from .training._adaptation import to_training_takes as to_training_takes
 from .training._em import GaitStatistics as GaitStatistics
 from .training._em import converged as converged
 from .training._em import gait_statistics as gait_statistics
@@ -66,10 +63,14 @@ from .training._em import newton_polish as newton_polish
 from .training._em import stride_scale_of as stride_scale_of
 from .training._em import take_features_np as take_features_np
 from .training._em import update_durations as update_durations
+from .training._transforms import cmllr_statistics as cmllr_statistics
+from .training._transforms import fit_cmllr as fit_cmllr
+from .training._transforms import fit_duration_transform as fit_duration_transform
+from .training._transforms import fit_mllr_mean as fit_mllr_mean
+from .training._transforms import identity_transform as identity_transform
+from .training._transforms import map_update as map_update
 
 # helpers that are private in their modules, under plain names
-adapt_group = _adaptation_module._adapt_group
-
 batch_core = _batch_module._batch_core
 block_sums = _forward_backward_module._block_sums
 cumsum_frames = _forward_backward_module._cumsum_frames
@@ -80,7 +81,6 @@ pid_alive = _atomic_module._pid_alive
 seed_from_key = _synthetic_module._seed_from_key
 subject_from_seed = _synthetic_module._subject_from_seed
 synthetic_take_with_attrs = _synthetic_module._synthetic_take_with_attrs
-to_training_takes = _adaptation_module._to_training_takes
 window = _forward_backward_module._window
 linalg = _linalg  # small dense linear algebra without LAPACK calls (see its docstring)
 

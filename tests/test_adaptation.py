@@ -317,12 +317,12 @@ def test_adapt_does_not_recompile_per_subject(pipeline, monkeypatch):
         traces.append(1)  # a Python side effect: runs once per trace
         return original(*args, **kwargs)
 
-    monkeypatch.setattr(ad, "_adapt_group", eqx.debug.assert_max_traces(counted, max_traces=1))
+    monkeypatch.setattr(ad, "adapt_group", eqx.debug.assert_max_traces(counted, max_traces=1))
     models = [adapt(avg, [t[(s, "fast", k)] for k in range(2)], config=cfg,
                        pad=(512, 16, 2)) for s in SUBJECTS]
     assert not np.allclose(np.asarray(models[0].mean), np.asarray(models[1].mean))
     assert len(traces) == 1  # traced (this config is new to the process), and only once
-    monkeypatch.setattr(ad, "_adapt_group", eqx.debug.assert_max_traces(counted, max_traces=1))
+    monkeypatch.setattr(ad, "adapt_group", eqx.debug.assert_max_traces(counted, max_traces=1))
     groups = {(s,): [t[(s, "fast", k)] for k in range(2)] for s in SUBJECTS}
     reported = []
     bank, keys = adapt_all(avg, None, groups=groups, config=cfg, group_chunk=2,  # 2 chunks
@@ -346,11 +346,11 @@ def test_adaptation_options_come_as_one_config(pipeline):
     from jaxgait.internal import _adaptation_module as ad
 
     conv = _to_training_takes(takes, avg)
-    cfg = ad._config(avg, [conv], AdaptationConfig(rounds=1))
+    cfg = ad.resolve_config(avg, [conv], AdaptationConfig(rounds=1))
     assert cfg.rounds == 1 and isinstance(cfg.max_duration, int)
     assert cfg.max_duration >= 2.5 * float(np.max(np.asarray(avg.duration_mean)))
     assert cfg.max_duration >= max(int(np.diff(c.boundaries).max()) for c in conv) / avg.n_states
-    assert ad._config(avg, [conv], AdaptationConfig(max_duration=40)).max_duration == 40
+    assert ad.resolve_config(avg, [conv], AdaptationConfig(max_duration=40)).max_duration == 40
 
 
 # ------------------------------------------------------------------------ real motion capture

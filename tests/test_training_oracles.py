@@ -36,7 +36,7 @@ from jaxgait.internal import (
     max_duration_for,
     maximise,
 )
-from jaxgait.internal import _adaptation_module as _ad  # noqa: E402
+from jaxgait.internal import _transforms_module as _ad  # noqa: E402
 from jaxgait.internal import update_durations as _update_durations
 
 STATIC = ((1.0,),)  # one window: the observations are the static features themselves
