@@ -149,10 +149,10 @@ if TYPE_CHECKING:
     from .training._checkpoint import save_checkpoint as save_checkpoint
     from .training._em import EMProgress as EMProgress
     from .training._em import fit_average_model as fit_average_model
-    from .training._em import take_features as take_features
     from .training._em import train_average_model as train_average_model
     from .training._pipeline import train_gait_models as train_gait_models
     from .training._sat import adaptive_training as adaptive_training
+    from .training._statistics import take_features as take_features
     from .training._transforms import GaitTransform as GaitTransform
     from .training._transforms import apply_transform as apply_transform
 

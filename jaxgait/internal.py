@@ -50,19 +50,19 @@ from .training import _em as _em_module  # noqa: F401  (tests patch what it read
 from .training import _transforms as _transforms_module  # noqa: F401  (tests read it)
 from .training._adaptation import adapt_group as adapt_group
 from .training._adaptation import to_training_takes as to_training_takes
-from .training._em import GaitStatistics as GaitStatistics
-from .training._em import converged as converged
-from .training._em import gait_statistics as gait_statistics
 from .training._em import global_variance_floor as global_variance_floor
 from .training._em import initial_model as initial_model
-from .training._em import make_batch as make_batch
 from .training._em import max_duration_for as max_duration_for
 from .training._em import maximise as maximise
 from .training._em import model_log_likelihood as model_log_likelihood
-from .training._em import newton_polish as newton_polish
 from .training._em import stride_scale_of as stride_scale_of
 from .training._em import take_features_np as take_features_np
 from .training._em import update_durations as update_durations
+from .training._solvers import converged as converged
+from .training._solvers import newton_polish as newton_polish
+from .training._statistics import GaitStatistics as GaitStatistics
+from .training._statistics import gait_statistics as gait_statistics
+from .training._statistics import make_batch as make_batch
 from .training._transforms import cmllr_statistics as cmllr_statistics
 from .training._transforms import fit_cmllr as fit_cmllr
 from .training._transforms import fit_duration_transform as fit_duration_transform

@@ -24,7 +24,8 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "data": ("data", "data._steps", "data._validation", "data._prepare", "io.database",
              "data._takes", "data._synthetic"),
     "model": ("model", "model._model", "io.model_file", "io"),
-    "training": ("training", "training._em", "training._checkpoint", "training._transforms",
+    "training": ("training", "training._statistics", "training._solvers", "training._em",
+                 "training._checkpoint", "training._transforms",
                  "training._adaptation", "training._sat", "training._pipeline"),
     "synthesis and control": ("synthesis", "synthesis._interpolation", "synthesis._limits",
                               "synthesis._synthesis", "synthesis._batch", "synthesis._control",
@@ -84,7 +85,7 @@ GRAPH = {m: _imports(m, p) for m, p in MODULES.items()}
 def test_the_scan_sees_the_imports():
     """The parser finds real edges (a broken resolver must not make the checks vacuous)."""
     assert any(t == "hsmm._features" for t, _ in GRAPH["hsmm._mlpg"])
-    assert any(t == "training._em" for t, _ in GRAPH["training._transforms"])
+    assert any(t == "training._statistics" for t, _ in GRAPH["training._transforms"])
     assert any(t == "io._atomic" for t, _ in GRAPH["io.bvh"])
     assert sum(len(v) for v in GRAPH.values()) > 150
 

@@ -21,13 +21,8 @@ from ..data._takes import TrainingTake, as_training_takes, convert_takes
 from ..data._validation import validate_training_takes
 from ..errors import ConfigurationError
 from ..model._model import GaitModel
-from ._em import (
-    TakeBatch,
-    gait_statistics,
-    make_batch,
-    max_duration_for,
-    stride_scale_of,
-)
+from ._em import max_duration_for, stride_scale_of
+from ._statistics import TakeBatch, gait_statistics, make_batch
 from ._transforms import (
     GaitTransform,
     apply_transform,
@@ -71,7 +66,7 @@ class AdaptationConfig:
     - `solver_tolerance`, `solver_max_steps`: of the optimistix BFGS transform fits (default
       tolerance: 1e-4 for float32 models, which BFGS reaches in float32 arithmetic, 1e-8 for
       float64); a fit also counts as converged when its Newton decrement is at the dtype's
-      resolution (:func:`jaxgait.training._em.converged`), and the others are reported.
+      resolution (:func:`jaxgait.training._solvers.converged`), and the others are reported.
     """
 
     max_duration: int | None = None

@@ -23,10 +23,7 @@ from ._adaptation import (
     to_training_takes,
     training_settings,
 )
-from ._em import (
-    GaitStatistics,
-    gait_statistics,
-)
+from ._statistics import GaitStatistics, gait_statistics
 from ._transforms import GaitTransform, apply_transform, block_size_of, duration_moments
 
 __all__ = [

@@ -34,11 +34,8 @@ from .. import _linalg
 from .._types import Array, Blocking, Float, Int, Regression
 from ..errors import ConfigurationError
 from ..model._model import GaitModel
-from ._em import (
-    GaitStatistics,
-    converged,
-    newton_polish,
-)
+from ._solvers import converged, newton_polish
+from ._statistics import GaitStatistics
 
 __all__ = [
     "GaitTransform",
