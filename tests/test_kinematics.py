@@ -63,6 +63,27 @@ def test_fk_matches_numpy_loop(rng):
     np.testing.assert_allclose(rot_w[3, 0], r0, atol=1e-12)
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_feet_chains_fk_matches_numpy_loop(seed):
+    """The feet's forward kinematics of the root rebuild (``foot_points``: the one composition,
+    ``compose_levels``, over the chains of the feet only) against the textbook loop: the toe
+    joint and the toe tip of each foot, relative to the root, on random branching trees whose
+    feet lie on chains of different depths (the full trees of test_fk_matches_numpy_loop exercise the gathers between levels)."""
+    from jaxgait.internal import foot_points
+
+    rng = np.random.default_rng(seed)
+    skel = _random_skeleton(rng, n=12)
+    rotvecs = rng.normal(size=(5, skel.n_joints, 3)) * 1.2
+    ref, ref_ends = _numpy_fk(skel, np.zeros((5, 3)), rotvecs)
+    toes = [skel.end_site_parents[0], skel.end_site_parents[1]]
+    feet = tuple((skel.parents[t] if skel.parents[t] >= 0 else t, t, e)
+                 for e, t in enumerate(toes))
+    pts = np.asarray(foot_points(skel.parents, skel.offsets, skel.end_site_parents,
+                                 skel.end_site_offsets, rotvecs, feet))
+    for side, (_, toe, tip) in enumerate(feet):
+        np.testing.assert_allclose(pts[:, side, 1], ref[:, toe], atol=1e-12)
+        np.testing.assert_allclose(pts[:, side, 2], ref_ends[:, tip], atol=1e-12)
+
 def test_fk_keeps_float32_and_vmaps(rng):
     skel = _random_skeleton(rng, 5)
     root = jnp.asarray(rng.normal(size=(3, 4, 3)), jnp.float32)

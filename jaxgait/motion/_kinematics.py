@@ -30,6 +30,8 @@ __all__ = [
     "world_transforms_numpy",
     "end_site_positions",
     "depth_levels",
+    "compose_levels",
+    "compose_transforms",
 ]
 
 
@@ -61,35 +63,90 @@ def world_transforms(
 
 def compose_transforms(parents, local, offsets, root_positions, xp):
     """World transforms from local rotation matrices ``local`` (T, J, 3, 3), with the array
-    module ``xp`` (``jax.numpy`` under jit, ``numpy`` for host-side float64 work): the one
-    composition of the library's forward kinematics (jitted, host numpy, the synthetic walker,
-    the renderers); ``_root.foot_points`` writes the same maths entry by entry over the feet's
-    chains only, for speed (benchmarks/README.md, bench_synthesis item 1)."""
+    module ``xp`` (``jax.numpy`` under jit, ``numpy`` for host-side float64 work): every joint
+    of :func:`compose_levels` (the one composition of the library's forward kinematics: jitted,
+    host numpy, the synthetic walker, the renderers, the feet of the root rebuild), as
+    `(T, J, 3, 3)` rotations and `(T, J, 3)` positions."""
     offsets = xp.asarray(offsets, local.dtype)
     root_positions = xp.asarray(root_positions, local.dtype)
-    n_frames = local.shape[0]
-    parents_np = np.asarray(parents)
-    levels = depth_levels(tuple(parents))
-    # Scatter-free: each depth level is computed from the previous level's arrays (a parent is
-    # always exactly one level up), then the levels are concatenated and put back in joint order.
-    where = {}  # joint -> position inside its level
-    rots, poss = [], []
-    for d, level in enumerate(levels):
+
+    def entries(level):
+        sub = local[:, level]
+        return tuple(tuple(sub[..., i, k] for k in range(3)) for i in range(3))
+
+    levels = compose_levels(parents, entries, offsets,
+                            tuple(root_positions[:, c] for c in range(3)), xp)
+    rots = [xp.stack([xp.stack(row, axis=-1) for row in rot], axis=-2) for _, rot, _ in levels]
+    poss = [xp.stack(pos, axis=-1) for _, _, pos in levels]
+    order = np.argsort(np.concatenate([lv for lv, _, _ in levels]))
+    return xp.concatenate(rots, axis=1)[:, order], xp.concatenate(poss, axis=1)[:, order]
+
+
+def compose_levels(parents, local_entries, offsets, root, xp, *, joints=None, barrier=None):
+    """The one composition of the library's forward kinematics, level by level over the tree.
+
+    ``R_w[j] = R_w[parent] @ R_j`` and ``p_w[j] = p_w[parent] + R_w[parent] @ offset_j``, written
+    entry by entry: a rotation is a 3 x 3 nested tuple of arrays, a position a 3-tuple, each of
+    shape ``(..., n)`` with ``n`` the joints of one depth level in the last axis, so every
+    operation is elementwise over frames (and walks, under vmap) and joints; no small matrix axis
+    is ever minor (measured in benchmarks/README.md, bench_synthesis item 1: the matrix-shaped
+    form cost more than MLPG in a vmapped batch).
+
+    **Arguments:**
+
+    - `parents`: the static parent tuple (parents before children).
+    - `local_entries(level)`: the local rotations of the joints ``level`` (a numpy index array)
+      as a 3 x 3 nested tuple of ``(..., len(level))`` arrays.
+    - `offsets`: `(joints, 3)` bone offsets (an array of ``xp``).
+    - `root`: 3-tuple of ``(...)`` arrays, the root position (``None``: the origin).
+    - `xp`: ``jax.numpy`` or ``numpy``.
+    - `joints`: compute only these joints and their ancestors (default: every joint).
+    - `barrier`: a function applied to each level's stacked entries (e.g.
+      ``lax.optimization_barrier``: computed once, not re-fused into every descendant).
+
+    **Returns:** a list of ``(level, rot, pos)`` per depth level, roots first.
+    """
+    parents = tuple(int(p) for p in parents)
+    keep = np.ones(len(parents), bool)
+    if joints is not None:
+        keep[:] = False
+        for j in joints:
+            while j >= 0 and not keep[j]:
+                keep[j] = True
+                j = parents[j]
+    out = []
+    where = {}
+    for d, level in enumerate(depth_levels(parents)):
+        level = level[keep[level]]
+        if len(level) == 0:
+            break
+        local = local_entries(level)
+        if d == 0:
+            rot = local
+            shape = local[0][0].shape
+            if root is None:
+                pos = tuple(xp.zeros(shape, local[0][0].dtype) for _ in range(3))
+            else:
+                pos = tuple(xp.broadcast_to(xp.asarray(c)[..., None], shape) for c in root)
+        else:
+            prev_level, prot, ppos = out[-1]
+            idx = np.array([where[parents[j]] for j in level])
+            if not np.array_equal(idx, np.arange(len(prev_level))):
+                prot = tuple(tuple(xp.take(e, idx, axis=-1) for e in row) for row in prot)
+                ppos = tuple(xp.take(e, idx, axis=-1) for e in ppos)
+            off = offsets[level]
+            rot = tuple(tuple(prot[i][0] * local[0][c] + prot[i][1] * local[1][c]
+                              + prot[i][2] * local[2][c] for c in range(3)) for i in range(3))
+            pos = tuple(ppos[i] + prot[i][0] * off[:, 0] + prot[i][1] * off[:, 1]
+                        + prot[i][2] * off[:, 2] for i in range(3))
+        if barrier is not None:
+            flat = barrier(xp.stack([e for row in rot for e in row] + list(pos)))
+            rot = tuple(tuple(flat[3 * i + k] for k in range(3)) for i in range(3))
+            pos = tuple(flat[9 + i] for i in range(3))
         for i, j in enumerate(level):
             where[int(j)] = i
-        if d == 0:
-            rots.append(local[:, level])
-            poss.append(xp.broadcast_to(root_positions[:, None, :], (n_frames, len(level), 3)))
-            continue
-        idx = np.array([where[int(p)] for p in parents_np[level]])
-        prot = rots[-1][:, idx]
-        rots.append(xp.sum(prot[..., :, :, None] * local[:, level][..., None, :, :], axis=-2))
-        poss.append(poss[-1][:, idx] + xp.sum(prot * offsets[level][None, :, None, :], axis=-1))
-    order = np.argsort(np.concatenate(levels))
-    rot_w = xp.concatenate(rots, axis=1)[:, order]
-    pos_w = xp.concatenate(poss, axis=1)[:, order]
-    return rot_w, pos_w
-
+        out.append((level, rot, pos))
+    return out
 
 def forward_kinematics(
     skeleton: SkeletonLike,

@@ -32,6 +32,7 @@ from jax import lax
 from .._types import Array, ArrayLike, Bool, Float, Int
 from ..errors import ShapeError
 from ._feet import FootJoints, foot_joints
+from ._kinematics import compose_levels
 from ._rotations import _SMALL
 
 __all__ = ["foot_joints", "foot_points", "root_trajectory", "stance_foot_slip", "FootJoints"]
@@ -65,51 +66,25 @@ def _mat_vec(rot, v):
 
 
 def _chain_transforms(parents, offsets, rotations, joints):
-    """World rotations and positions (root at the origin) of ``joints`` and their ancestors.
-
-    The composition of :func:`jaxgait.motion._kinematics.world_transforms` restricted to the chains
-    that lead to ``joints`` and written per entry: a rotation is a 3 x 3 tuple of `(frames,)`
-    arrays, a position a 3-tuple, so every operation is elementwise over frames (and over the
-    walks of a batch under vmap). Measured (benchmarks/README.md, bench_synthesis): the
-    matrix-shaped FK, with its 3 x 3 minor axes, cost more than MLPG in a vmapped batch.
-    Returns ``{joint: (rot, pos)}``.
+    """World rotations and positions (root at the origin) of ``joints`` (and their ancestors):
+    :func:`jaxgait.motion._kinematics.compose_levels` over the feet's chains only, the local
+    rotations' entries straight from the exponential maps (:func:`_rodrigues_entries`), each level
+    computed once (an optimisation barrier: left fusable, XLA recomputed every ancestor once per
+    use; measured for the feet of 56 walks: 45 ms, 6.5 ms with it).
+    Returns ``{joint: (rot, pos)}``, a rotation a 3 x 3 nested tuple of `(frames,)` arrays.
     """
+    def entries(level):
+        r = rotations[:, level]
+        return _rodrigues_entries(r[..., 0], r[..., 1], r[..., 2])
+
+    levels = compose_levels(parents, entries, offsets, None, jnp, joints=joints,
+                            barrier=lax.optimization_barrier)
     out = {}
-
-    def visit(j):
-        if j in out:
-            return out[j]
-        r = rotations[:, j]
-        local = _rodrigues_entries(r[:, 0], r[:, 1], r[:, 2])
-        p = parents[j]
-        if p < 0:
-            zero = jnp.zeros_like(r[:, 0])
-            out[j] = _materialise(local, (zero, zero, zero))
-            return out[j]
-        p_rot, p_pos = visit(p)
-        rot = tuple(
-            tuple(p_rot[i][0] * local[0][c] + p_rot[i][1] * local[1][c]
-                  + p_rot[i][2] * local[2][c] for c in range(3))
-            for i in range(3)
-        )
-        step = _mat_vec(p_rot, (offsets[j, 0], offsets[j, 1], offsets[j, 2]))
-        out[j] = _materialise(rot, tuple(p_pos[i] + step[i] for i in range(3)))
-        return out[j]
-
-    for j in joints:
-        visit(j)
+    for level, rot, pos in levels:
+        for n, j in enumerate(level):
+            out[int(j)] = (tuple(tuple(e[..., n] for e in row) for row in rot),
+                           tuple(e[..., n] for e in pos))
     return out
-
-
-def _materialise(rot, pos):
-    """``(rot, pos)`` of one joint computed once, as one stacked array: left as separate
-    entries, XLA fuses every joint's entries into its descendants' fusions and recomputes each
-    ancestor once per use (measured for the feet of 56 walks: 45 ms, 6.5 ms stacked; measured
-    with the barrier in place, which XLA:CPU expands before fusion, so the stack is what
-    counts there)."""
-    flat = lax.optimization_barrier(jnp.stack([e for row in rot for e in row] + list(pos)))
-    return (tuple(tuple(flat[3 * i + k] for k in range(3)) for i in range(3)),
-            tuple(flat[9 + i] for i in range(3)))
 
 
 def _rest_positions(parents, offsets):
