@@ -652,11 +652,11 @@ def _speed_range(model_a, model_b, n_steps):
     """Relaxed speeds (m/s) at the ends of the interp range --speed searches."""
     import jax.numpy as jnp
 
-    from .synthesis._control import _relaxed_frames, relaxed_speed
+    from .synthesis._control import relaxed_frames, relaxed_speed
     from .synthesis._synthesis import walk_labels
 
     labels = jnp.asarray(walk_labels(n_steps, "left", model_a.step_names, model_a.trained_steps))
-    n_frames = _relaxed_frames(model_a, model_b, labels, *SPEED_BOUNDS)
+    n_frames = relaxed_frames(model_a, model_b, labels, *SPEED_BOUNDS)
     return [float(relaxed_speed(model_a, model_b, jnp.asarray(t, model_a.mean.dtype), labels,
                                 n_frames=n_frames)) for t in SPEED_BOUNDS]
 

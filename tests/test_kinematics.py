@@ -68,7 +68,8 @@ def test_feet_chains_fk_matches_numpy_loop(seed):
     """The feet's forward kinematics of the root rebuild (``foot_points``: the one composition,
     ``compose_levels``, over the chains of the feet only) against the textbook loop: the toe
     joint and the toe tip of each foot, relative to the root, on random branching trees whose
-    feet lie on chains of different depths (the full trees of test_fk_matches_numpy_loop exercise the gathers between levels)."""
+    feet lie on chains of different depths (the full trees of test_fk_matches_numpy_loop
+    exercise the gathers between levels)."""
     from jaxgait.internal import foot_points
 
     rng = np.random.default_rng(seed)

@@ -980,24 +980,9 @@ def _synthetic_take_with_attrs(subject, style, *, take, fps, n_steps, key, seed=
 
 
 def _segmentation(tk: _Take):
-    try:
-        from ._steps import StepSegmentation
-    except ImportError:  # pragma: no cover - until the data issue lands
-        return _FallbackSegmentation(tk.boundaries, tk.labels, tk.contacts)
+    from ._steps import StepSegmentation
+
     return StepSegmentation(boundaries=tk.boundaries, labels=tk.labels, contacts=tk.contacts)
-
-
-@dataclass(frozen=True)
-class _FallbackSegmentation:
-    boundaries: np.ndarray
-    labels: tuple[str, ...]
-    contacts: np.ndarray
-
-    @property
-    def label_indices(self):
-        from ._steps import STEP_MODELS
-
-        return np.array([STEP_MODELS.index(x) for x in self.labels])
 
 
 def synthetic_database(

@@ -33,7 +33,7 @@ from .._types import Array, ArrayLike, Bool, Float, Int
 from ..errors import ShapeError
 from ._feet import FootJoints, foot_joints
 from ._kinematics import compose_levels
-from ._rotations import _SMALL
+from ._rotations import SMALL_ANGLE
 
 __all__ = ["foot_joints", "foot_points", "root_trajectory", "stance_foot_slip", "FootJoints"]
 
@@ -45,7 +45,7 @@ def _rodrigues_entries(x, y, z):
     (arrays of one shape): the formula of :func:`jaxgait.motion._rotations.expmap_to_matrix`,
     ``I + a K + b K^2``, written out entry by entry."""
     theta2 = x * x + y * y + z * z
-    small = theta2 < _SMALL**2
+    small = theta2 < SMALL_ANGLE**2
     safe2 = jnp.where(small, 1.0, theta2)
     theta = jnp.sqrt(safe2)
     a = jnp.where(small, 1.0 - theta2 / 6.0, jnp.sin(theta) / theta)

@@ -39,7 +39,7 @@ __all__ = [
 
 EULER_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
-_SMALL = 1e-6
+SMALL_ANGLE = 1e-6
 
 
 def _check_order(order: str) -> tuple[int, int, int]:
@@ -55,7 +55,7 @@ def expmap_to_quaternion(r: Float[ArrayLike, "... 3"]) -> Float[Array, "... 4"]:
     """Exponential map ``r = theta u`` to the unit quaternion ``(cos(theta/2), sin(theta/2) u)``."""
     r = jnp.asarray(r)
     theta2 = jnp.sum(r * r, axis=-1, keepdims=True)
-    small = theta2 < _SMALL**2
+    small = theta2 < SMALL_ANGLE**2
     safe2 = jnp.where(small, 1.0, theta2)
     theta = jnp.sqrt(safe2)
     # sin(theta/2)/theta, with its Taylor series near 0.
@@ -72,7 +72,7 @@ def quaternion_to_expmap(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3"]:
     w = q[..., :1]
     v = q[..., 1:]
     n2 = jnp.sum(v * v, axis=-1, keepdims=True)
-    small = n2 < _SMALL**2
+    small = n2 < SMALL_ANGLE**2
     n = jnp.sqrt(jnp.where(small, 1.0, n2))
     # theta / |v| = 2 atan2(|v|, w) / |v|; near |v| = 0 it is 2/w (1 - |v|^2 / (3 w^2)).
     w_safe = jnp.where(small, w, 1.0)
@@ -187,7 +187,7 @@ def expmap_to_matrix_numpy(r) -> np.ndarray:
 
 def _rodrigues(r, xp):
     theta2 = xp.sum(r * r, axis=-1)[..., None, None]
-    small = theta2 < _SMALL**2
+    small = theta2 < SMALL_ANGLE**2
     safe2 = xp.where(small, 1.0, theta2)
     theta = xp.sqrt(safe2)
     a = xp.where(small, 1.0 - theta2 / 6.0, xp.sin(theta) / theta)

@@ -38,15 +38,15 @@ from ._stick import (
     RIGHT,
     SIDE_COLORS,
     TRAJECTORY_COLOR,
-    _bone_order,
-    _frames,
-    _legend_handles,
-    _style_axes,
-    _view,
+    bone_order,
     contact_runs,
     footprints,
+    frame_indices,
+    legend_handles,
     resolve_contacts,
     stick_figure,
+    style_axes,
+    view_angles,
 )
 
 __all__ = ["render_frames", "save_animation", "mp4_writer"]
@@ -96,9 +96,9 @@ def render_frames(
     ```
     """
     stick = stick_figure(motion)
-    idx = _frames(stick.n_frames, every)
+    idx = frame_indices(stick.n_frames, every)
     c = resolve_contacts(motion, contacts)
-    h, v, _, _ = _view(view)
+    h, v, _, _ = view_angles(view)
     width, height = (int(s) + int(s) % 2 for s in size)
     if width < 160 or height < 120:
         raise ConfigurationError(f"size must be at least (160, 120) pixels, got {size}")
@@ -133,7 +133,7 @@ def render_frames(
     fig = Figure(figsize=(width / _DPI, height / _DPI), dpi=_DPI)
     canvas = FigureCanvasAgg(fig)
     ax = fig.add_axes((ml / width, mb / height, axes_w / width, axes_h / height))
-    _style_axes(ax, view)
+    style_axes(ax, view)
     ax.set_ylim(y0, y1)
     ax.set_xlim(-window / 2, window / 2) if follow else ax.set_xlim(
         centre - window / 2, centre + window / 2
@@ -176,7 +176,7 @@ def render_frames(
     (trail,) = ax.plot([], [], color=TRAJECTORY_COLOR, lw=1.8, zorder=2)
     add(trail)
 
-    order = _bone_order(stick, view)
+    order = bone_order(stick, view)
     bones = stick.bones[order]
     bone_lines = add(LineCollection(np.zeros((len(bones), 2, 2)),
                                     colors=[SIDE_COLORS[s] for s in stick.bone_side[order]],
@@ -210,7 +210,7 @@ def render_frames(
     fig.text(ml / width, 1 - 6 / height, title, ha="left", va="top", fontsize=9)
     clock = fig.text(1 - mr / width, 1 - 6 / height, "", ha="right", va="top", fontsize=9,
                      family="monospace", animated=True)
-    ax.legend(handles=_legend_handles(c is not None), loc="lower left", bbox_to_anchor=(0, 1),
+    ax.legend(handles=legend_handles(c is not None), loc="lower left", bbox_to_anchor=(0, 1),
               ncol=4, frameon=False, fontsize=7, handlelength=1.4, borderaxespad=0.1,
               columnspacing=1.0)
     moving.sort(key=lambda a: a.get_zorder())

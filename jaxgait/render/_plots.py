@@ -26,13 +26,13 @@ _COMPONENTS = ("x", "y", "z")
 def _pairs(value, style: str) -> list:
     """One style's walks as a list of ``(motion, steps)`` pairs (a :class:`SynthesizedWalk`
     gives its own motion and steps)."""
-    from ._stick import _is_walk
+    from ._stick import is_walk
 
-    if _is_walk(value):
+    if is_walk(value):
         return [(value.motion, value.steps)]
     if isinstance(value, tuple) and len(value) == 2 and hasattr(value[1], "boundaries"):
         return [value]
-    pairs = [(p.motion, p.steps) if _is_walk(p) else p for p in value]
+    pairs = [(p.motion, p.steps) if is_walk(p) else p for p in value]
     for p in pairs:
         if not (isinstance(p, tuple) and len(p) == 2 and hasattr(p[1], "boundaries")):
             raise ConfigurationError(

@@ -234,7 +234,7 @@ def stick_figure(motion) -> StickFigure:
     )
 
 
-def _is_walk(value) -> bool:
+def is_walk(value) -> bool:
     """A :class:`jaxgait.SynthesizedWalk` (its motion, boundaries and steps), by its fields."""
     return all(hasattr(value, a) for a in ("motion", "boundaries", "labels", "steps"))
 
@@ -249,16 +249,13 @@ def resolve_contacts(motion, contacts) -> np.ndarray | None:
     """
     if contacts is False:
         return None
-    if contacts is None and _is_walk(motion):
+    if contacts is None and is_walk(motion):
         return np.asarray(motion.steps.contacts, dtype=bool)
     if contacts is None:
-        from ..data import _steps
+        from ..data._steps import foot_contacts
 
-        detect = getattr(_steps, "foot_contacts", None)
-        if detect is None:
-            return None
         try:
-            return np.asarray(detect(motion), dtype=bool)
+            return np.asarray(foot_contacts(motion), dtype=bool)
         except JaxgaitError as err:
             warnings.warn(f"foot contacts not shown: {err}", stacklevel=3)
             return None
@@ -284,7 +281,7 @@ def contact_runs(contacts: np.ndarray) -> list[tuple[int, int, int]]:
 def footprints(stick: StickFigure, contacts: np.ndarray, view: str, shift=None):
     """``(side, (x0, x1, y))`` per stance phase: the foot's horizontal extent, heel to toe,
     over the phase, drawn on the ground (side and front views) or at the foot (top view)."""
-    h, v, _, _ = _view(view)
+    h, v, _, _ = view_angles(view)
     shift = np.zeros(stick.n_frames) if shift is None else shift
     out = []
     for side, a, b in contact_runs(contacts):
@@ -295,16 +292,16 @@ def footprints(stick: StickFigure, contacts: np.ndarray, view: str, shift=None):
     return out
 
 
-def _view(view: str) -> tuple[int, int, int, float]:
+def view_angles(view: str) -> tuple[int, int, int, float]:
     try:
         return VIEWS[view]
     except KeyError:
         raise ConfigurationError(f"view must be one of {sorted(VIEWS)}, got {view!r}") from None
 
 
-def _bone_order(stick: StickFigure, view: str) -> np.ndarray:
+def bone_order(stick: StickFigure, view: str) -> np.ndarray:
     """Bones sorted far to near (mean depth over the motion), so near limbs are drawn on top."""
-    _, _, d, sign = _view(view)
+    _, _, d, sign = view_angles(view)
     depth = sign * stick.points[:, :, d].mean(axis=0)
     bone_depth = depth[stick.bones].mean(axis=1)
     return np.argsort(-bone_depth, kind="stable")
@@ -326,7 +323,7 @@ def head_circles(centres: np.ndarray, radius: float, linewidth: float, alpha: fl
     )
 
 
-def _legend_handles(with_contacts: bool) -> list[Line2D]:
+def legend_handles(with_contacts: bool) -> list[Line2D]:
     handles = [
         Line2D([], [], color=LEFT_COLOR, lw=2, label="left"),
         Line2D([], [], color=RIGHT_COLOR, lw=2, label="right"),
@@ -351,11 +348,11 @@ def _draw_strip(
     alpha: float,
 ) -> tuple[float, float, float, float]:
     """Draw the strip into ``ax``; returns the data bounds ``(x0, x1, y0, y1)`` it covers."""
-    h, v, _, _ = _view(view)
+    h, v, _, _ = view_angles(view)
     shift = np.zeros((len(frames), 2))
     shift[:, 0] = spacing * np.arange(len(frames))
     pts = stick.points[frames][..., [h, v]] + shift[:, None, :]  # (n, P, 2)
-    order = _bone_order(stick, view)
+    order = bone_order(stick, view)
     bones = stick.bones[order]
     colors = [SIDE_COLORS[s] for s in stick.bone_side[order]]
     segs = pts[:, bones].reshape(-1, 2, 2)  # pose-major: later poses over earlier ones
@@ -398,8 +395,8 @@ def _draw_strip(
     return float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])
 
 
-def _style_axes(ax, view: str) -> None:
-    h, v, _, _ = _view(view)
+def style_axes(ax, view: str) -> None:
+    h, v, _, _ = view_angles(view)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel(f"{AXIS_NAMES[h]} (m)")
     ax.set_ylabel(f"{AXIS_NAMES[v]} (m)", labelpad=2)
@@ -408,7 +405,7 @@ def _style_axes(ax, view: str) -> None:
     ax.grid(True, color="0.93", lw=0.6, zorder=0)
 
 
-def _frames(n_frames: int, every: int) -> np.ndarray:
+def frame_indices(n_frames: int, every: int) -> np.ndarray:
     every = int(every)
     if every < 1:
         raise ConfigurationError(f"every must be a positive number of frames, got {every}")
@@ -470,7 +467,7 @@ def render_strip(
     ```
     """
     stick = stick_figure(motion)
-    frames = _frames(stick.n_frames, every)
+    frames = frame_indices(stick.n_frames, every)
     c = resolve_contacts(motion, contacts)
     if height < 120:
         raise ConfigurationError(f"height must be at least 120 pixels, got {height}")
@@ -499,12 +496,12 @@ def render_strip(
     ax.set_position((ml / width, mb / height, (width - ml - mr) / width, axes_h / height))
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
-    _style_axes(ax, view)
+    style_axes(ax, view)
     if title is None:
         title = (f"{motion.n_frames} frames at {motion.fps:g} fps ({motion.duration:.2f} s), "
                  f"every {int(every)} frames, {view} view")
     fig.text(ml / width, 1 - 6 / height, title, ha="left", va="top", fontsize=9)
-    ax.legend(handles=_legend_handles(c is not None), loc="lower left",
+    ax.legend(handles=legend_handles(c is not None), loc="lower left",
               bbox_to_anchor=(0.0, 1.0), ncol=4, frameon=False, fontsize=8,
               handlelength=1.6, borderaxespad=0.1, columnspacing=1.2)
     image = figure_pixels(fig)
@@ -577,7 +574,7 @@ def plot_strips(
         raise ShapeError(f"{len(titles)} titles for {len(motions)} motions")
     if contacts is not None and len(contacts) != len(motions):
         raise ShapeError(f"{len(contacts)} contact arrays for {len(motions)} motions")
-    h, _, _, _ = _view(view)
+    h, _, _, _ = view_angles(view)
     sticks = [stick_figure(m) for m in motions]
     cs = [resolve_contacts(m, None if contacts is None else contacts[i])
           for i, m in enumerate(motions)]
@@ -591,9 +588,9 @@ def plot_strips(
             head=None if stick.head is None else stick.head - start,
         )
         ax = fig.add_axes((0, 0, 1, 1))
-        bounds.append(_draw_strip(ax, moved, cs[i], frames=_frames(moved.n_frames, every),
+        bounds.append(_draw_strip(ax, moved, cs[i], frames=frame_indices(moved.n_frames, every),
                                   view=view, spacing=spacing, linewidth=1.4, alpha=0.9))
-        _style_axes(ax, view)
+        style_axes(ax, view)
         if titles is not None:
             ax.set_title(titles[i], loc="left", fontsize=9, pad=3)
         axes.append(ax)
@@ -624,7 +621,7 @@ def plot_strips(
         if i < len(axes) - 1:
             ax.set_xlabel("")
             ax.tick_params(labelbottom=False)
-    fig.legend(handles=_legend_handles(any(c is not None for c in cs)), loc="upper right",
+    fig.legend(handles=legend_handles(any(c is not None for c in cs)), loc="upper right",
                bbox_to_anchor=(1 - mr / width, 1 - (0.3 if title else 0.02) / height), ncol=4,
                frameon=False, fontsize=8, handlelength=1.6, columnspacing=1.2)
     if title:

@@ -127,7 +127,7 @@ def _relaxed_speed(model_a, model_b, interp, labels, n_frames, temperature):
                              temperature=temperature).speed
 
 
-def _relaxed_frames(model_a, model_b, labels, lo, hi) -> int:
+def relaxed_frames(model_a, model_b, labels, lo, hi) -> int:
     # durations are affine in interp, so the longest walk on [lo, hi] is at an end.
     lengths = [float(jnp.sum(soft_durations(state_durations(interpolate(model_a, model_b, t),
                                                              labels)))) for t in (lo, hi)]
@@ -176,7 +176,7 @@ def _outcome(sol) -> tuple[bool, str]:
     return ok, "successful" if ok else str(optx.RESULTS[sol.result])
 
 
-def _report(ok: bool, what: str, throw: bool) -> None:
+def report_fit(ok: bool, what: str, throw: bool) -> None:
     import warnings
 
     from ..errors import ConvergenceError, ConvergenceWarning
@@ -236,7 +236,7 @@ def fit_interp_to_speed(
         raise ShapeError("fit_interp_to_speed takes two single models (vmap for banks)")
     labels = jnp.asarray(
         walk_labels(n_steps, first_foot, model_a.step_names, model_a.trained_steps))
-    n_frames = _relaxed_frames(model_a, model_b, labels, *bounds)
+    n_frames = relaxed_frames(model_a, model_b, labels, *bounds)
     dtype = model_a.mean.dtype
     target = jnp.asarray(target_speed, dtype)
     default_tol = 1e-4 if jnp.finfo(dtype).bits <= 32 else 1e-8
@@ -294,7 +294,7 @@ def fit_interp_to_speed(
     t = sol.value
     speed = relaxed_speed(model_a, model_b, t, labels, n_frames=n_frames, temperature=temperature)
     fit = SpeedFit(float(t), float(speed), n_steps, ok, result)
-    _report(ok, f"fit_interp_to_speed: Newton did not converge, nor bisection ({result}), after "
+    report_fit(ok, f"fit_interp_to_speed: Newton did not converge, nor bisection ({result}), after "
                 f"{fit.n_steps_taken} steps; last interp {fit.interp:.4f} gives "
                 f"{fit.speed:.3f} m/s for a target of {float(target_speed):g}", throw)
     return fit
@@ -558,7 +558,7 @@ def _interp_grid(objective, grid, args):
 
 @eqx.filter_jit
 def _minimise(fn, y0, args, max_steps, rtol, atol):
-    # the outcome is read by the caller (estimate_interp / estimate_mix: _outcome, _report)
+    # the outcome is read by the caller (estimate_interp / estimate_mix: _outcome, report_fit)
     return optx.minimise(fn, optx.BFGS(rtol=rtol, atol=atol), y0, args, max_steps=max_steps,
                          throw=False)
 
@@ -679,7 +679,7 @@ def estimate_interp(
     t = float(sol.value)
     ok, result = _outcome(sol)
     ok = ok and np.isfinite(t)
-    _report(ok, f"estimate_interp: BFGS did not converge ({result}); returning "
+    report_fit(ok, f"estimate_interp: BFGS did not converge ({result}); returning "
                 f"{t if np.isfinite(t) else float(t0):.4f} (the best grid point is "
                 f"{float(t0):.4f})", throw)
     return t if np.isfinite(t) else float(t0)
@@ -729,6 +729,6 @@ def estimate_mix(
     sol = _minimise(objective, u0, (model_bank, lab, obs, mask, scale), int(max_steps), tol, tol)
     w = np.asarray(_affine(sol.value))
     ok, result = _outcome(sol)
-    _report(ok, f"estimate_mix: BFGS did not converge ({result}); returning its last "
+    report_fit(ok, f"estimate_mix: BFGS did not converge ({result}); returning its last "
                 f"weights {np.round(w, 4).tolist()}", throw)
     return w

@@ -326,7 +326,7 @@ def fit_speed_profile(
     fit.interps, fit.speeds
     ```
     """
-    from ._control import _report, relaxed_speed
+    from ._control import relaxed_speed, report_fit
 
     _check(model_a, model_b)
     target = np.asarray(target_speeds, np.float64)
@@ -365,7 +365,7 @@ def fit_speed_profile(
     walk = synthesize_profile(model_a, model_b, interps, first_foot=first_foot)
     fit = SpeedProfileFit(interps, step_speeds(walk), target, walk, ok, result,
                           int(sol.stats["num_steps"]))
-    _report(ok, f"fit_speed_profile: BFGS did not converge ({result}) after "
+    report_fit(ok, f"fit_speed_profile: BFGS did not converge ({result}) after "
                 f"{fit.n_steps_taken} steps", throw)
     return fit
 
@@ -422,8 +422,8 @@ def estimate_interp_profile(
         _check_memory,
         _max_duration,
         _observations_and_labels,
-        _report,
         estimate_interp,
+        report_fit,
     )
 
     _check(model_a, model_b)
@@ -447,5 +447,5 @@ def estimate_interp_profile(
                                           scale), int(max_steps), tol)
     ok = bool(sol.result == optx.RESULTS.successful)
     result = "successful" if ok else str(optx.RESULTS[sol.result])
-    _report(ok, f"estimate_interp_profile: BFGS did not converge ({result})", throw)
+    report_fit(ok, f"estimate_interp_profile: BFGS did not converge ({result})", throw)
     return np.asarray(sol.value, np.float64)
