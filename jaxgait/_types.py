@@ -30,7 +30,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
 
 __all__ = ["Array", "ArrayLike", "Bool", "Float", "Int", "PRNGKeyArray", "UP_AXIS", "FORWARD_AXIS",
            "FirstFoot", "Blocking", "Regression", "VarianceRule", "Variances", "Objective",
-           "DurationRule"]
+           "DurationRule", "View", "StepTime"]
 
 # The options of the API, one Literal each (checked at run time by the functions that take them,
 # with a ConfigurationError naming the allowed values).
@@ -48,6 +48,10 @@ Objective = Literal["auto", "hsmm", "trajectory"]
 """The likelihood style estimation maximises."""
 DurationRule = Literal["mean", "rate"]
 """State durations of a synthesized walk: the pdf means, or HTS rate control."""
+View = Literal["side", "front", "top"]
+"""The camera of a stick-figure picture or animation."""
+StepTime = Literal["seconds", "fraction"]
+"""The time axis of per-step joint curves: seconds into the step, or the fraction of the step."""
 
 UP_AXIS = 1
 """Index of the vertical (up) axis of world coordinates: Y."""

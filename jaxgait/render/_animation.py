@@ -27,6 +27,7 @@ except ImportError as err:  # pragma: no cover - exercised only without the extr
         "`pip install 'jaxgait[render]'`."
     ) from err
 
+from .._types import View
 from ..errors import ConfigurationError
 from ..io._atomic import atomic_path
 from ._figures import checked_folder
@@ -60,7 +61,7 @@ ANIMATION_FORMATS = (".gif", ".mp4")
 def render_frames(
     motion,
     *,
-    view: str = "side",
+    view: View = "side",
     every: int = 1,
     contacts=None,
     size: tuple[int, int] = (640, 360),

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from .._types import StepTime
 from ..errors import ConfigurationError
 from ._figures import joint_steps, save_figure
 
@@ -47,7 +48,7 @@ def plot_joint_curves(
     joint: str | int,
     *,
     labels: Sequence[str] = ("left",),
-    time: str = "seconds",
+    time: StepTime = "seconds",
     title: str | None = None,
     figsize: tuple[float, float] = (6.4, 6.0),
 ) -> Figure:

@@ -32,7 +32,7 @@ except ImportError as err:  # pragma: no cover - exercised only without the extr
     ) from err
 
 from .._buckets import power_of_two
-from .._types import FORWARD_AXIS, UP_AXIS
+from .._types import FORWARD_AXIS, UP_AXIS, View
 from ..errors import ConfigurationError, JaxgaitError, ShapeError
 from ..io._atomic import atomic_path
 from ..motion._feet import side_of
@@ -292,14 +292,14 @@ def footprints(stick: StickFigure, contacts: np.ndarray, view: str, shift=None):
     return out
 
 
-def view_angles(view: str) -> tuple[int, int, int, float]:
+def view_angles(view: View) -> tuple[int, int, int, float]:
     try:
         return VIEWS[view]
     except KeyError:
         raise ConfigurationError(f"view must be one of {sorted(VIEWS)}, got {view!r}") from None
 
 
-def bone_order(stick: StickFigure, view: str) -> np.ndarray:
+def bone_order(stick: StickFigure, view: View) -> np.ndarray:
     """Bones sorted far to near (mean depth over the motion), so near limbs are drawn on top."""
     _, _, d, sign = view_angles(view)
     depth = sign * stick.points[:, :, d].mean(axis=0)
@@ -428,7 +428,7 @@ def render_strip(
     motion,
     *,
     every: int = 3,
-    view: str = "side",
+    view: View = "side",
     contacts=None,
     spacing: float = 0.0,
     height: int = 360,
@@ -536,7 +536,7 @@ def plot_strips(
     *,
     titles: Sequence[str] | None = None,
     every: int = 3,
-    view: str = "side",
+    view: View = "side",
     contacts: Sequence | None = None,
     spacing: float = 0.3,
     row_height: float = 2.0,

@@ -124,7 +124,7 @@ def _frames_for(model_a, model_b, interps, labels, relaxed) -> int:
 
 
 def profile_frames(model_a: GaitModel, model_b: GaitModel, interps, *,
-                   first_foot: str = "left") -> int:
+                   first_foot: FirstFoot = "left") -> int:
     """A static frame count that holds the relaxed profile walk of ``interps`` (for
     :func:`profile_speeds` under ``jax.grad`` / ``jax.vmap``)."""
     interps = jnp.asarray(interps, model_a.mean.dtype)
