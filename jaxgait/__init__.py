@@ -79,6 +79,9 @@ if TYPE_CHECKING:
     from .hsmm._mlpg import mlpg as mlpg
     from .io.bvh import read_bvh as read_bvh
     from .io.bvh import write_bvh as write_bvh
+    from .io.checkpoint import Checkpoint as Checkpoint
+    from .io.checkpoint import load_checkpoint as load_checkpoint
+    from .io.checkpoint import save_checkpoint as save_checkpoint
     from .io.database import BuildReport as BuildReport
     from .io.database import GaitDatabase as GaitDatabase
     from .io.database import Take as Take
@@ -144,9 +147,6 @@ if TYPE_CHECKING:
     from .training._adaptation import adapt_all as adapt_all
     from .training._adaptation import adapt_all_details as adapt_all_details
     from .training._adaptation import select_model as select_model
-    from .training._checkpoint import Checkpoint as Checkpoint
-    from .training._checkpoint import load_checkpoint as load_checkpoint
-    from .training._checkpoint import save_checkpoint as save_checkpoint
     from .training._em import EMProgress as EMProgress
     from .training._em import fit_average_model as fit_average_model
     from .training._em import train_average_model as train_average_model

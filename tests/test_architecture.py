@@ -25,7 +25,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
              "data._takes", "data._synthetic"),
     "model": ("model", "model._model", "io.model_file", "io"),
     "training": ("training", "training._statistics", "training._solvers", "training._em",
-                 "training._checkpoint", "training._transforms",
+                 "io.checkpoint", "training._transforms",
                  "training._adaptation", "training._sat", "training._pipeline"),
     "synthesis and control": ("synthesis", "synthesis._interpolation", "synthesis._limits",
                               "synthesis._synthesis", "synthesis._batch", "synthesis._control",

@@ -1,5 +1,8 @@
 """Checkpoints of long training runs: the model, the iteration, the history, extra state.
 
+The file format lives in ``io/`` with the other file formats; it sits in the training layer
+(docs/architecture.md), as it stores the EM's progress reports.
+
 One HDF5 file, written atomically (temporary file in the same folder, fsync, ``os.replace``), so
 a run killed while checkpointing leaves the previous checkpoint complete. Layout
 (``schema_version`` 1)::
@@ -27,10 +30,10 @@ import h5py
 import numpy as np
 
 from ..errors import JaxgaitError, ModelFileError, SchemaVersionError
-from ..io._atomic import atomic_path
-from ..io.model_file import array_fields, model_from_fields, static_fields
 from ..model._model import GaitModel
-from ._em import EMProgress
+from ..training._em import EMProgress
+from ._atomic import atomic_path
+from .model_file import array_fields, model_from_fields, static_fields
 
 __all__ = ["Checkpoint", "save_checkpoint", "load_checkpoint", "CHECKPOINT_SCHEMA_VERSION"]
 
