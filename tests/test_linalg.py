@@ -153,6 +153,46 @@ def test_newton_polish_finishes_a_stopped_bfgs_fit_and_never_worsens_one():
     np.testing.assert_array_equal(newton_polish(saddle, sol, None).value, sol.value)
 
 
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_converged_judges_by_the_decrease_a_newton_step_achieves(dtype):
+    """``converged`` of a stopped fit: what is left to gain is the smaller of the predicted
+    Newton decrement and the decrease a backtracked Newton step achieves. Oracles in closed form:
+    ``f(v) = v^2 / 2 + a sin(v / a)`` with ``a = 1e-5`` has ``g(0) = 1`` and ``H(0) = 1``, so the
+    prediction is 1/2, yet ``|f - v^2 / 2| <= a`` everywhere, so no step can gain more than
+    ``2a`` below ``f(0) = 0``, far under ``sqrt(eps)``: converged (the float32 case of a
+    gradient that is noise at the resolution of the objective). The plain quadratic at the
+    same point with ``g = 1`` is 1/2 away from its optimum: not converged. An indefinite
+    Hessian is never converged, even with a tiny gradient."""
+    from types import SimpleNamespace
+
+    import optimistix as optx
+
+    from jaxgait.internal import converged
+
+    stopped = optx.RESULTS.max_steps_reached
+    a = 1e-5
+
+    def wiggly(v, _):
+        return 0.5 * jnp.sum(v**2) + a * jnp.sum(jnp.sin(v / a))
+
+    def quadratic(v, _):
+        return 0.5 * jnp.sum((v - 1.0) ** 2)
+
+    def saddle(v, _):
+        return v[0] ** 2 - v[1] ** 2
+
+    v0 = jnp.zeros(1, dtype)
+    g, h = jax.grad(wiggly)(v0, None), jax.hessian(wiggly)(v0, None)
+    np.testing.assert_allclose([g[0], h[0, 0]], [1.0, 1.0], rtol=1e-6)  # prediction: 1/2
+    assert bool(converged(wiggly, SimpleNamespace(value=v0, result=stopped), None))
+    assert not bool(converged(quadratic, SimpleNamespace(value=v0, result=stopped), None))
+    near = jnp.asarray([1e-9, 1e-9], dtype)
+    assert not bool(converged(saddle, SimpleNamespace(value=near, result=stopped), None))
+    # optimistix's own verdict stands
+    ok = optx.RESULTS.successful
+    assert bool(converged(quadratic, SimpleNamespace(value=v0, result=ok), None))
+
+
 @pytest.mark.parametrize("n", [1, 2, 3])
 def test_cofactor_path_matches_the_elimination(rng, n):
     """Matrices up to 3x3 go by cofactors; the elimination (lu_factor / lu_solve) is the

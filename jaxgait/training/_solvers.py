@@ -14,6 +14,33 @@ from .. import _linalg
 __all__ = ["newton_polish", "converged"]
 
 
+_BACKTRACK = (1.0, 0.5, 0.25, 0.125)
+
+
+def _newton_step(fun, v):
+    """The exact Newton step ``H^-1 g`` of ``fun`` at ``v``, the gradient ``g`` and whether the
+    step exists (a Hessian that is not positive definite has no Cholesky factor: ``ok`` is
+    False, the step is zero)."""
+    grad = jax.grad(fun)(v)
+    hess = jax.hessian(fun)(v)
+    chol = _linalg.cholesky(0.5 * (hess + hess.T))  # no LAPACK: see _linalg
+    step = _linalg.cholesky_solve(chol, grad)
+    ok = jnp.all(jnp.isfinite(chol)) & jnp.all(jnp.isfinite(step))
+    return jnp.where(ok, step, 0.0), grad, ok
+
+
+def _backtracked(fun, v, step):
+    """The best of ``v - t step`` over ``t`` in ``_BACKTRACK`` and its objective (a candidate
+    whose value is not finite counts as +inf)."""
+    ts = jnp.asarray(_BACKTRACK, dtype=v.dtype)
+    candidates = v[None, :] - ts[:, None] * step[None, :]
+    values = jax.vmap(fun)(candidates)
+    values = jnp.where(jnp.isfinite(values) & jnp.all(jnp.isfinite(candidates), axis=1),
+                       values, jnp.inf)
+    best = jnp.argmin(values)
+    return candidates[best], values[best]
+
+
 def newton_polish(objective, sol, args, *, exact_hessian_size: int = 64, steps: int = 3):
     """``sol`` with its value moved by ``steps`` exact Newton steps, each kept only where it
     lowers the objective (fits of ONE array of at most ``exact_hessian_size`` parameters; others
@@ -22,10 +49,12 @@ def newton_polish(objective, sol, args, *, exact_hessian_size: int = 64, steps: 
     BFGS in float32 stops where rounding leaves its line search no decrease, sometimes just
     short of the Newton-decrement test of :func:`converged`; from there the exact Newton step of
     these small, smooth fits (CMLLR blocks of a joint, duration transforms) is the quadratically
-    convergent finish. A Hessian that is not positive definite, or a step that does not lower
-    the objective, leaves the value unchanged. One step was not always enough: in the 18-group
-    run of ``jaxgait demo --small`` one transform fit of one group was still short of the test
-    after it (a ConvergenceWarning about the library's own data); with three, every fit passes.
+    convergent finish. Each step backtracks (``t = 1, 1/2, 1/4, 1/8`` of the Newton step, the
+    best kept) where rounding makes the full step overshoot. A Hessian that is not positive
+    definite, or a step that does not lower the objective, leaves the value unchanged. One step
+    was not always enough: in the 18-group run of ``jaxgait demo --small`` one transform fit of
+    one group was still short of the test after it (a ConvergenceWarning about the library's
+    own data); with three, every fit passes.
     """
     y = sol.value
     leaves = jax.tree_util.tree_leaves(y)
@@ -38,12 +67,10 @@ def newton_polish(objective, sol, args, *, exact_hessian_size: int = 64, steps: 
         return objective(v.reshape(shape), args)
 
     def newton(_, v):
-        grad = jax.grad(fun)(v)
-        hess = jax.hessian(fun)(v)
-        step = _linalg.cholesky_solve(_linalg.cholesky(0.5 * (hess + hess.T)), grad)
-        new = v - step
-        f_new = fun(new)
-        better = jnp.all(jnp.isfinite(new)) & jnp.isfinite(f_new) & (f_new <= fun(v))
+        f_v = fun(v)
+        step, _, ok = _newton_step(fun, v)
+        new, f_new = _backtracked(fun, v, step)
+        better = ok & (f_new <= f_v)
         return jnp.where(better, new, v)
 
     value = jax.lax.fori_loop(0, steps, newton, flat).reshape(shape)
@@ -60,10 +87,14 @@ def converged(objective, sol, args, *, exact_hessian_size: int = 64):
     step would still make), against ``sqrt(eps) (1 + |f|)``. For fits of at most
     ``exact_hessian_size`` parameters (every duration fit, CMLLR blocks of a joint) ``g`` and
     ``H`` are the exact gradient and Hessian of ``objective`` there (a Hessian that is not
-    positive definite counts as not converged); for bigger fits, the gradient and the
-    inverse-Hessian estimate BFGS holds in its state. In float32 BFGS's line search stalls near
-    the optimum (rounding makes no step a decrease) before its tolerance on the iterates is met;
-    such an iterate is as good as the dtype allows.
+    positive definite counts as not converged), and the decrement is the smaller of that
+    prediction and the decrease a backtracked Newton step (``t = 1 .. 1/8``) actually achieves:
+    in float32, near the optimum of an ill-conditioned fit, ``g`` is rounding noise and
+    ``g^T H^-1 g`` predicts gains that no step realises (the full ``jaxgait demo`` reported one
+    such fit of 123 groups as unconverged). For bigger fits, the decrement comes from the
+    gradient and the inverse-Hessian estimate BFGS holds in its state. In float32 BFGS's line
+    search stalls near the optimum (rounding makes no step a decrease) before its tolerance on
+    the iterates is met; such an iterate is as good as the dtype allows.
     """
     y = sol.value
     leaves = jax.tree_util.tree_leaves(y)
@@ -75,12 +106,11 @@ def converged(objective, sol, args, *, exact_hessian_size: int = 64):
         def fun(v):
             return objective(v.reshape(leaves[0].shape), args)
 
-        grad = jax.grad(fun)(flat)
-        hess = jax.hessian(fun)(flat)
-        chol = _linalg.cholesky(0.5 * (hess + hess.T))  # no LAPACK: see _linalg
-        step = _linalg.cholesky_solve(chol, grad)
-        decrement = 0.5 * jnp.abs(grad @ step)
-        decrement = jnp.where(jnp.all(jnp.isfinite(chol)), decrement, jnp.inf)
+        step, grad, ok = _newton_step(fun, flat)
+        predicted = 0.5 * jnp.abs(grad @ step)
+        _, f_best = _backtracked(fun, flat, step)
+        achieved = jnp.maximum(f - f_best, 0.0)
+        decrement = jnp.where(ok, jnp.minimum(predicted, achieved), jnp.inf)
     else:
         info = sol.state.f_info
         grad = info.grad
