@@ -55,7 +55,7 @@ REPO = Path(__file__).resolve().parents[1]
 MODULES: dict[str, list[str]] = {
     "_em": ["tests/test_em.py", "tests/test_training_oracles.py"],
     "_statistics": ["tests/test_em.py", "tests/test_training_oracles.py"],
-    "_solvers": ["tests/test_training_oracles.py", "tests/test_em.py"],
+    "_solvers": ["tests/test_linalg.py", "tests/test_training_oracles.py", "tests/test_em.py"],
     "_transforms": ["tests/test_training_oracles.py", "tests/test_adaptation.py"],
     "_adaptation": ["tests/test_adaptation.py", "tests/test_training_oracles.py"],
     "_sat": ["tests/test_training_oracles.py", "tests/test_adaptation.py"],

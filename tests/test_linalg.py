@@ -160,9 +160,9 @@ def test_converged_judges_by_the_decrease_a_newton_step_achieves(dtype):
     ``f(v) = v^2 / 2 + a sin(v / a)`` with ``a = 1e-5`` has ``g(0) = 1`` and ``H(0) = 1``, so the
     prediction is 1/2, yet ``|f - v^2 / 2| <= a`` everywhere, so no step can gain more than
     ``2a`` below ``f(0) = 0``, far under ``sqrt(eps)``: converged (the float32 case of a
-    gradient that is noise at the resolution of the objective). The plain quadratic at the
-    same point with ``g = 1`` is 1/2 away from its optimum: not converged. An indefinite
-    Hessian is never converged, even with a tiny gradient."""
+    gradient that is noise at the resolution of the objective). The quadratic
+    ``(v - 100)^2 / 2`` at 0 (``g^T H^-1 g = 10^4``) is 5000 away from its optimum: not
+    converged. An indefinite Hessian is never converged, even with a tiny gradient."""
     from types import SimpleNamespace
 
     import optimistix as optx
@@ -176,7 +176,7 @@ def test_converged_judges_by_the_decrease_a_newton_step_achieves(dtype):
         return 0.5 * jnp.sum(v**2) + a * jnp.sum(jnp.sin(v / a))
 
     def quadratic(v, _):
-        return 0.5 * jnp.sum((v - 1.0) ** 2)
+        return 0.5 * jnp.sum((v - 100.0) ** 2)
 
     def saddle(v, _):
         return v[0] ** 2 - v[1] ** 2
@@ -191,6 +191,42 @@ def test_converged_judges_by_the_decrease_a_newton_step_achieves(dtype):
     # optimistix's own verdict stands
     ok = optx.RESULTS.successful
     assert bool(converged(quadratic, SimpleNamespace(value=v0, result=ok), None))
+
+
+def test_newton_polish_backtracks_an_overshooting_step_and_converged_is_relative():
+    """Two closed forms (float64). The pseudo-Huber ``f(v) = sqrt(1 + v^2)`` at ``v = 1`` has
+    ``g = 1/sqrt(2)`` and ``H = 2^(-3/2)``: the full Newton step ``H^-1 g = 2`` lands on
+    ``v = -1`` (no decrease), half of it on the optimum ``v = 0``; one polished step must pick
+    it. ``converged`` compares what is left to gain with ``sqrt(eps) (1 + |f|)``: a quadratic
+    ``1e-6`` above its optimum is converged when the objective's level is ``1e4`` (the bar is
+    1.5e-4) and not when it is 0 (the bar is 1.5e-8)."""
+    from types import SimpleNamespace
+
+    import equinox as eqx
+    import optimistix as optx
+
+    from jaxgait.internal import converged, newton_polish
+
+    def huber(v, _):
+        return jnp.sum(jnp.sqrt(1.0 + v**2))
+
+    sol = optx.minimise(huber, optx.BFGS(rtol=1e-12, atol=1e-12), jnp.ones(1, jnp.float64),
+                        max_steps=1, throw=False)
+    sol = eqx.tree_at(lambda s: s.value, sol, jnp.ones(1, jnp.float64))
+    polished = newton_polish(huber, sol, None, steps=1)
+    np.testing.assert_allclose(polished.value, [0.0], atol=1e-12)
+
+    stopped = optx.RESULTS.max_steps_reached
+    d = np.sqrt(2e-6)  # 0.5 d^2 = 1e-6 left to gain
+
+    def level(offset):
+        def objective(v, _):
+            return 0.5 * jnp.sum((v - 1.0) ** 2) + offset
+        return objective
+
+    at = SimpleNamespace(value=jnp.asarray([1.0 - d]), result=stopped)
+    assert bool(converged(level(1e4), at, None))
+    assert not bool(converged(level(0.0), at, None))
 
 
 @pytest.mark.parametrize("n", [1, 2, 3])
