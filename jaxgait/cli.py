@@ -629,7 +629,7 @@ def cmd_adapt(args) -> int:
                 "adaptation uses; retrain with jaxgait train --feet to change them")
     with GaitDatabase.open(database) as db:
         groups = {tuple(getattr(k, f) for f in by) for k in db.takes()}
-    _stage(f"adapting the average model to {len(groups)} groups ({'x'.join(by)}); "
+    _stage(f"adapting the average model to {len(groups)} groups ({' x '.join(by)}); "
            "compiled once for all groups")
     t0 = time.perf_counter()
     def adapted(done: int, total: int) -> None:  # plain lines when not drawing a bar

@@ -7,6 +7,8 @@ and Winter's segment fractions of height.
 
 from __future__ import annotations
 
+import warnings
+
 import jax
 import numpy as np
 import pytest
@@ -276,6 +278,24 @@ def test_detect_steps_recovers_true_boundaries(takes):
         assert found.labels == steps.labels, (s, st, found.labels, steps.labels)
         gap = np.abs(np.asarray(found.boundaries) - np.asarray(steps.boundaries)).max()
         assert gap <= 2, (s, st, found.boundaries, steps.boundaries)
+
+
+def test_a_three_step_walk_has_a_measured_speed():
+    """A 3-step walk (start, one cyclic step, stop) has no strike between its 2nd and
+    second-to-last: its speed is measured from its first to its last strike (it was 0 / 0,
+    a RuntimeWarning and a NaN speed), and comes out near the longer walks' steady speed."""
+    seed = _seed_from_key(jax.random.key(0))
+    subject = _subject_from_seed(seed, 2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        _, steps, attrs = _synthetic_take_with_attrs(subject, "normal", take=0, fps=30.0,
+                                                     n_steps=3, key=None, seed=seed)
+    _, _, long = _synthetic_take_with_attrs(subject, "normal", take=0, fps=30.0, n_steps=8,
+                                            key=None, seed=seed)
+    assert len(steps.labels) == 3
+    assert np.isfinite(attrs["speed"])
+    # the stop step is slower than a cyclic one: the 3-step speed is lower, but not far
+    assert 0.6 * long["speed"] < attrs["speed"] < 1.05 * long["speed"], (attrs, long["speed"])
 
 
 def test_all_default_subjects_order_their_speeds():

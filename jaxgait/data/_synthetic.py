@@ -654,8 +654,9 @@ def _make_take(subject: SyntheticSubject, style: str, fps: float, n_steps: int |
         ("start_" if i == 0 else "stop_" if i == n - 1 else "") + names[strike_foot[i]]
         for i in range(n)
     )
-    # speed over the steady part (between the 2nd and the second-to-last strike)
-    i0, i1 = hs[1], hs[-2]
+    # speed over the steady part (between the 2nd and the second-to-last strike); a 3-step
+    # walk has no such part (they are the same strike): from its first to its last strike
+    i0, i1 = (hs[1], hs[-2]) if hs[-2] > hs[1] else (hs[0], hs[-1])
     speed = float(np.linalg.norm(root[i1, [0, 2]] - root[i0, [0, 2]]) / ((i1 - i0) / fps))
     attrs = dict(subject.attrs())
     attrs.update(
