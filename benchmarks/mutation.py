@@ -7,7 +7,9 @@ a run lasts, and a mutant of a newer file in an older copy fails for the wrong r
 ``--worktree`` snapshots the working tree instead), copy it to a temporary folder per worker,
 apply ONE mutant to ONE module, run that module's fast test files with ``pytest -x -q``
 (per-mutant timeout), record killed/survived, restore the module, next mutant. Line numbers
-are those of the snapshot.
+are those of the snapshot. Each worker keeps a persistent XLA compilation cache, so that only
+the programs a mutant changes are compiled again (a surviving mutant costs about a third of a
+cold run).
 
 Mutants (found with ``ast``, applied one at a time by rewriting the module with
 ``ast.unparse``; comments and formatting are lost in the mutated copy, semantics are kept):
@@ -180,8 +182,15 @@ def _copy_repo(dest: Path, source: Path) -> None:
 
 
 def _run_tests(workdir: Path, module: str, timeout: float) -> tuple[str, str]:
+    # one persistent XLA compilation cache per worker copy: a mutant changes the programs that
+    # contain its line only, every other jitted function of the test files is read back from
+    # the cache instead of compiled again (test_em.py + test_training_oracles.py: 208 s with a
+    # cold cache, 72 s warm, measured 2026-12-22 on the 2-core box)
     env = dict(os.environ, PYTHONPATH=str(workdir), JAX_PLATFORMS="cpu",
-               PYTHONDONTWRITEBYTECODE="1")
+               PYTHONDONTWRITEBYTECODE="1",
+               JAX_COMPILATION_CACHE_DIR=str(workdir / ".jax-cache"),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+               JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
     cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
            "-p", "no:randomly", "-m", "not slow", "-W", "ignore", *MODULES[module]]
     try:
