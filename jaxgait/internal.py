@@ -54,6 +54,7 @@ from .training._em import global_variance_floor as global_variance_floor
 from .training._em import initial_model as initial_model
 from .training._em import max_duration_for as max_duration_for
 from .training._em import maximise as maximise
+from .training._em import maximise_reporting as maximise_reporting
 from .training._em import model_log_likelihood as model_log_likelihood
 from .training._em import stride_scale_of as stride_scale_of
 from .training._em import take_features_np as take_features_np

@@ -91,6 +91,31 @@ def test_em_log_likelihood_never_decreases(fake):
     np.testing.assert_allclose(total, ll[-1], rtol=1e-10)
 
 
+def test_a_progress_record_without_the_duration_count_says_none_stopped_early():
+    """``EMProgress.unconverged_durations`` defaults to 0: a record made without it (a user's
+    callback, the history of a checkpoint written before the field existed) claims no duration
+    fit stopped early."""
+    rec = EMProgress(iteration=1, log_likelihood=-10.0, per_frame=-1.0,
+                     relative_improvement=0.1, empty_states=(), failed_takes=0)
+    assert rec.unconverged_durations == 0
+
+
+def test_model_log_likelihood_per_frame_and_one_impossible_take(fake):
+    """``(total, per_frame)``: per_frame is total / the takes' frames; a take the model cannot
+    explain (fewer frames than its states) makes both ``-inf``, even one of many."""
+    takes = fake["takes"][:4]
+    model = initial_model(takes, fake["skel"], fps=30.0, dtype=jnp.float64)
+    maxd = max_duration_for(takes, N)
+    total, per = model_log_likelihood(model, takes, max_duration=maxd)
+    frames = sum(len(t.static) for t in takes)
+    assert np.isfinite(total) and total < 0
+    np.testing.assert_allclose(per, total / frames, rtol=1e-12)
+    # 6 frames for 2 steps of N = 5 states: fewer frames than states, no segmentation exists
+    t0 = takes[0]
+    bad = TrainingTake(np.asarray(t0.static)[:6], np.asarray(t0.labels)[:2], np.array([0, 3, 6]))
+    assert model_log_likelihood(model, [*takes, bad], max_duration=maxd) == (-np.inf, -np.inf)
+
+
 def test_em_stops_on_tolerance(fake):
     _, hist = fit_average_model(fake["takes"], fake["skel"], fps=30.0, max_iterations=50,
                                 tolerance=1e-2, dtype=jnp.float64)

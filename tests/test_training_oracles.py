@@ -35,6 +35,7 @@ from jaxgait.internal import (
     map_update,
     max_duration_for,
     maximise,
+    maximise_reporting,
 )
 from jaxgait.internal import _transforms_module as _ad  # noqa: E402
 from jaxgait.internal import update_durations as _update_durations
@@ -371,6 +372,100 @@ def test_maximise_matches_closed_form():
                                rtol=1e-10)
     np.testing.assert_allclose(np.asarray(new.duration_mean), m_true, rtol=2e-3)
     np.testing.assert_allclose(np.asarray(new.duration_variance), v_true, rtol=5e-3)
+
+
+@pytest.mark.parametrize("entry", ["maximise", "maximise_reporting"])
+def test_maximise_defaults_are_the_documented_floors(entry):
+    """With their defaults, both M-step entry points update a state seen in more than one frame
+    (``min_occupancy=1``, observations and durations alike) and floor a duration variance at
+    one frame^2 (``min_duration_variance=1``): a state seen in 0.5 frames keeps its parameters,
+    one seen in 1.5 frames takes the closed form, and a state whose durations are all 4 frames
+    gets mean 4 and variance 1 (a spike's best discretised Gaussian has the smallest variance
+    allowed)."""
+    rng = np.random.default_rng(7)
+    model, gamma, obs, chi = _map_problem(rng)
+    gamma[:, 1, 2] *= 0.5 / gamma[:, 1, 2].sum()
+    gamma[:, 0, 1] *= 1.5 / gamma[:, 0, 1].sum()
+    chi[1, 2] *= 0.5 / chi[1, 2].sum()
+    chi[0, 1] = 20 * _discrete_gaussian(4.0, 2.5, chi.shape[-1])
+    chi[0, 1] *= 1.5 / chi[0, 1].sum()
+    chi[1, 0] = 0.0
+    chi[1, 0, 3] = 25.0  # every duration of state (1, 0) is 4 frames
+    stats = _statistics_from_posteriors(gamma, obs, chi, 3)
+    floor = jnp.full(3, 0.05)
+    new = maximise(model, stats, floor) if entry == "maximise" else \
+        maximise_reporting(model, stats, floor)[0]
+    occ = gamma.sum(0)[..., None]
+    mu = np.einsum("tmn,tf->mnf", gamma, obs) / occ
+    for name in ("mean", "variance", "duration_mean", "duration_variance"):
+        np.testing.assert_array_equal(np.asarray(getattr(new, name))[1, 2],
+                                      np.asarray(getattr(model, name))[1, 2], err_msg=name)
+    np.testing.assert_allclose(np.asarray(new.mean)[0, 1], mu[0, 1], rtol=1e-12)
+    assert abs(float(new.duration_mean[0, 1]) - float(model.duration_mean[0, 1])) > 1e-3
+    np.testing.assert_allclose(float(new.duration_mean[1, 0]), 4.0, atol=1e-3)
+    np.testing.assert_allclose(float(new.duration_variance[1, 0]), 1.0, atol=1e-3)
+
+
+def test_initial_model_floors_duration_variances_at_one_frame():
+    """Steps of 10 frames split uniformly into 5 states: every state lasts exactly 2 frames, so
+    the moments give variance 0 and the default floor ``min_duration_variance=1`` applies."""
+    rng = np.random.default_rng(8)
+    takes = [TrainingTake(rng.normal(size=(40, 3)), np.array([0, 1, 0, 1], np.int32),
+                          np.array([0, 10, 20, 30, 40])) for _ in range(2)]
+    init = initial_model(takes, _skeleton(1, rng), fps=30.0, step_names=("a", "b"),
+                         windows=STATIC, dtype=jnp.float64)
+    np.testing.assert_array_equal(np.asarray(init.duration_mean), 2.0)
+    np.testing.assert_array_equal(np.asarray(init.duration_variance), 1.0)
+
+
+def test_initial_model_is_the_moments_of_the_uniform_split():
+    """Frame t of a step of L frames goes to state floor(5 t / L); a state seen in more than one
+    frame gets its frames' moments, variances floored at 0.01 x the global variance (a state of
+    constant frames), a state of one frame the global mean and variance (+ floor); durations
+    are the moments of the segment lengths, variances floored at one frame^2, a state with one
+    segment the variance of all segments (a plain-loop oracle). Step model "c" is seen once in
+    10 frames (2 per state: moments), "d" once in 5 (1 per state: global)."""
+    rng = np.random.default_rng(9)
+    takes = []
+    for n_take, lengths in enumerate(([10, 13, 11, 17], [12, 10, 14, 11], [15, 12, 10, 13])):
+        labels = [0, 1, 0, 1] + ([2, 3] if n_take == 0 else [])
+        lengths = lengths + ([10, 5] if n_take == 0 else [])
+        b = np.concatenate([[0], np.cumsum(lengths)])
+        x = rng.normal(size=(b[-1], 3)) * [1.0, 2.0, 0.5] + [0.0, 1.0, -1.0]
+        for i in (1, 3):  # state 4 of step model "b": constant frames
+            n = b[i + 1] - b[i]
+            state = (5 * np.arange(n)) // n
+            x[b[i]:b[i + 1]][state == 4] = [0.3, -0.2, 0.1]
+        takes.append(TrainingTake(x, np.array(labels, np.int32), b))
+    init = initial_model(takes, _skeleton(1, rng), fps=30.0, step_names=("a", "b", "c", "d"),
+                         windows=STATIC, dtype=jnp.float64)
+    frames = {(m, s): [] for m in range(4) for s in range(5)}
+    lengths = {(m, s): [] for m in range(4) for s in range(5)}
+    for t in takes:
+        for i, lab in enumerate(t.labels):
+            n = t.boundaries[i + 1] - t.boundaries[i]
+            for s in range(5):
+                seg = [t.static[t.boundaries[i] + k] for k in range(n) if (5 * k) // n == s]
+                frames[(int(lab), s)] += seg
+                lengths[(int(lab), s)].append(len(seg))
+    everything = np.concatenate([t.static for t in takes])
+    floor = 0.01 * everything.var(axis=0)
+    all_lengths = [n for v in lengths.values() for n in v]
+    for (m, s), f in frames.items():
+        f = np.asarray(f)
+        if len(f) > 1:
+            mean, var = f.mean(0), np.maximum(f.var(0), floor)
+        else:
+            mean, var = everything.mean(0), everything.var(0) + floor
+        np.testing.assert_allclose(np.asarray(init.mean)[m, s], mean, rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(init.variance)[m, s], var, rtol=1e-10)
+        d = lengths[(m, s)]
+        np.testing.assert_allclose(float(init.duration_mean[m, s]), np.mean(d), rtol=1e-12)
+        dv = max(np.var(d), 1.0) if len(d) > 1 else max(np.var(all_lengths), 1.0)
+        np.testing.assert_allclose(float(init.duration_variance[m, s]), dv, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(init.variance)[1, 4], floor, rtol=1e-10)
+    assert [len(frames[(2, s)]) for s in range(5)] == [2] * 5
+    assert [len(frames[(3, s)]) for s in range(5)] == [1] * 5
 
 
 @pytest.mark.parametrize("m_true,v_true", [(4.3, 2.0), (2.2, 1.3), (8.5, 6.0)])

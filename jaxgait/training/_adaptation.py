@@ -21,7 +21,7 @@ from ..data._takes import TrainingTake, as_training_takes, convert_takes
 from ..data._validation import validate_training_takes
 from ..errors import ConfigurationError
 from ..model._model import GaitModel
-from ._em import max_duration_for, stride_scale_of
+from ._em import MIN_DURATION_VARIANCE, max_duration_for, stride_scale_of
 from ._statistics import TakeBatch, gait_statistics, make_batch
 from ._transforms import (
     GaitTransform,
@@ -79,7 +79,7 @@ class AdaptationConfig:
     map_tau: float | None = 10.0
     map_duration_tau: float = 2.0
     map_variances: bool = False
-    min_duration_variance: float = 1.0
+    min_duration_variance: float = MIN_DURATION_VARIANCE
     variance_floor_ratio: float = 0.1
     solver_tolerance: float | None = None
     solver_max_steps: int = 100

@@ -47,12 +47,19 @@ __all__ = [
     "model_log_likelihood",
 ]
 
+MIN_OCCUPANCY = 1.0
+"""Frames (summed state posterior): a state seen in no more than this keeps its parameters in
+an M-step, observations and durations alike (the default of every training entry point)."""
+MIN_DURATION_VARIANCE = 1.0
+"""Frames^2: the smallest state-duration variance training fits (one frame's spread: the
+durations are whole frames)."""
+
 
 # ---------------------------------------------------------------------------------- M-step
 def _duration_q(mean, var, hist, max_duration):
     """sum_d hist[d] log p(d; mean, var) for ONE state."""
-    logp = duration_log_pmf(mean[None], var[None], max_duration)[0]
-    return jnp.sum(hist * logp)
+    # one state as a (1,) states axis: (1, max_duration) log pmf, summed against (max_duration,)
+    return jnp.sum(hist * duration_log_pmf(mean[None], var[None], max_duration))
 
 
 def update_durations(
@@ -115,8 +122,8 @@ def maximise(
     stats: GaitStatistics,
     variance_floor: Array,
     *,
-    min_occupancy: float = 1.0,
-    min_duration_variance: float = 1.0,
+    min_occupancy: float = MIN_OCCUPANCY,
+    min_duration_variance: float = MIN_DURATION_VARIANCE,
 ) -> GaitModel:
     """Closed-form EM update of one model from its statistics (states without data unchanged).
 
@@ -137,8 +144,8 @@ def maximise_reporting(
     stats: GaitStatistics,
     variance_floor: Array,
     *,
-    min_occupancy: float = 1.0,
-    min_duration_variance: float = 1.0,
+    min_occupancy: float = MIN_OCCUPANCY,
+    min_duration_variance: float = MIN_DURATION_VARIANCE,
 ) -> tuple[GaitModel, Array]:
     """:func:`maximise`, and the number of states whose duration fit did not converge."""
     occ = stats.occupancy[..., None]
@@ -232,7 +239,7 @@ def initial_model(
     step_names: Sequence[str] | None = None,
     windows=HTS_WINDOWS,
     variance_floor_fraction: float = 0.01,
-    min_duration_variance: float = 1.0,
+    min_duration_variance: float = MIN_DURATION_VARIANCE,
     min_variance: float = 1e-6,
     dtype=jnp.float32,
 ) -> GaitModel:
@@ -375,8 +382,8 @@ def fit_average_model(
     tolerance: float = 1e-4,
     variance_floor_fraction: float = 0.01,
     min_variance: float = 1e-6,
-    min_duration_variance: float = 1.0,
-    min_occupancy: float = 1.0,
+    min_duration_variance: float = MIN_DURATION_VARIANCE,
+    min_occupancy: float = MIN_OCCUPANCY,
     n_states: int = 5,
     init: GaitModel | None = None,
     dtype=jnp.float32,
@@ -489,7 +496,7 @@ def train_average_model(
     max_iterations: int = 20,
     tolerance: float = 1e-4,
     variance_floor_fraction: float = 0.01,
-    min_duration_variance: float = 1.0,
+    min_duration_variance: float = MIN_DURATION_VARIANCE,
     dtype=jnp.float32,
     callback: Callable[[EMProgress], None] | None = None,
     progress: bool = True,
