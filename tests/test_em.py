@@ -15,10 +15,12 @@ from jaxgait import EMProgress, fit_average_model, hsmm_posterior, take_features
 from jaxgait.internal import (
     TrainingTake,
     gait_statistics,
+    global_variance_floor,
     initial_model,
     make_batch,
     max_duration_for,
     model_log_likelihood,
+    stride_scale_of,
     take_features_np,
 )
 
@@ -85,6 +87,12 @@ def test_em_log_likelihood_never_decreases(fake):
     assert len(hist) == 9 and seen == hist
     assert np.all(np.diff(ll) >= -1e-8 * np.abs(ll[:-1])), np.diff(ll)
     assert ll[-1] > ll[0] + 1.0  # and it did improve
+    # each record's relative improvement and per-frame value, from the likelihoods themselves
+    rel = np.array([h.relative_improvement for h in hist])
+    assert rel[0] == np.inf
+    np.testing.assert_allclose(rel[1:], np.diff(ll) / np.abs(ll[:-1]), rtol=1e-12)
+    frames = sum(len(t.static) for t in fake["takes"])
+    np.testing.assert_allclose([h.per_frame for h in hist], ll / frames, rtol=1e-12)
     # the returned model is the last one: its likelihood is the last entry
     maxd = max_duration_for(fake["takes"], N)
     total, _ = model_log_likelihood(model, fake["takes"], max_duration=maxd)
@@ -114,6 +122,32 @@ def test_model_log_likelihood_per_frame_and_one_impossible_take(fake):
     t0 = takes[0]
     bad = TrainingTake(np.asarray(t0.static)[:6], np.asarray(t0.labels)[:2], np.array([0, 3, 6]))
     assert model_log_likelihood(model, [*takes, bad], max_duration=maxd) == (-np.inf, -np.inf)
+
+
+def test_stride_scale_is_the_ratio_of_the_summed_paths():
+    """sum(recorded path) / sum(rebuilt path) over the takes; 1 when nothing was measured."""
+    x = np.zeros((10, 6))
+    mk = lambda rec, reb: TrainingTake(x, np.array([0]), np.array([0, 10]),  # noqa: E731
+                                       recorded_path=rec, rebuilt_path=reb)
+    np.testing.assert_allclose(stride_scale_of([mk(3.0, 2.0), mk(2.0, 2.0)]), 5.0 / 4.0)
+    assert stride_scale_of([mk(0.0, 0.0)]) == 1.0
+    assert stride_scale_of([mk(2.0, 0.0)]) == 1.0 and stride_scale_of([mk(0.0, 2.0)]) == 1.0
+
+
+def test_global_variance_floor_of_few_valid_frames(fake):
+    """fraction x the variance over the valid frames of weighted takes, at least min_variance;
+    with one valid frame the variance is 0 (the floor is min_variance), with none too (no
+    division by zero)."""
+    batch = make_batch(fake["takes"][:3], dtype=jnp.float64)
+    n = np.asarray(batch.n_frames)
+    obs = np.asarray(batch.observations)
+    valid = np.concatenate([obs[i, :n[i]] for i in range(3)])
+    np.testing.assert_allclose(np.asarray(global_variance_floor(batch, 0.1)),
+                               np.maximum(0.1 * valid.var(axis=0), 1e-6), rtol=1e-10)
+    one = eqx.tree_at(lambda b: b.n_frames, batch, jnp.asarray([1, 0, 0], batch.n_frames.dtype))
+    np.testing.assert_array_equal(np.asarray(global_variance_floor(one, 0.1, 1e-6)), 1e-6)
+    none = eqx.tree_at(lambda b: b.weight, batch, jnp.zeros_like(batch.weight))
+    np.testing.assert_array_equal(np.asarray(global_variance_floor(none, 0.1, 1e-6)), 1e-6)
 
 
 def test_em_stops_on_tolerance(fake):

@@ -14,6 +14,8 @@ CMLLR recovery also show that a wrong Jacobian weight (beta x 0.8) misses their 
 
 from __future__ import annotations
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -423,13 +425,14 @@ def test_initial_model_is_the_moments_of_the_uniform_split():
     frame gets its frames' moments, variances floored at 0.01 x the global variance (a state of
     constant frames), a state of one frame the global mean and variance (+ floor); durations
     are the moments of the segment lengths, variances floored at one frame^2, a state with one
-    segment the variance of all segments (a plain-loop oracle). Step model "c" is seen once in
-    10 frames (2 per state: moments), "d" once in 5 (1 per state: global)."""
+    segment the variance of all segments (a plain-loop oracle). Step model "c" is seen twice,
+    in 10 and 25 frames (2 and 5 per state: two segments), "d" once in 5 (1 per state: global),
+    "e" never."""
     rng = np.random.default_rng(9)
     takes = []
-    for n_take, lengths in enumerate(([10, 13, 11, 17], [12, 10, 14, 11], [15, 12, 10, 13])):
-        labels = [0, 1, 0, 1] + ([2, 3] if n_take == 0 else [])
-        lengths = lengths + ([10, 5] if n_take == 0 else [])
+    for n_take, lengths in enumerate(([10, 13, 11, 27], [12, 10, 24, 11], [15, 12, 10, 13])):
+        labels = [0, 1, 0, 1] + ([2, 3] if n_take == 0 else [2] if n_take == 1 else [])
+        lengths = lengths + ([10, 5] if n_take == 0 else [25] if n_take == 1 else [])
         b = np.concatenate([[0], np.cumsum(lengths)])
         x = rng.normal(size=(b[-1], 3)) * [1.0, 2.0, 0.5] + [0.0, 1.0, -1.0]
         for i in (1, 3):  # state 4 of step model "b": constant frames
@@ -437,10 +440,13 @@ def test_initial_model_is_the_moments_of_the_uniform_split():
             state = (5 * np.arange(n)) // n
             x[b[i]:b[i + 1]][state == 4] = [0.3, -0.2, 0.1]
         takes.append(TrainingTake(x, np.array(labels, np.int32), b))
-    init = initial_model(takes, _skeleton(1, rng), fps=30.0, step_names=("a", "b", "c", "d"),
-                         windows=STATIC, dtype=jnp.float64)
-    frames = {(m, s): [] for m in range(4) for s in range(5)}
-    lengths = {(m, s): [] for m in range(4) for s in range(5)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # step model "e" has no data: no 0 / 0
+        init = initial_model(takes, _skeleton(1, rng), fps=30.0,
+                             step_names=("a", "b", "c", "d", "e"), windows=STATIC,
+                             dtype=jnp.float64)
+    frames = {(m, s): [] for m in range(5) for s in range(5)}
+    lengths = {(m, s): [] for m in range(5) for s in range(5)}
     for t in takes:
         for i, lab in enumerate(t.labels):
             n = t.boundaries[i + 1] - t.boundaries[i]
@@ -451,8 +457,19 @@ def test_initial_model_is_the_moments_of_the_uniform_split():
     everything = np.concatenate([t.static for t in takes])
     floor = 0.01 * everything.var(axis=0)
     all_lengths = [n for v in lengths.values() for n in v]
+    assert np.var(all_lengths) > 1.0 and np.var(lengths[(1, 2)]) > 1.0  # above the floor
     for (m, s), f in frames.items():
         f = np.asarray(f)
+        if m == 4:  # no data: the global moments and the average state duration
+            np.testing.assert_allclose(np.asarray(init.mean)[m, s], everything.mean(0),
+                                       rtol=1e-12)
+            np.testing.assert_allclose(np.asarray(init.variance)[m, s],
+                                       everything.var(0) + floor, rtol=1e-10)
+            np.testing.assert_allclose(float(init.duration_mean[m, s]), np.mean(all_lengths),
+                                       rtol=1e-12)
+            np.testing.assert_allclose(float(init.duration_variance[m, s]),
+                                       np.var(all_lengths), rtol=1e-12)
+            continue
         if len(f) > 1:
             mean, var = f.mean(0), np.maximum(f.var(0), floor)
         else:
@@ -464,8 +481,21 @@ def test_initial_model_is_the_moments_of_the_uniform_split():
         dv = max(np.var(d), 1.0) if len(d) > 1 else max(np.var(all_lengths), 1.0)
         np.testing.assert_allclose(float(init.duration_variance[m, s]), dv, rtol=1e-12)
     np.testing.assert_allclose(np.asarray(init.variance)[1, 4], floor, rtol=1e-10)
-    assert [len(frames[(2, s)]) for s in range(5)] == [2] * 5
+    assert [len(frames[(2, s)]) for s in range(5)] == [7] * 5
     assert [len(frames[(3, s)]) for s in range(5)] == [1] * 5
+
+
+def test_a_flat_duration_histogram_is_capped_at_a_uniform_pmf():
+    """Durations spread evenly over the whole support: the auxiliary function keeps growing,
+    ever more slowly, with the variance (the pmf tends to the uniform one), so the fit is
+    capped at (10 max_duration)^2, where the pmf is uniform within 0.5 %."""
+    max_d = 12
+    dm, dv, _ = _update_durations(jnp.asarray(3.0), jnp.asarray(4.0), jnp.full(max_d, 5.0),
+                                  min_duration_variance=1.0, min_count=1.0)
+    cap = (10.0 * max_d) ** 2
+    assert float(dv) <= cap * (1 + 1e-12)
+    p = _discrete_gaussian(float(dm), float(dv), max_d)
+    assert np.abs(p * max_d - 1).max() < 5e-3
 
 
 @pytest.mark.parametrize("m_true,v_true", [(4.3, 2.0), (2.2, 1.3), (8.5, 6.0)])

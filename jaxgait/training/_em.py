@@ -78,7 +78,7 @@ def update_durations(
     neither improves it (a generalised EM step: the likelihood cannot decrease). Also returns
     whether BFGS stopped before its tolerance (its iterate then competes as it is).
     """
-    max_duration = hist.shape[-1]
+    max_duration = len(hist)  # one state's (max_duration,) histogram
     dtype = duration_mean.dtype
     d = jnp.arange(1, max_duration + 1, dtype=dtype)
     count = hist.sum()
