@@ -93,10 +93,52 @@ def test_em_log_likelihood_never_decreases(fake):
     np.testing.assert_allclose(rel[1:], np.diff(ll) / np.abs(ll[:-1]), rtol=1e-12)
     frames = sum(len(t.static) for t in fake["takes"])
     np.testing.assert_allclose([h.per_frame for h in hist], ll / frames, rtol=1e-12)
+    assert hist[-1].unconverged_durations == 0  # the final record fits nothing
     # the returned model is the last one: its likelihood is the last entry
     maxd = max_duration_for(fake["takes"], N)
     total, _ = model_log_likelihood(model, fake["takes"], max_duration=maxd)
     np.testing.assert_allclose(total, ll[-1], rtol=1e-10)
+
+
+def test_em_progress_bar_counts_every_likelihood(fake, monkeypatch):
+    """The bar's total is the records a full run makes (max_iterations EM steps and the final
+    model's likelihood), and it ticks once per record."""
+    import jaxgait._progress as progress
+
+    bars = []
+
+    class Bar:
+        def __init__(self, total, **kwargs):
+            self.total, self.n = total, 0
+            bars.append(self)
+
+        def update(self, k):
+            self.n += k
+
+        def set_postfix(self, **kwargs):
+            pass
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(progress, "progress_bar", Bar)
+    _, hist = fit_average_model(fake["takes"][:4], fake["skel"], fps=30.0, max_iterations=3,
+                                tolerance=0.0, dtype=jnp.float64, progress=True)
+    assert len(bars) == 1 and len(hist) == 4
+    assert bars[0].total == 4 and bars[0].n == 4
+
+
+def test_no_possible_take_stops_at_the_first_iteration(fake):
+    """Every take impossible under the initial model (states of at most 1 frame cannot cover
+    steps of 10 frames and more): a TrainingDataError naming max_duration after the first
+    record, before any M-step."""
+    takes = fake["takes"][:2]
+    assert min(int(np.min(np.diff(t.boundaries))) for t in takes) > N
+    seen = []
+    with pytest.raises(jaxgait.TrainingDataError, match="max_duration"):
+        fit_average_model(takes, fake["skel"], fps=30.0, max_iterations=3, max_duration=1,
+                          dtype=jnp.float64, callback=seen.append)
+    assert len(seen) == 1
 
 
 def test_a_progress_record_without_the_duration_count_says_none_stopped_early():
@@ -130,6 +172,7 @@ def test_stride_scale_is_the_ratio_of_the_summed_paths():
     mk = lambda rec, reb: TrainingTake(x, np.array([0]), np.array([0, 10]),  # noqa: E731
                                        recorded_path=rec, rebuilt_path=reb)
     np.testing.assert_allclose(stride_scale_of([mk(3.0, 2.0), mk(2.0, 2.0)]), 5.0 / 4.0)
+    np.testing.assert_allclose(stride_scale_of([mk(0.6, 0.8)]), 0.75)  # paths under a metre
     assert stride_scale_of([mk(0.0, 0.0)]) == 1.0
     assert stride_scale_of([mk(2.0, 0.0)]) == 1.0 and stride_scale_of([mk(0.0, 2.0)]) == 1.0
 

@@ -436,7 +436,8 @@ def fit_average_model(
     if progress:
         from .._progress import progress_bar as tqdm
 
-        bar = tqdm(total=max_iterations, desc="EM (average model)", leave=False)
+        # one tick per likelihood evaluated: each EM iteration's, and the final model's
+        bar = tqdm(total=max_iterations + 1, desc="EM (average model)", leave=False)
     prev = None
     for it in range(max_iterations + 1):
         if it < max_iterations:
