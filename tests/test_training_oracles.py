@@ -427,12 +427,12 @@ def test_initial_model_is_the_moments_of_the_uniform_split():
     are the moments of the segment lengths, variances floored at one frame^2, a state with one
     segment the variance of all segments (a plain-loop oracle). Step model "c" is seen twice,
     in 10 and 25 frames (2 and 5 per state: two segments), "d" once in 5 (1 per state: global),
-    "e" never."""
+    "e" never, "f" once in 10 (2 per state: moments)."""
     rng = np.random.default_rng(9)
     takes = []
     for n_take, lengths in enumerate(([10, 13, 11, 27], [12, 10, 24, 11], [15, 12, 10, 13])):
-        labels = [0, 1, 0, 1] + ([2, 3] if n_take == 0 else [2] if n_take == 1 else [])
-        lengths = lengths + ([10, 5] if n_take == 0 else [25] if n_take == 1 else [])
+        labels = [0, 1, 0, 1] + ([2, 3] if n_take == 0 else [2, 5] if n_take == 1 else [])
+        lengths = lengths + ([10, 5] if n_take == 0 else [25, 10] if n_take == 1 else [])
         b = np.concatenate([[0], np.cumsum(lengths)])
         x = rng.normal(size=(b[-1], 3)) * [1.0, 2.0, 0.5] + [0.0, 1.0, -1.0]
         for i in (1, 3):  # state 4 of step model "b": constant frames
@@ -443,10 +443,10 @@ def test_initial_model_is_the_moments_of_the_uniform_split():
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)  # step model "e" has no data: no 0 / 0
         init = initial_model(takes, _skeleton(1, rng), fps=30.0,
-                             step_names=("a", "b", "c", "d", "e"), windows=STATIC,
+                             step_names=("a", "b", "c", "d", "e", "f"), windows=STATIC,
                              dtype=jnp.float64)
-    frames = {(m, s): [] for m in range(5) for s in range(5)}
-    lengths = {(m, s): [] for m in range(5) for s in range(5)}
+    frames = {(m, s): [] for m in range(6) for s in range(5)}
+    lengths = {(m, s): [] for m in range(6) for s in range(5)}
     for t in takes:
         for i, lab in enumerate(t.labels):
             n = t.boundaries[i + 1] - t.boundaries[i]
@@ -483,6 +483,7 @@ def test_initial_model_is_the_moments_of_the_uniform_split():
     np.testing.assert_allclose(np.asarray(init.variance)[1, 4], floor, rtol=1e-10)
     assert [len(frames[(2, s)]) for s in range(5)] == [7] * 5
     assert [len(frames[(3, s)]) for s in range(5)] == [1] * 5
+    assert [len(frames[(5, s)]) for s in range(5)] == [2] * 5
 
 
 def test_a_flat_duration_histogram_is_capped_at_a_uniform_pmf():
