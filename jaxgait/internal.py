@@ -8,6 +8,7 @@ change between minor versions (the CHANGELOG says when).
 from __future__ import annotations
 
 from . import _linalg
+from . import _progress as _progress_module  # noqa: F401  (tests patch its progress_bar)
 from ._progress import progress_bar as progress_bar
 from .data import _synthetic as _synthetic_module
 from .data._prepare import contact_path_ratio as contact_path_ratio

@@ -103,7 +103,7 @@ def test_em_log_likelihood_never_decreases(fake):
 def test_em_progress_bar_counts_every_likelihood(fake, monkeypatch):
     """The bar's total is the records a full run makes (max_iterations EM steps and the final
     model's likelihood), and it ticks once per record."""
-    import jaxgait._progress as progress
+    from jaxgait.internal import _progress_module as progress
 
     bars = []
 
