@@ -34,6 +34,7 @@ from .. import _linalg
 from .._types import Array, Blocking, Float, Int, Regression
 from ..errors import ConfigurationError
 from ..model._model import GaitModel
+from ._em import MIN_DURATION_VARIANCE
 from ._solvers import converged, newton_polish
 from ._statistics import GaitStatistics
 
@@ -391,7 +392,7 @@ def map_update(
     *,
     tau: float = 10.0,
     duration_tau: float = 2.0,
-    min_duration_variance: float = 1.0,
+    min_duration_variance: float = MIN_DURATION_VARIANCE,
     variance_floor_ratio: float = 0.01,
     variances: bool = True,
 ) -> GaitModel:
