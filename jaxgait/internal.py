@@ -57,11 +57,13 @@ from .training._em import max_duration_for as max_duration_for
 from .training._em import maximise as maximise
 from .training._em import maximise_reporting as maximise_reporting
 from .training._em import model_log_likelihood as model_log_likelihood
+from .training._em import observation_update as observation_update
 from .training._em import stride_scale_of as stride_scale_of
 from .training._em import take_features_np as take_features_np
 from .training._em import update_durations as update_durations
 from .training._solvers import converged as converged
 from .training._solvers import newton_polish as newton_polish
+from .training._solvers import polish_and_judge as polish_and_judge
 from .training._statistics import GaitStatistics as GaitStatistics
 from .training._statistics import gait_statistics as gait_statistics
 from .training._statistics import make_batch as make_batch

@@ -90,3 +90,38 @@ def model_from_statistics(stats: GaitStatistics, skel, dtype=np.float64) -> jaxg
     dv = np.maximum(h @ (d * d) / n0 - dm**2, 0.5)
     return jaxgait.GaitModel(dm.astype(dtype), dv.astype(dtype), mean.astype(dtype),
                              var.astype(dtype), skel, fps=30.0)
+
+
+def discrete_gaussian(m, v, max_duration):
+    """p(d) for d = 1 .. max_duration, the Gaussian density at the integers, normalised."""
+    d = np.arange(1, max_duration + 1)
+    w = np.exp(-0.5 * (d - m) ** 2 / v)
+    return w / w.sum()
+
+
+def sample_alternating_take(rng, mean, sd, dm, dv, max_duration, *, steps=4,
+                            feature_map=None, duration_map=(1.0, 0.0)) -> TrainingTake:
+    """A take of ``steps`` alternating step models (a b a b ... or b a b a ...), 5 states each,
+    from a known HSMM: durations from the discretised Gaussians on 1 .. max_duration, frames
+    iid N(mean_s, sd_s^2) (``sd`` broadcast to ``mean``'s shape). ``duration_map=(alpha,
+    delta)`` samples durations of mean ``alpha dm + delta`` and variance ``alpha^2 dv``;
+    ``feature_map=(A, b)`` stores ``A^-1 (x - b)`` of each frame x."""
+    sd = np.broadcast_to(sd, np.shape(mean))
+    alpha, delta = duration_map
+    frames, bounds = [], [0]
+    first = int(rng.integers(2))
+    labels = [(first + i) % 2 for i in range(steps)]
+    for lab in labels:
+        n = 0
+        for s in range(5):
+            p = discrete_gaussian(alpha * dm[lab, s] + delta, alpha**2 * dv[lab, s],
+                                  max_duration)
+            d = 1 + int(rng.choice(max_duration, p=p))
+            x = mean[lab, s] + sd[lab, s] * rng.normal(size=(d, np.shape(mean)[-1]))
+            if feature_map is not None:
+                a, b = feature_map
+                x = np.linalg.solve(a, (x - b).T).T
+            frames.append(x)
+            n += d
+        bounds.append(bounds[-1] + n)
+    return TrainingTake(np.concatenate(frames), np.array(labels, np.int32), np.array(bounds))

@@ -93,6 +93,29 @@ def test_cmllr_bfgs_matches_row_by_row(block):
     np.testing.assert_allclose(w, w_oracle, rtol=1e-6, atol=1e-6)
 
 
+def test_one_row_sweep_is_one_sweep_of_the_oracle():
+    """cmllr_row_sweeps for a few sweeps, from the identity, without a prior: the same rows
+    as the numpy oracle after as many sweeps (each row update is exact, so the iterates agree
+    one by one, not only at convergence)."""
+    from jaxgait.internal import _transforms_module as tr
+
+    rng = np.random.default_rng(11)
+    truth = dict(rng=rng, mean=0.5 * rng.normal(size=(M, N, 3)), dur=rng.uniform(3, 7, (M, N)))
+    model = model_from_statistics(hard_statistics(_samples(truth, 6), block_size=3),
+                                  skeleton(1, rng))
+    p = np.eye(3)[None] + 0.3 * rng.normal(size=(1, 3, 3))
+    stats = hard_statistics(_samples(truth, 4, transform=(p, 0.2 * rng.normal(size=(1, 3)))),
+                            block_size=3)
+    g, k, beta = cmllr_statistics(model, stats)
+    g, k, beta = np.asarray(g.sum(0)[0]), np.asarray(k.sum(0)[0]), float(beta.sum())
+    eye = np.concatenate([np.eye(3), np.zeros((3, 1))], 1)
+    for sweeps in (1, 2):
+        w = np.asarray(tr.cmllr_row_sweeps(g, k, beta, 0.0, eye, eye, sweeps))
+        np.testing.assert_allclose(w, row_by_row_cmllr(g, k, beta, sweeps=sweeps), rtol=1e-9,
+                                   atol=1e-12)
+    assert np.abs(w - eye).max() > 0.05  # the sweeps moved the rows
+
+
 def test_mllr_mean_matches_closed_form(truth):
     samples = _samples(truth, 6)
     stats = hard_statistics(samples)
@@ -144,13 +167,20 @@ def test_csmaplr_prior_shrinks(truth):
     p = np.eye(3) + 0.25 * truth["rng"].normal(size=(J, 3, 3))
     stats = hard_statistics(_samples(truth, 4, transform=(p, np.zeros((J, 3)))))
     eye = np.broadcast_to(np.eye(3), (M, 9 * J // 3, 3, 3))
-    a_free, _, _ = fit_cmllr(model, stats, regression="step", prior_weight=0.0,
-                             min_class_occupancy=0.0)
-    a_root, _, _ = fit_cmllr(model, stats, regression="global", prior_weight=0.0)
-    a_mid, _, _ = fit_cmllr(model, stats, regression="step", prior_weight=300.0,
-                            min_class_occupancy=0.0)
-    a_mid_root, _, _ = fit_cmllr(model, stats, regression="global", prior_weight=300.0)
-    a_id, _, _ = fit_cmllr(model, stats, regression="global", prior_weight=1e9)
+    jitted = eqx.filter_jit(fit_cmllr)  # one compilation per regression, not op by op
+
+    def fit(model, stats, *, regression, prior_weight, min_class_occupancy=50.0):
+        return jitted(model, stats, regression=regression,
+                      prior_weight=jnp.asarray(prior_weight),
+                      min_class_occupancy=jnp.asarray(min_class_occupancy))
+
+    a_free, _, _ = fit(model, stats, regression="step", prior_weight=0.0,
+                       min_class_occupancy=0.0)
+    a_root, _, _ = fit(model, stats, regression="global", prior_weight=0.0)
+    a_mid, _, _ = fit(model, stats, regression="step", prior_weight=300.0,
+                      min_class_occupancy=0.0)
+    a_mid_root, _, _ = fit(model, stats, regression="global", prior_weight=300.0)
+    a_id, _, _ = fit(model, stats, regression="global", prior_weight=1e9)
     # the prior pulls every child towards its parent (the root) and the root to the identity
     spread_free = np.abs(np.asarray(a_free) - np.asarray(a_root)).max(axis=(1, 2, 3))
     spread_mid = np.abs(np.asarray(a_mid) - np.asarray(a_mid_root)).max(axis=(1, 2, 3))
@@ -158,8 +188,8 @@ def test_csmaplr_prior_shrinks(truth):
     assert spread_free.min() > 1e-2  # the classes really differ without the prior
     np.testing.assert_allclose(np.asarray(a_id), eye, atol=1e-4)
     # a class below the occupancy threshold uses the root's transform exactly
-    a_thr, _, _ = fit_cmllr(model, stats, regression="step", prior_weight=0.0,
-                            min_class_occupancy=1e9)
+    a_thr, _, _ = fit(model, stats, regression="step", prior_weight=0.0,
+                      min_class_occupancy=1e9)
     np.testing.assert_allclose(np.asarray(a_thr), np.asarray(a_root), atol=1e-12)
 
 
@@ -194,6 +224,12 @@ def test_apply_transform_is_the_feature_transform(truth):
                                np.maximum(1.3 * np.asarray(model.duration_mean) + 0.5, 1.0))
     np.testing.assert_allclose(np.asarray(out.duration_variance),
                                1.69 * np.asarray(model.duration_variance))
+    # a transform that shortens the steps: the state means stop at one frame
+    short = apply_transform(model, GaitTransform(t.A, t.bias, jnp.full(M, 0.5),
+                                                 jnp.full(M, -1.0)))
+    want = np.maximum(0.5 * np.asarray(model.duration_mean) - 1.0, 1.0)
+    assert (want == 1.0).any() and (want > 1.0).any() and (want < 2.0).any()
+    np.testing.assert_allclose(np.asarray(short.duration_mean), want, rtol=1e-12)
 
 
 def test_map_update_oracle(truth):
@@ -332,13 +368,23 @@ def test_adapt_does_not_recompile_per_subject(pipeline, monkeypatch):
     assert len(traces) == 2  # the chunked adapt_all traced its group function once
 
 
-def test_adaptation_options_come_as_one_config(pipeline):
+def test_adaptation_options_come_as_one_config():
     """Options are one AdaptationConfig (issue 16 item 5): keyword options are refused by the
     signature, a config of another type names the right one, and a config whose
     ``max_duration`` is None gets the one the takes need (at least 2.5 x the longest mean
-    state duration of the model)."""
-    t, avg = pipeline["takes"], pipeline["average"]
-    takes = [t[(SUBJECTS[0], "fast", k)] for k in range(2)]
+    state duration of the model). (A one-iteration average of two walks: the test reads the
+    options, not the model's quality, and stays cheap for the mutation runs.)"""
+    from jaxgait import train_average_model
+
+    key = jax.random.key(3)
+
+    def take(style, k):
+        motion, steps = synthetic_take(0, style, take=k, key=key)
+        return Take(Key(SUBJECTS[0], style, k), motion, steps)
+
+    avg = train_average_model([take("normal", k) for k in range(2)], max_iterations=1,
+                              progress=False)
+    takes = [take("fast", k) for k in range(2)]
     with pytest.raises(TypeError):
         adapt(avg, takes, rounds=1)
     with pytest.raises(ConfigurationError, match="must be an AdaptationConfig"):

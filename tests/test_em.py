@@ -79,6 +79,40 @@ def test_statistics_match_unpadded_posteriors(fake):
     np.testing.assert_allclose(occ.sum(), sum(t.n_frames for t in takes), rtol=1e-10)
 
 
+def test_make_batch_pads_with_zeros_and_copies_and_refuses_empty_takes(fake):
+    """Frames round up to 32 and steps to 4 by default; the observations are the take's
+    features then zeros; padding takes are weight-0 copies; a take without frames or steps
+    is refused by number."""
+    from jaxgait.errors import TrainingDataError
+
+    takes = fake["takes"][:2]
+    batch = make_batch(takes, dtype=jnp.float64, n_takes=5)
+    longest = max(t.n_frames for t in takes)
+    assert batch.observations.shape == (5, 32 * -(-longest // 32), 9 * J)
+    most = max(len(t.labels) for t in takes)
+    assert batch.labels.shape == (5, 4 * -(-most // 4))
+    np.testing.assert_array_equal(np.asarray(batch.weight), [1, 1, 0, 0, 0])
+    obs = np.asarray(batch.observations)
+    for i, t in enumerate(takes):
+        np.testing.assert_allclose(obs[i, :t.n_frames], take_features_np(t.static), atol=1e-12)
+        assert not obs[i, t.n_frames:].any()  # zeros after the take
+        np.testing.assert_array_equal(np.asarray(batch.labels)[i, :len(t.labels)], t.labels)
+        assert not np.asarray(batch.labels)[i, len(t.labels):].any()
+    for copy, of in ((2, 0), (3, 1), (4, 0)):
+        np.testing.assert_array_equal(obs[copy], obs[of])
+        assert int(batch.n_frames[copy]) == takes[of].n_frames
+        assert int(batch.n_steps[copy]) == len(takes[of].labels)
+    one = TrainingTake(takes[0].static[:5], takes[0].labels[:1], np.array([0, 5]))
+    small = make_batch([one], dtype=jnp.float64)
+    assert small.observations.shape[1:] == (32, 9 * J) and small.labels.shape == (1, 4)
+    empty = TrainingTake(takes[0].static[:0], takes[0].labels[:0], np.array([0]))
+    with pytest.raises(TrainingDataError, match="take 1 of 2 has no frames or no steps"):
+        make_batch([takes[0], empty])
+    no_steps = TrainingTake(takes[0].static[:5], takes[0].labels[:0], np.array([0]))
+    with pytest.raises(TrainingDataError, match="take 0 of 1"):
+        make_batch([no_steps])
+
+
 def test_em_log_likelihood_never_decreases(fake):
     seen: list[EMProgress] = []
     model, hist = fit_average_model(fake["takes"], fake["skel"], fps=30.0, max_iterations=8,

@@ -227,6 +227,80 @@ def test_newton_polish_backtracks_an_overshooting_step_and_converged_is_relative
     at = SimpleNamespace(value=jnp.asarray([1.0 - d]), result=stopped)
     assert bool(converged(level(1e4), at, None))
     assert not bool(converged(level(0.0), at, None))
+    # near a zero level the bar is sqrt(eps) itself, not sqrt(eps) |f|: 1e-9 left is converged
+    close = SimpleNamespace(value=jnp.asarray([1.0 - np.sqrt(2e-9)]), result=stopped)
+    assert bool(converged(level(0.0), close, None))
+    # ... and not 2 sqrt(eps): 2e-8 left (1.34 sqrt(eps)) is not converged
+    short = SimpleNamespace(value=jnp.asarray([1.0 - np.sqrt(4e-8)]), result=stopped)
+    assert not bool(converged(level(0.0), short, None))
+
+
+@pytest.mark.parametrize("case", ["huber", "stopped quadratic", "saddle", "two leaves"])
+def test_polish_and_judge_is_newton_polish_then_converged(case):
+    """``polish_and_judge`` (what the CMLLR and duration-transform fits call: one loop) gives
+    the value of ``newton_polish`` and the verdict of ``converged`` on that value, which the
+    tests above check against closed forms (float64): a step that backtracks (pseudo-Huber),
+    a fit stopped short of a quadratic's optimum, an indefinite Hessian (never polished, never
+    converged), and a fit of two arrays (no exact Newton step: BFGS's own state judges)."""
+    import optimistix as optx
+
+    from jaxgait.internal import converged, newton_polish, polish_and_judge
+
+    objectives = {
+        "huber": (lambda v, _: jnp.sum(jnp.sqrt(1.0 + v**2)), jnp.ones(1, jnp.float64)),
+        "stopped quadratic": (lambda v, _: 0.5 * jnp.sum((v - 1.0) ** 2 * jnp.arange(1, 4)),
+                              jnp.zeros(3, jnp.float64)),
+        "saddle": (lambda v, _: v[0] ** 2 - v[1] ** 2, jnp.asarray([0.3, 1e-3])),
+        "two leaves": (lambda v, _: jnp.sum((v[0] - 2.0) ** 2) + jnp.sum(v[1] ** 2),
+                       (jnp.ones(2, jnp.float64), jnp.ones(2, jnp.float64))),
+    }
+    objective, y0 = objectives[case]
+    sol = optx.minimise(objective, optx.BFGS(rtol=1e-14, atol=1e-14), y0, max_steps=1,
+                        throw=False)
+    polished, ok = polish_and_judge(objective, sol, None, steps=2)
+    expected = newton_polish(objective, sol, None, steps=2)
+    for a, b in zip(jax.tree_util.tree_leaves(polished.value),
+                    jax.tree_util.tree_leaves(expected.value), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert bool(ok) == bool(converged(objective, expected, None))
+    if case == "stopped quadratic":  # one BFGS step from 0 stops short; Newton finishes it
+        assert bool(ok) and not bool(converged(objective, sol, None))
+    if case == "saddle":
+        assert not bool(ok)
+        np.testing.assert_array_equal(polished.value, sol.value)
+
+
+def test_converged_takes_the_smaller_of_the_predicted_and_the_achieved_decrease():
+    """``f(v) = exp(v) - 2 v`` at ``v = 2`` (float64): the Newton step's predicted decrease
+    ``g^2 / (2 H) = 1.965`` is below what the step achieves (2.367: the function curves up
+    less than its quadratic model in that direction), so the decrement is the prediction. With
+    the bar ``sqrt(eps) (1 + |f|)`` at 2.15 (the objective's level set for it) the fit is
+    converged; a decrement of twice the prediction, or of the achieved decrease, would not be."""
+    from types import SimpleNamespace
+
+    import optimistix as optx
+
+    from jaxgait.internal import converged
+
+    v = 2.0
+    g, h = np.exp(v) - 2.0, np.exp(v)
+    predicted = 0.5 * g * g / h
+    achieved = (np.exp(v) - 2 * v) - (np.exp(v - g / h) - 2 * (v - g / h))
+    assert 1.9 < predicted < 2.0 and 2.3 < achieved < 2.4
+    eps = float(np.sqrt(np.finfo(np.float64).eps))
+    offset = 2.15 / eps - 1.0 - (np.exp(v) - 2 * v)
+
+    def objective(x, _):
+        return jnp.sum(jnp.exp(x) - 2.0 * x) + offset
+
+    at = SimpleNamespace(value=jnp.asarray([v]), result=optx.RESULTS.max_steps_reached)
+    assert bool(converged(objective, at, None))
+    high = SimpleNamespace(value=jnp.asarray([v]), result=optx.RESULTS.max_steps_reached)
+
+    def lower(x, _):  # the bar at 1.9, under the prediction: not converged
+        return objective(x, None) - 0.25 / eps
+
+    assert not bool(converged(lower, high, None))
 
 
 @pytest.mark.parametrize("n", [1, 2, 3])
@@ -240,3 +314,72 @@ def test_cofactor_path_matches_the_elimination(rng, n):
                                atol=1e-10)
     diag = np.diagonal(np.asarray(lu), axis1=-2, axis2=-1)
     np.testing.assert_allclose(linalg.det(a), np.asarray(parity) * diag.prod(-1), rtol=1e-9)
+
+
+def test_newton_polish_takes_its_steps_and_leaves_other_fits_alone():
+    """Newton on the pseudo-Huber ``sqrt(1 + v^2)`` maps ``v`` to ``-v^3`` (the full step is
+    the best of the ladder from 0.5 on): ``steps`` polished steps from 0.5 give exactly the
+    iterates -1/8, 1/2^9, -1/2^27 (default 3). Fits of several arrays, or of more than
+    ``exact_hessian_size`` parameters, are returned as they are."""
+    import equinox as eqx
+
+    from jaxgait.internal import newton_polish
+
+    class Fit(eqx.Module):  # what newton_polish reads of an optimistix solution
+        value: object
+
+    def huber(v, _):
+        return jnp.sum(jnp.sqrt(1.0 + v**2))
+
+    start = Fit(jnp.full((1, 1), 0.5, jnp.float64))
+    iterates = [-0.5**3, 0.5**9, -(0.5**27)]
+    for k, want in enumerate(iterates, start=1):
+        got = newton_polish(huber, start, None, steps=k).value
+        assert got.shape == (1, 1)
+        np.testing.assert_allclose(float(got[0, 0]), want, rtol=1e-9)  # v - v (1 + v^2) rounds
+    np.testing.assert_allclose(float(newton_polish(huber, start, None).value[0, 0]),
+                               iterates[-1], rtol=1e-9)
+
+    def two(p, _):
+        return huber(p[0], None) + huber(p[1], None)
+
+    pair = Fit((jnp.full(1, 0.5), jnp.full(1, 0.5)))
+    assert newton_polish(two, pair, None) is pair
+    big = Fit(jnp.full(5, 0.5))
+    assert newton_polish(huber, big, None, exact_hessian_size=4) is big
+    np.testing.assert_allclose(newton_polish(huber, big, None, exact_hessian_size=5).value,
+                               np.full(5, iterates[-1]), rtol=1e-9)
+
+
+def test_converged_of_a_large_fit_uses_the_bfgs_inverse_hessian():
+    """Beyond ``exact_hessian_size`` parameters the decrement is ``|g^T H_bfgs^-1 g| / 2``
+    from BFGS's state: with the objective's level set so that ``sqrt(eps) (1 + |f|)`` lies at
+    0.55 of ``|g^T H^-1 g|``, the fit is converged (half of it is below the bar); at a level
+    that puts the bar at 0.45, it is not (so the decrement is that half, within 10 %)."""
+    import optimistix as optx
+
+    from jaxgait.internal import converged
+
+    rng = np.random.default_rng(4)
+    m = rng.normal(size=(70, 70))
+    h = m @ m.T / 70 + np.eye(70)
+    c = rng.normal(size=70)
+
+    def at_level(offset):
+        def objective(v, _):
+            return 0.5 * v @ h @ v - c @ v + offset
+        return objective
+
+    sol = optx.minimise(at_level(0.0), optx.BFGS(rtol=1e-12, atol=1e-12), jnp.zeros(70),
+                        max_steps=3, throw=False)
+    assert sol.result != optx.RESULTS.successful
+    info = sol.state.f_info
+    x = abs(float(info.grad @ info.hessian_inv.mv(info.grad)))
+    f0 = float(info.f)
+    eps = float(np.sqrt(np.finfo(np.float64).eps))
+    for share, want in ((0.55, True), (0.45, False)):
+        offset = share * x / eps - 1.0 - f0  # sqrt(eps) (1 + f) = share * x at the iterate
+        assert offset + f0 > 0
+        moved = optx.minimise(at_level(offset), optx.BFGS(rtol=1e-12, atol=1e-12),
+                              jnp.zeros(70), max_steps=3, throw=False)
+        assert bool(converged(at_level(offset), moved, None)) is want, (share, x)

@@ -20,6 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _gait_fakes import discrete_gaussian as _discrete_gaussian
+from _gait_fakes import sample_alternating_take
 
 import jaxgait
 
@@ -54,13 +56,6 @@ def _model(dm, dv, mean, var, skel, step_names, windows=STATIC) -> jaxgait.GaitM
     return jaxgait.GaitModel(np.asarray(dm, np.float64), np.asarray(dv, np.float64),
                              np.asarray(mean, np.float64), np.asarray(var, np.float64), skel,
                              fps=30.0, step_names=step_names, windows=windows)
-
-
-def _discrete_gaussian(m, v, max_duration):
-    """p(d) for d = 1 .. max_duration, the Gaussian density at the integers, normalised."""
-    d = np.arange(1, max_duration + 1)
-    w = np.exp(-0.5 * (d - m) ** 2 / v)
-    return w / w.sum()
 
 
 # --------------------------------------------------------------- CMLLR statistics by loops
@@ -270,6 +265,109 @@ def test_csmaplr_classes_recover_their_transforms_and_maximise_the_penalised_fun
     np.testing.assert_allclose(np.asarray(b_s), np.asarray(b_g), atol=1e-9)
 
 
+@pytest.mark.parametrize("case", ["data", "little_data", "no_data"])
+def test_cmllr_row_sweeps_reach_the_penalised_maximiser(case):
+    """The closed-form row-by-row sweeps (HTS's update, which seeds BFGS) on their own: with a
+    prior (tau > 0, towards a W_prior that is not the identity) they converge to the maximiser
+    of the penalised auxiliary function (scipy BFGS on the numpy copy). "little_data" has a
+    Jacobian weight beta of 0.5 frames (below 1, above 0); "no_data" (beta = 0, and G = k = 0)
+    leaves the prior's maximiser, W_prior itself."""
+    from scipy.optimize import minimize
+
+    rng = np.random.default_rng(5)
+    a_true = np.eye(3) + 0.3 * rng.normal(size=(3, 3))
+    b_true = 0.5 * rng.normal(size=3)
+    model, stats = _transformed_statistics(rng, spread=0.5, sd=0.3, frames_per_state=50,
+                                           a_true=a_true, b_true=b_true)
+    g, k, beta = (np.asarray(x) for x in cmllr_statistics(model, stats))
+    g, k, beta = g[0, 0], k[0, 0], float(beta[0])
+    scale = {"data": 1.0, "little_data": 0.5 / beta, "no_data": 0.0}[case]
+    g, k, beta = g * scale, k * scale, beta * scale
+    tau = 2.0
+    w_prior = np.concatenate([np.eye(3) + 0.1 * rng.normal(size=(3, 3)),
+                              0.2 * rng.normal(size=(3, 1))], 1)
+    w = np.asarray(_ad.cmllr_row_sweeps(g, k, beta, tau, w_prior, w_prior, 400))
+    if case == "no_data":
+        np.testing.assert_allclose(w, w_prior, atol=1e-12)
+        return
+    best = minimize(_penalised_auxiliary, w_prior.ravel(), args=(g, k, beta, tau, w_prior),
+                    method="BFGS", options={"gtol": 1e-10, "maxiter": 5000})
+    # scipy stops on precision loss ~2e-6 from the sweeps' point, at a slightly lower value
+    np.testing.assert_allclose(w, best.x.reshape(3, 4), atol=1e-5)
+    f_lib = _penalised_auxiliary(w, g, k, beta, tau, w_prior)
+    assert f_lib <= best.fun + 1e-12 * abs(best.fun), (f_lib, best.fun)
+    assert np.linalg.det(w[:, :3]) > 0  # the identity's side of det A = 0
+
+
+def test_the_fits_default_to_the_adaptation_config():
+    """A direct call of fit_cmllr / fit_duration_transform / map_update with its defaults fits
+    what adapt does with the default AdaptationConfig (fit_cmllr's default prior weight was
+    1 frame against the config's 100)."""
+    from jaxgait.internal import fit_duration_transform
+
+    rng = np.random.default_rng(3)
+    truth = [(np.eye(3) + 0.25 * rng.normal(size=(3, 3)), 0.4 * rng.normal(size=3))
+             for _ in range(2)]
+    model, stats = _two_class_statistics(rng, transforms=truth, frames=(30, 8))
+    cfg = AdaptationConfig()
+    a, bias, _ = fit_cmllr(model, stats)
+    a_c, bias_c, _ = fit_cmllr(model, stats, prior_weight=cfg.prior_weight,
+                               min_class_occupancy=cfg.min_class_occupancy)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(a_c), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(bias), np.asarray(bias_c), atol=1e-12)
+    a_1, _, _ = fit_cmllr(model, stats, prior_weight=1.0,
+                          min_class_occupancy=cfg.min_class_occupancy)
+    assert np.abs(np.asarray(a_1) - np.asarray(a)).max() > 1e-3  # the prior matters here
+    s, d, _ = fit_duration_transform(model, stats)
+    s_c, d_c, _ = fit_duration_transform(model, stats, prior_weight=cfg.duration_prior_weight)
+    np.testing.assert_allclose(np.asarray([s, d]), np.asarray([s_c, d_c]), atol=1e-12)
+    out = map_update(model, stats)
+    out_c = map_update(model, stats, tau=cfg.map_tau, duration_tau=cfg.map_duration_tau)
+    for x, y in zip(jax.tree.leaves(out), jax.tree.leaves(out_c), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=1e-12)
+
+
+def test_the_fits_count_the_fits_that_stopped_early():
+    """``n_unconverged`` counts the block and class fits that did not reach their tolerance.
+    NaN statistics in block 1 of step model "b": the root's fit of that block fails (it
+    keeps a finite iterate, so class "a", shrunk towards it, still converges) and so does
+    class "b"'s own fit of it, counted only while "b" has enough data for its own transform.
+    Durations: an infinite count in one bin of "b" (its occupancy stays above any
+    threshold) makes the root's and "b"'s duration fits fail."""
+    import equinox as eqx
+
+    from jaxgait.internal import fit_duration_transform
+
+    rng = np.random.default_rng(4)
+    n_m, n_n, f, n_t = 2, 3, 6, 240  # two joints: two 3-blocks
+    mean = rng.normal(size=(n_m, n_n, f))
+    var = rng.uniform(0.3, 1.0, size=(n_m, n_n, f))
+    model = _model(np.full((n_m, n_n), 3.0), np.ones((n_m, n_n)), mean, var,
+                   _skeleton(2, rng), ("a", "b"))
+    gamma = np.zeros((n_t, n_m, n_n))
+    gamma[np.arange(n_t), np.arange(n_t) % n_m, (np.arange(n_t) // n_m) % n_n] = 1.0
+    obs = np.einsum("tmn,mnf->tf", gamma, mean) + 0.3 * rng.normal(size=(n_t, f))
+    chi = np.stack([[8 * _discrete_gaussian(3.0 + s, 1.5, 12) for s in range(n_n)]
+                    for _ in range(n_m)])
+    good = _statistics_from_posteriors(gamma, obs, chi, 3)
+    bad = eqx.tree_at(lambda s: (s.blocks, s.duration), good,
+                      (good.blocks.at[1, :, 1].set(jnp.nan),
+                       good.duration.at[1, 0, 2].set(jnp.inf)))
+    fit = eqx.filter_jit(fit_cmllr)
+
+    def n_bad(stats, regression, threshold=50.0):
+        return int(fit(model, stats, regression=regression, prior_weight=jnp.asarray(1.0),
+                       min_class_occupancy=jnp.asarray(threshold))[2])
+
+    assert n_bad(good, "step") == 0
+    assert n_bad(bad, "step") == 2  # the root's block 1 and class "b"'s
+    assert n_bad(bad, "step", threshold=200.0) == 1  # "b" (120 frames) takes the root's
+    assert n_bad(bad, "global") == 1
+    assert int(fit_duration_transform(model, good, regression="step")[2]) == 0
+    assert int(fit_duration_transform(model, bad, regression="step")[2]) == 2
+    assert int(fit_duration_transform(model, bad, regression="global")[2]) == 1
+
+
 # ---------------------------------------------------------------------------------- MAP
 def _map_problem(rng):
     n_m, n_n, f, max_d = 2, 3, 3, 12
@@ -292,7 +390,8 @@ def test_map_update_matches_closed_forms(tau):
     model, gamma, obs, chi = _map_problem(rng)
     chi[0, 0] = 0.0
     chi[0, 0, :2] = (30.0, 3.0)  # a short state: its MAP mean lies below 2 frames
-    model = model.replace(duration_mean=model.duration_mean.at[0, 0].set(1.2))
+    chi[1, 1] = 0.0  # no data, and a prior mean under one frame: the MAP mean stops at 1
+    model = model.replace(duration_mean=model.duration_mean.at[0, 0].set(1.2).at[1, 1].set(0.5))
     stats = _statistics_from_posteriors(gamma, obs, chi, 3)
     dtau, floor_ratio, min_dv = 0.3 * tau, 0.01, 1.0
     out = map_update(model, stats, tau=tau, duration_tau=dtau, variances=True,
@@ -302,6 +401,7 @@ def test_map_update_matches_closed_forms(tau):
     n_m, n_n, f = mu0.shape
     mu = np.zeros_like(mu0)
     var = np.zeros_like(v0)
+    raw_var = np.zeros_like(v0)
     dm = np.zeros_like(dm0)
     dv = np.zeros_like(dv0)
     for m in range(n_m):
@@ -312,7 +412,7 @@ def test_map_update_matches_closed_forms(tau):
                 s2 = sum(gamma[t, m, s] * obs[t, i] ** 2 for t in range(len(obs)))
                 mu[m, s, i] = (tau * mu0[m, s, i] + s1) / (tau + occ)
                 second = (tau * (v0[m, s, i] + mu0[m, s, i] ** 2) + s2) / (tau + occ)
-                raw = second - mu[m, s, i] ** 2
+                raw = raw_var[m, s, i] = second - mu[m, s, i] ** 2
                 var[m, s, i] = max(raw, floor_ratio * v0[m, s, i])
             n0 = sum(chi[m, s, d - 1] for d in range(1, chi.shape[-1] + 1))
             n1 = sum(chi[m, s, d - 1] * d for d in range(1, chi.shape[-1] + 1))
@@ -324,7 +424,7 @@ def test_map_update_matches_closed_forms(tau):
     # the floors are not what the comparison checks: most values are above them
     assert np.mean(var > floor_ratio * v0 * 1.0001) > 0.9
     assert np.mean(dv > min_dv * 1.0001) > 0.5
-    assert 1.0 < dm[0, 0] < 2.0
+    assert 1.0 < dm[0, 0] < 2.0 and dm[1, 1] == 1.0
     np.testing.assert_allclose(np.asarray(out.mean), mu, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(np.asarray(out.variance), var, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(np.asarray(out.duration_mean), dm, rtol=1e-12)
@@ -344,6 +444,13 @@ def test_map_update_matches_closed_forms(tau):
                     (same.duration_mean, same.duration_variance, same.variance)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert not np.allclose(np.asarray(dflt.duration_mean), np.asarray(out.duration_mean))
+    # a floor that binds for about half of the variances: the median ratio to the prior's
+    ratio = float(np.median(raw_var / v0))
+    high = map_update(model, stats, tau=tau, duration_tau=dtau, variances=True,
+                      variance_floor_ratio=ratio, min_duration_variance=min_dv)
+    assert 0.3 < np.mean(raw_var < ratio * v0) < 0.7
+    np.testing.assert_allclose(np.asarray(high.variance), np.maximum(raw_var, ratio * v0),
+                               rtol=1e-10, atol=1e-12)
     # means-only MAP keeps the prior variances exactly
     keep = map_update(model, stats, tau=tau, duration_tau=dtau, variances=False)
     np.testing.assert_array_equal(np.asarray(keep.variance), v0)
@@ -541,21 +648,10 @@ EM_TRUTH = dict(
 
 
 def _sample_hsmm_take(rng, steps=4):
-    """A take of ``steps`` alternating step models (a b a b ...), 5 states each; durations from
-    the discretised Gaussians on 1 .. max_d, frames iid N(mean_s, sd^2)."""
+    """A take of ``steps`` alternating step models of EM_TRUTH (a b a b ...), 5 states each."""
     t = EM_TRUTH
-    frames, bounds = [], [0]
-    first = int(rng.integers(2))
-    labels = [(first + i) % 2 for i in range(steps)]
-    for lab in labels:
-        n = 0
-        for s in range(5):
-            d = 1 + int(rng.choice(t["max_d"], p=_discrete_gaussian(t["dm"][lab, s],
-                                                                   t["dv"][lab, s], t["max_d"])))
-            frames.append(t["mean"][lab, s] + t["sd"] * rng.normal(size=(d, 3)))
-            n += d
-        bounds.append(bounds[-1] + n)
-    return TrainingTake(np.concatenate(frames), np.array(labels, np.int32), np.array(bounds))
+    return sample_alternating_take(rng, t["mean"], t["sd"], t["dm"], t["dv"], t["max_d"],
+                                   steps=steps)
 
 
 def _fit_known_hsmm(n_takes, seed):
@@ -726,11 +822,56 @@ def test_max_duration_for_is_the_documented_cover():
     assert max_duration_for([take], 6) == 20  # ceil(16.67) = 17 -> 20
 
 
-@pytest.mark.parametrize("tau", [0.0, 30.0, 1e4])
+def test_duration_classes_maximise_their_function_shrunk_towards_the_root():
+    """regression="step": the root's (log alpha, delta) maximises the summed function shrunk
+    towards (0, 0); each step model's maximises its own, shrunk towards the root's (scipy
+    Nelder-Mead on numpy copies); a step model seen in fewer than ``min_class_occupancy``
+    occurrences a state takes the root's."""
+    from scipy.optimize import minimize
+
+    from jaxgait.internal import fit_duration_transform
+
+    rng = np.random.default_rng(9)
+    model, gamma, obs, _ = _map_problem(rng)
+    dm, dv = np.asarray(model.duration_mean), np.asarray(model.duration_variance)
+    d = np.arange(1, 21)
+    true = [(1.4, 0.5), (0.8, -0.3)]  # (alpha, delta) of step models "a" and "b"
+    counts = (15.0, 6.0)  # occurrences of each state
+    chi = np.stack([[c * _discrete_gaussian(a * m + b, a**2 * v, 20) for m, v in zip(mr, vr)]
+                    for (a, b), c, mr, vr in zip(true, counts, dm, dv)])
+    stats = _statistics_from_posteriors(gamma, obs, chi, 3)
+    tau = 5.0
+
+    def neg(p, rows, prior):
+        alpha, delta = np.exp(p[0]), p[1]
+        mu, v = alpha * dm[rows, :, None] + delta, alpha**2 * dv[rows, :, None]
+        q = np.sum(chi[rows] * (-0.5 * np.log(v) - (d - mu) ** 2 / (2 * v)))
+        return -(q - 0.5 * tau * np.sum((p - prior) ** 2))
+
+    opts = dict(xatol=1e-10, fatol=1e-12, maxiter=8000)
+    root = minimize(neg, np.zeros(2), args=([0, 1], np.zeros(2)), method="Nelder-Mead",
+                    options=opts).x
+    classes = [minimize(neg, root, args=([c], root), method="Nelder-Mead", options=opts).x
+               for c in range(2)]
+    assert np.abs(classes[0] - classes[1]).max() > 0.2  # the two classes really differ
+    scale, bias, n_bad = fit_duration_transform(model, stats, regression="step",
+                                                prior_weight=tau, min_class_occupancy=3.0)
+    assert int(n_bad) == 0
+    got = np.stack([np.log(np.asarray(scale)), np.asarray(bias)], 1)
+    np.testing.assert_allclose(got, np.stack(classes), atol=2e-4)
+    # "b" (6 occurrences a state) under a threshold of 10 takes the root's transform
+    scale, bias, _ = fit_duration_transform(model, stats, regression="step",
+                                            prior_weight=tau, min_class_occupancy=10.0)
+    got = np.stack([np.log(np.asarray(scale)), np.asarray(bias)], 1)
+    np.testing.assert_allclose(got, np.stack([classes[0], root]), atol=2e-4)
+
+
+@pytest.mark.parametrize("tau", [0.0, 30.0, 1e4, None])
 def test_duration_transform_maximises_its_penalised_auxiliary_function(tau):
     """fit_duration_transform (one global class) vs scipy's Nelder-Mead on a numpy copy of
     sum_s sum_d chi_s(d) log N(d; alpha m_s + delta, alpha^2 v_s)
-    - tau/2 ((log alpha)^2 + delta^2), written from the docstring."""
+    - tau/2 ((log alpha)^2 + delta^2), written from the docstring. ``None``: the default
+    prior weight, AdaptationConfig's documented ``duration_prior_weight`` of 1."""
     from scipy.optimize import minimize
 
     from jaxgait.internal import fit_duration_transform
@@ -749,9 +890,10 @@ def test_duration_transform_maximises_its_penalised_auxiliary_function(tau):
         q = np.sum(chi * (-0.5 * np.log(v) - (d - mu) ** 2 / (2 * v)))
         return -(q - 0.5 * tau * (p[0] ** 2 + p[1] ** 2))
 
+    kw = {} if tau is None else {"prior_weight": tau}
+    tau = 1.0 if tau is None else tau
     ref = minimize(neg, np.zeros(2), method="Nelder-Mead",
                    options=dict(xatol=1e-9, fatol=1e-12, maxiter=4000)).x
-    scale, bias, n_bad = fit_duration_transform(model, stats, regression="global",
-                                                prior_weight=tau)
+    scale, bias, n_bad = fit_duration_transform(model, stats, regression="global", **kw)
     assert int(n_bad) == 0
     np.testing.assert_allclose([np.log(float(scale[0])), float(bias[0])], ref, atol=2e-4)

@@ -238,7 +238,26 @@ class GaitModel(eqx.Module):
         )
 
     def __getitem__(self, index) -> GaitModel:
-        """Index the leading ``models`` axes of a bank: ``bank[3]``, ``bank[2, 0]``."""
+        """Index the leading ``models`` axes of a bank: ``bank[3]``, ``bank[2, 0]``.
+
+        An integer index outside the bank raises ``IndexError`` (JAX would clamp it to the
+        last model and return that one without a word), as does an integer index into a
+        single model, which has no ``models`` axis."""
         import jax
 
+        parts = index if isinstance(index, tuple) else (index,)
+        if all(isinstance(i, int | np.integer | slice) and not isinstance(i, bool)
+               for i in parts):
+            shape = self.batch_shape
+            for axis, i in enumerate(parts):
+                if isinstance(i, slice):
+                    continue
+                if axis >= len(shape):
+                    raise IndexError(
+                        f"index {index!r} has more model indices than the bank's shape "
+                        f"{shape} has axes (a single model has none)")
+                if not -shape[axis] <= int(i) < shape[axis]:
+                    raise IndexError(
+                        f"model index {int(i)} is out of range for a bank of {shape[axis]} "
+                        f"models (axis {axis} of {shape})")
         return jax.tree_util.tree_map(lambda x: x[index], self)

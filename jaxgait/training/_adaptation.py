@@ -24,6 +24,11 @@ from ..model._model import GaitModel
 from ._em import MIN_DURATION_VARIANCE, max_duration_for, stride_scale_of
 from ._statistics import TakeBatch, gait_statistics, make_batch
 from ._transforms import (
+    DURATION_PRIOR_WEIGHT,
+    MAP_DURATION_TAU,
+    MAP_TAU,
+    MIN_CLASS_OCCUPANCY,
+    PRIOR_WEIGHT,
     GaitTransform,
     apply_transform,
     block_size_of,
@@ -72,12 +77,12 @@ class AdaptationConfig:
     max_duration: int | None = None
     blocking: Blocking = "joint"
     regression: Regression = "step"
-    prior_weight: float = 100.0
-    duration_prior_weight: float = 1.0
-    min_class_occupancy: float = 50.0
+    prior_weight: float = PRIOR_WEIGHT
+    duration_prior_weight: float = DURATION_PRIOR_WEIGHT
+    min_class_occupancy: float = MIN_CLASS_OCCUPANCY
     rounds: int = 3
-    map_tau: float | None = 10.0
-    map_duration_tau: float = 2.0
+    map_tau: float | None = MAP_TAU
+    map_duration_tau: float = MAP_DURATION_TAU
     map_variances: bool = False
     min_duration_variance: float = MIN_DURATION_VARIANCE
     variance_floor_ratio: float = 0.1
@@ -125,7 +130,7 @@ def adapt_group(average: GaitModel, batch: TakeBatch, config: AdaptationConfig):
         model = transformed(transform)
         stats = gait_statistics(model, batch, max_duration=config.max_duration, block_size=bsz)
         new = _fit_transform(average, stats, config, transform)
-        return new, stats.log_likelihood / jnp.maximum(stats.n_frames, 1)
+        return new, stats.log_likelihood / stats.n_frames  # a group has frames (validated)
 
     transform, lls = jax.lax.scan(one_round, ident, None, length=config.rounds)
     model = transformed(transform)
@@ -140,13 +145,14 @@ def adapt_group(average: GaitModel, batch: TakeBatch, config: AdaptationConfig):
             variances=config.map_variances,
         )
         model = eqx.tree_at(lambda x: x.variance, model, jnp.maximum(model.variance, floor))
-    lls = jnp.concatenate([lls, (stats.log_likelihood / jnp.maximum(stats.n_frames, 1))[None]])
+    lls = jnp.concatenate([lls, (stats.log_likelihood / stats.n_frames)[None]])
     return model, transform, lls
 
 
 def _bank_of(average: GaitModel, params) -> GaitModel:
     """A bank sharing ``average``'s skeleton, from stacked (mean, var, dur mean, dur var)."""
-    g = params[0].shape[0]
+    mean, _, _, _ = params
+    g = len(mean)  # groups
     offsets = jnp.broadcast_to(average.offsets, (g,) + average.offsets.shape)
     es = jnp.broadcast_to(average.end_site_offsets, (g,) + average.end_site_offsets.shape)
     frames = jnp.broadcast_to(average.source_frames, (g,) + average.source_frames.shape)
@@ -175,7 +181,7 @@ def _adapt_groups(average, batches: TakeBatch, config: AdaptationConfig, group_c
     def one(b):
         # only non-empty arrays cross lax.map (zero-size leaves break its batching reshape)
         model, transform, lls = adapt_group(average, b, config)
-        jax.debug.callback(_group_done, lls[-1])
+        jax.debug.callback(_group_done, lls)  # after the group's last round
         return (model.mean, model.variance, model.duration_mean, model.duration_variance), (
             transform, lls
         )
@@ -184,22 +190,31 @@ def _adapt_groups(average, batches: TakeBatch, config: AdaptationConfig, group_c
     return _bank_of(average, params), transforms, lls
 
 
+def check_group_chunk(group_chunk) -> None:
+    """``group_chunk`` (groups vmapped at once) must be a positive integer."""
+    if isinstance(group_chunk, bool) or not isinstance(group_chunk, int | np.integer) \
+            or group_chunk < 1:
+        raise ConfigurationError(
+            f"group_chunk must be a positive integer (groups adapted at once), got "
+            f"{group_chunk!r}")
+
+
 def map_groups(fn, batches: TakeBatch, group_chunk: int):
-    """``fn`` over the leading groups axis: vmapped ``group_chunk`` at a time, scanned over
-    chunks. Never vmaps over a size-1 axis (XLA:CPU in jax 0.10 segfaults on the vmapped
-    while loops of the fit there): one group runs unbatched, and the groups are padded with
-    copies of the first one to a multiple of the chunk rather than leaving a remainder."""
-    n = batches.observations.shape[0]
+    """``fn`` over the leading groups axis: vmapped ``group_chunk`` at a time (at most all the
+    groups), scanned over chunks. Never vmaps over a size-1 axis (XLA:CPU in jax 0.10
+    segfaults on the vmapped while loops of the fit there): chunks of one group are scanned
+    unbatched, and the groups are padded with copies of the first ones to a multiple of the
+    chunk rather than leaving a remainder. The chunking changes only speed and memory, never
+    the results."""
+    n = len(batches.weight)  # groups
     tree = jax.tree_util.tree_map
-    if n == 1:
-        return tree(lambda x: x[None], fn(tree(lambda x: x[0], batches)))
-    chunk = max(1, min(group_chunk, n))
+    chunk = min(group_chunk, n)
     if chunk == 1:
         return jax.lax.map(fn, batches)
     if chunk == n:
         return jax.vmap(fn)(batches)
-    extra = -n % chunk
-    padded = tree(lambda x: jnp.concatenate([x, jnp.repeat(x[:1], extra, axis=0)]), batches)
+    extra = -n % chunk  # < chunk <= n
+    padded = tree(lambda x: jnp.concatenate([x, x[:extra]]), batches)
     out = jax.lax.map(fn, padded, batch_size=chunk)
     return tree(lambda x: x[:n], out)
 
@@ -249,13 +264,10 @@ def adapt(
     slow = jaxgait.adapt(average, [db.load(k) for k in db.takes(subject="s03", style="slow")])
     ```
     """
-    takes = to_training_takes(takes, average_model)
-    validate_training_takes(takes, n_states=average_model.n_states, model=average_model)
-    config = resolve_config(average_model, [takes], config)
-    batches = stack_batches([takes], average_model.windows, average_model.mean.dtype, pad)
-    model, transforms, _ = _adapt_groups(average_model, batches, config, 1)
-    report_unconverged(transforms.n_unconverged, ["the takes"], "adapt")
-    return _with_group_offsets(model, average_model, [takes])[0]
+    details = _adapt_groups_of(average_model, {"the takes": takes}, config=config, pad=pad,
+                               group_chunk=1, progress=False, callback=None,
+                               what="adapt")
+    return details.bank[0]
 
 
 def resolve_config(average, groups, config) -> AdaptationConfig:
@@ -380,6 +392,15 @@ def adapt_all_details(
     """
     if groups is None:
         groups = _group_database(database, by, average_model)
+    return _adapt_groups_of(average_model, groups, config=config, pad=pad,
+                            group_chunk=group_chunk, progress=progress, callback=callback,
+                            what="adapt_all")
+
+
+def _adapt_groups_of(average_model, groups: dict, *, config, pad, group_chunk, progress,
+                     callback, what: str) -> AdaptationDetails:
+    """:func:`adapt_all_details` of ``{key: takes}`` (also :func:`adapt`'s one group)."""
+    check_group_chunk(group_chunk)
     keys = list(groups)
     glist = [to_training_takes(groups[k], average_model) for k in keys]
     validate_training_takes([t for g in glist for t in g], n_states=average_model.n_states,
@@ -402,7 +423,7 @@ def adapt_all_details(
     _GROUP_SINKS.append(sink)
     try:
         bank, transforms, lls = _adapt_groups(
-            average_model, batches, config, max(1, min(group_chunk, len(keys)))
+            average_model, batches, config, min(group_chunk, len(keys))
         )
         jax.effects_barrier()  # every callback has run
     finally:
@@ -411,7 +432,7 @@ def adapt_all_details(
     bank = _with_group_offsets(bank, average_model, glist)
     bank = bank.replace(training=training_settings(average_model, adaptation=config.__dict__,
                                            groups=len(keys)))
-    report_unconverged(transforms.n_unconverged, keys, "adapt_all")
+    report_unconverged(transforms.n_unconverged, keys, what)
     return AdaptationDetails(bank, keys, transforms, lls)
 
 
@@ -430,7 +451,7 @@ def training_settings(model: GaitModel, **stage) -> str:
 def _with_group_offsets(bank: GaitModel, average: GaitModel, groups) -> GaitModel:
     """Each adapted model gets its group's own limb lengths and stride scale."""
     offs, es = _group_offsets(average, groups)
-    scale = np.array([stride_scale_of(g) if any(getattr(t, "rebuilt_path", 0) for t in g)
+    scale = np.array([stride_scale_of(g) if any(t.rebuilt_path for t in g)
                       else float(average.stride_scale) for g in groups])
     return eqx.tree_at(lambda m: (m.offsets, m.end_site_offsets, m.stride_scale), bank,
                        (jnp.asarray(offs, bank.offsets.dtype),
@@ -462,7 +483,7 @@ def report_unconverged(n_unconverged, keys, what: str) -> None:
 
     from ..errors import ConvergenceWarning
 
-    counts = np.asarray(n_unconverged).reshape(-1)
+    counts = np.asarray(n_unconverged).ravel()
     bad = [(k, int(c)) for k, c in zip(keys, counts) if c > 0]
     if bad:
         listed = ", ".join(f"{k}: {c}" for k, c in bad[:8]) + (" ..." if len(bad) > 8 else "")

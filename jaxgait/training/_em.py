@@ -117,6 +117,24 @@ def update_durations(
     )
 
 
+def observation_update(
+    model: GaitModel,
+    stats: GaitStatistics,
+    variance_floor: Array,
+    *,
+    min_occupancy: float = MIN_OCCUPANCY,
+) -> tuple[Array, Array]:
+    """The means and variances of the closed-form M-step (see :func:`maximise`); states seen
+    in no more than ``min_occupancy`` frames keep the model's. Shared by EM and by the
+    canonical update of adaptive training (there on the transformed statistics)."""
+    occ = stats.occupancy[..., None]
+    have = occ > min_occupancy
+    safe = jnp.maximum(occ, 1e-12)
+    mean = stats.first / safe
+    var = jnp.maximum(stats.second / safe - mean**2, variance_floor)
+    return jnp.where(have, mean, model.mean), jnp.where(have, var, model.variance)
+
+
 def maximise(
     model: GaitModel,
     stats: GaitStatistics,
@@ -148,13 +166,7 @@ def maximise_reporting(
     min_duration_variance: float = MIN_DURATION_VARIANCE,
 ) -> tuple[GaitModel, Array]:
     """:func:`maximise`, and the number of states whose duration fit did not converge."""
-    occ = stats.occupancy[..., None]
-    have = occ > min_occupancy
-    safe = jnp.maximum(occ, 1e-12)
-    mean = stats.first / safe
-    var = jnp.maximum(stats.second / safe - mean**2, variance_floor)
-    mean = jnp.where(have, mean, model.mean)
-    var = jnp.where(have, var, model.variance)
+    mean, var = observation_update(model, stats, variance_floor, min_occupancy=min_occupancy)
     upd = jax.vmap(
         jax.vmap(
             lambda m, v, h: update_durations(

@@ -16,6 +16,7 @@ from ..model._model import GaitModel
 from ._adaptation import (
     AdaptationConfig,
     adapt_group,
+    check_group_chunk,
     map_groups,
     report_unconverged,
     resolve_config,
@@ -23,8 +24,15 @@ from ._adaptation import (
     to_training_takes,
     training_settings,
 )
+from ._em import MIN_OCCUPANCY, observation_update
 from ._statistics import GaitStatistics, gait_statistics
-from ._transforms import GaitTransform, apply_transform, block_size_of, duration_moments
+from ._transforms import (
+    MIN_DURATION_MEAN,
+    GaitTransform,
+    apply_transform,
+    block_size_of,
+    duration_moments,
+)
 
 __all__ = [
     "adaptive_training",
@@ -75,15 +83,9 @@ def _sat_step(canonical, batches, config: AdaptationConfig, floor, group_chunk):
     ts, n0, n1, n2, n_bad = map_groups(group, batches, group_chunk)
     ts = jax.tree_util.tree_map(lambda x: x.sum(0), ts)
     n0, n1, n2 = n0.sum(0), n1.sum(0), n2.sum(0)
-    occ = ts.occupancy[..., None]
-    have = occ > 1.0
-    mean = jnp.where(have, ts.first / jnp.maximum(occ, 1e-12), canonical.mean)
-    var = jnp.where(
-        have,
-        jnp.maximum(ts.second / jnp.maximum(occ, 1e-12) - mean**2, floor),
-        canonical.variance,
-    )
-    okd = n0 > 1.0
+    # the EM M-step of the transformed statistics (EM's occupancy threshold and floors)
+    mean, var = observation_update(canonical, ts, floor)
+    okd = n0 > MIN_OCCUPANCY
     dm = jnp.where(okd, n1 / jnp.maximum(n0, 1e-12), canonical.duration_mean)
     dv = jnp.where(
         okd,
@@ -93,9 +95,10 @@ def _sat_step(canonical, batches, config: AdaptationConfig, floor, group_chunk):
     new = eqx.tree_at(
         lambda x: (x.mean, x.variance, x.duration_mean, x.duration_variance),
         canonical,
-        (mean, var, jnp.maximum(dm, 1.0), dv),
+        (mean, var, jnp.maximum(dm, MIN_DURATION_MEAN), dv),
     )
-    return new, ts.log_likelihood / jnp.maximum(ts.n_frames, 1), n_bad
+    # every group has a take with frames (validate_training_takes): n_frames > 0
+    return new, ts.log_likelihood / ts.n_frames, n_bad
 
 
 def adaptive_training(
@@ -125,6 +128,7 @@ def adaptive_training(
     glist = [to_training_takes(groups[k], average_model) for k in keys]
     validate_training_takes([t for g in glist for t in g], n_states=average_model.n_states,
                             model=average_model)
+    check_group_chunk(group_chunk)
     config = resolve_config(average_model, glist, config)
     batches = stack_batches(glist, average_model.windows, average_model.mean.dtype)
     if variance_floor is None:
@@ -132,7 +136,7 @@ def adaptive_training(
     model = average_model
     for it in range(iterations):
         model, ll, n_bad = _sat_step(model, batches, config, variance_floor,
-                                     max(1, min(group_chunk, len(keys))))
+                                     min(group_chunk, len(keys)))
         report_unconverged(n_bad, keys, f"adaptive training, iteration {it}")
         if callback is not None:
             callback(it, float(ll))

@@ -83,10 +83,14 @@ def make_batch(
     """Pad takes to ``(n_takes, n_frames, feat)`` (defaults: the longest, rounded up)."""
     if not takes:
         raise TrainingDataError("no takes to train on")
+    empty = [i for i, t in enumerate(takes) if not t.n_frames or not len(t.labels)]
+    if empty:
+        raise TrainingDataError(
+            f"take {empty[0]} of {len(takes)} has no frames or no steps: leave it out")
     t_max = max(t.n_frames for t in takes)
     l_max = max(len(t.labels) for t in takes)
-    n_frames = round_up(max(t_max, 1), 32) if n_frames is None else n_frames
-    n_steps = round_up(max(l_max, 1), 4) if n_steps is None else n_steps
+    n_frames = round_up(t_max, 32) if n_frames is None else n_frames
+    n_steps = round_up(l_max, 4) if n_steps is None else n_steps
     n_takes = len(takes) if n_takes is None else n_takes
     if n_frames < t_max or n_steps < l_max or n_takes < len(takes):
         raise ConfigurationError(
@@ -170,7 +174,7 @@ def _take_statistics(
         chain, obs, max_duration=max_duration, mask=mask, state_mask=state_mask
     )
     ok = jnp.isfinite(post.log_likelihood) & (weight > 0)
-    w = jnp.where(ok, weight, 0).astype(dtype)
+    w = weight.astype(dtype)  # what a failed take gives is zeroed below (where ok)
     gamma = jnp.where(mask[:, None] & state_mask[None, :], post.state_occupancy, 0)
     gamma = jnp.where(ok, gamma, 0).reshape(n_t, n_l, n_s).astype(dtype)
     step_valid = jnp.arange(n_l) < n_steps
@@ -224,7 +228,7 @@ def gait_statistics(
                                                     block_size=block_size, chunk=chunk),
                        model, padded, mesh)
     k = batch.n_takes
-    chunk = max(1, min(chunk, k))
+    chunk = min(int(chunk), k)  # both at least 1
     n_chunks = -(-k // chunk)
     pad = n_chunks * chunk - k
 

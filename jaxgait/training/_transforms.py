@@ -35,7 +35,7 @@ from .._types import Array, Blocking, Float, Int, Regression
 from ..errors import ConfigurationError
 from ..model._model import GaitModel
 from ._em import MIN_DURATION_VARIANCE
-from ._solvers import converged, newton_polish
+from ._solvers import polish_and_judge
 from ._statistics import GaitStatistics
 
 __all__ = [
@@ -50,6 +50,22 @@ __all__ = [
 
 
 BLOCKINGS = ("joint", "window", "full")
+
+# The defaults of the fits below, shared with AdaptationConfig (one source: a direct call of a
+# fit and an adaptation with the default config use the same priors).
+PRIOR_WEIGHT = 100.0
+"""CSMAPLR prior weight of the feature transforms (frames)."""
+DURATION_PRIOR_WEIGHT = 1.0
+"""Prior weight of the duration transforms (in step occurrences)."""
+MIN_CLASS_OCCUPANCY = 50.0
+"""Frames a step-model class needs for its own feature transform."""
+MAP_TAU = 10.0
+"""MAP prior weight of means and variances (frames)."""
+MAP_DURATION_TAU = 2.0
+"""MAP prior weight of the duration pdfs (step occurrences)."""
+MIN_DURATION_MEAN = 1.0
+"""Frames: adapted, MAP and SAT state-duration means stop at one frame (a state lasts at
+least one)."""
 
 
 def block_size_of(model: GaitModel, blocking: Blocking) -> int:
@@ -106,14 +122,15 @@ def apply_transform(model: GaitModel, transform: GaitTransform) -> GaitModel:
         m' = \\alpha m + \\delta,\\quad v' = \\alpha^2 v
     """
     m, n = model.n_step_models, model.n_states
-    b = transform.A.shape[-1]
+    b = transform.bias.shape[-1]
     a_inv = _linalg.inv(transform.A)  # (M, nb, B, B)
     mu = model.mean.reshape(m, n, -1, b)
     var = model.variance.reshape(m, n, -1, b)
     mean = jnp.einsum("mbij,mnbj->mnbi", a_inv, mu - transform.bias[:, None])
     variance = jnp.einsum("mbij,mnbj->mnbi", a_inv**2, var)
     s = transform.duration_scale[:, None]
-    dmean = jnp.maximum(s * model.duration_mean + transform.duration_bias[:, None], 1.0)
+    dmean = jnp.maximum(s * model.duration_mean + transform.duration_bias[:, None],
+                        MIN_DURATION_MEAN)
     dvar = s**2 * model.duration_variance
     return eqx.tree_at(
         lambda x: (x.mean, x.variance, x.duration_mean, x.duration_variance),
@@ -198,14 +215,14 @@ def solve_cmllr_block(g, k, beta, tau, w_prior, w_init, *, rtol=1e-7, atol=1e-7,
         throw=False,  # inside vmapped fits: the outcome is returned, counted and reported
     )
     args = (g, k, beta, tau, w_prior, scale)
-    sol = newton_polish(_cmllr_objective, sol, args)
-    return sol.value, converged(_cmllr_objective, sol, args)
+    sol, ok = polish_and_judge(_cmllr_objective, sol, args)
+    return sol.value, ok
 
 
 def cmllr_statistics(model: GaitModel, stats: GaitStatistics):
     """Per step model (G, k, beta) of the CMLLR auxiliary function, and the global ones."""
     m, n = model.n_step_models, model.n_states
-    bsz = stats.blocks.shape[-1] - 1
+    bsz = model.n_features // stats.blocks.shape[2]  # blocks: (M, N, n_blocks, B+1, B+1)
     prec = (1.0 / model.variance).reshape(m, n, -1, bsz)
     pm = (model.mean / model.variance).reshape(m, n, -1, bsz)
     g = jnp.einsum("mnbr,mnbij->mbrij", prec, stats.blocks)
@@ -219,8 +236,8 @@ def fit_cmllr(
     stats: GaitStatistics,
     *,
     regression: Regression = "step",
-    prior_weight: float = 1.0,
-    min_class_occupancy: float = 50.0,
+    prior_weight: float = PRIOR_WEIGHT,
+    min_class_occupancy: float = MIN_CLASS_OCCUPANCY,
     init: GaitTransform | None = None,
     rtol: float = 1e-7,
     atol: float = 1e-7,
@@ -268,9 +285,9 @@ def fit_cmllr(
         w_child, ok_child = jax.vmap(lambda g_, k_, b_, wi: solve(g_, k_, b_, w_root, wi))(
             g, k, beta, w_init
         )
-        use = (beta > min_class_occupancy)[:, None, None, None]
-        w = jnp.where(use, w_child, w_root[None])
-        n_bad = n_bad + jnp.sum(~ok_child & use[:, :, 0, 0]).astype(jnp.int32)
+        own = beta > min_class_occupancy  # (M,): the classes with their own transform
+        w = jnp.where(own[:, None, None, None], w_child, w_root[None])
+        n_bad = n_bad + jnp.sum(~ok_child & own[:, None]).astype(jnp.int32)
     return w[..., :-1], w[..., -1], n_bad
 
 
@@ -283,8 +300,9 @@ def duration_moments(stats: GaitStatistics):
 def _duration_objective(p, args):
     """-Q / scale of the duration transform of one class: p = (log alpha, delta)."""
     n0, n1, n2, mean, var, tau, p_prior, scale = args
-    alpha = jnp.exp(p[0])
-    mu = alpha * mean + p[1]
+    log_alpha, delta = p
+    alpha = jnp.exp(log_alpha)
+    mu = alpha * mean + delta
     v = alpha**2 * var
     q = -0.5 * n0 * jnp.log(v) - (n2 - 2 * n1 * mu + n0 * mu**2) / (2 * v)
     prior = tau * jnp.sum((p - p_prior) ** 2)
@@ -296,7 +314,7 @@ def fit_duration_transform(
     stats: GaitStatistics,
     *,
     regression: Regression = "step",
-    prior_weight: float = 1.0,
+    prior_weight: float = DURATION_PRIOR_WEIGHT,
     min_class_occupancy: float = 3.0,
     tolerance: float | None = None,
     max_steps: int = 128,
@@ -330,8 +348,8 @@ def fit_duration_transform(
             throw=False,  # inside vmapped fits: the outcome is returned, counted and reported
         )
         args = (n0_, n1_, n2_, mean, var, tau, p_prior, scale)
-        sol = newton_polish(_duration_objective, sol, args)
-        return sol.value, converged(_duration_objective, sol, args)
+        sol, ok = polish_and_judge(_duration_objective, sol, args)
+        return sol.value, ok
 
     dm, dv = model.duration_mean, model.duration_variance
     root, ok_root = solve(n0.ravel(), n1.ravel(), n2.ravel(), dm.ravel(), dv.ravel(), zero)
@@ -342,10 +360,11 @@ def fit_duration_transform(
         child, ok_child = jax.vmap(lambda a, b, c, d, e: solve(a, b, c, d, e, root))(
             n0, n1, n2, dm, dv)
         # per step model occupancy in "occurrences" of the step: duration counts per state
-        use = (n0.mean(-1) > min_class_occupancy)[:, None]
-        p = jnp.where(use, child, root[None])
-        n_bad = n_bad + jnp.sum(~ok_child & use[:, 0]).astype(jnp.int32)
-    return jnp.exp(p[:, 0]), p[:, 1], n_bad
+        own = n0.mean(-1) > min_class_occupancy  # (M,)
+        p = jnp.where(own[:, None], child, root[None])
+        n_bad = n_bad + jnp.sum(~ok_child & own).astype(jnp.int32)
+    log_alpha, delta = p.T
+    return jnp.exp(log_alpha), delta, n_bad
 
 
 # ------------------------------------------------------------------------------ MLLR (means)
@@ -361,9 +380,10 @@ def fit_mllr_mean(
     **Returns:** ``(A, bias)``: `(n_blocks, block, block)`, `(n_blocks, block)`.
     """
     m, n = model.n_step_models, model.n_states
-    occ = stats.occupancy.reshape(-1)
+    occ = stats.occupancy.ravel()
     safe = jnp.maximum(occ, 1e-12)
-    obar = (stats.first.reshape(m * n, -1) / safe[:, None]).reshape(m * n, -1, block_size)
+    obar = (stats.first.reshape(m * n, model.n_features) / safe[:, None]).reshape(
+        m * n, -1, block_size)
     mu = model.mean.reshape(m * n, -1, block_size)
     sd = jnp.sqrt(model.variance).reshape(m * n, -1, block_size)
     xi = jnp.concatenate([mu, jnp.ones(mu.shape[:-1] + (1,), mu.dtype)], axis=-1)
@@ -390,8 +410,8 @@ def map_update(
     model: GaitModel,
     stats: GaitStatistics,
     *,
-    tau: float = 10.0,
-    duration_tau: float = 2.0,
+    tau: float = MAP_TAU,
+    duration_tau: float = MAP_DURATION_TAU,
     min_duration_variance: float = MIN_DURATION_VARIANCE,
     variance_floor_ratio: float = 0.01,
     variances: bool = True,
@@ -422,5 +442,5 @@ def map_update(
     return eqx.tree_at(
         lambda x: (x.mean, x.variance, x.duration_mean, x.duration_variance),
         model,
-        (mean, variance, jnp.maximum(dmean, 1.0), dvar),
+        (mean, variance, jnp.maximum(dmean, MIN_DURATION_MEAN), dvar),
     )
