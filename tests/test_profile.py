@@ -49,6 +49,10 @@ def test_a_ramp_follows_its_targets_without_seams(models):
     inner = slice(1, -1)  # every cyclic step (the first and last are start and stop)
     assert fit.walk.labels[0].startswith("start_") and fit.walk.labels[-1].startswith("stop_")
     np.testing.assert_allclose(measured[inner], targets[inner], rtol=0.05)
+    # the walk is the walk of its interps (the whole-frame corrections are in the interps)
+    again = jaxgait.synthesize_profile(slow, fast, fit.interps)
+    np.testing.assert_array_equal(again.boundaries, fit.walk.boundaries)
+    np.testing.assert_allclose(again.rotations, fit.walk.rotations, atol=1e-9)
     # the interps rise with the targets, from about the slow model to about the fast one
     assert np.all(np.diff(fit.interps[inner]) > -0.05)
     assert fit.interps[1] < 0.25 and fit.interps[-2] > 0.75

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .._buckets import round_up
+from .._buckets import round_up, walk_frames
 from .._types import Array, ArrayLike, FirstFoot, Float
 from ..errors import ConfigurationError, ShapeError
 from ..model._model import GaitModel
@@ -116,11 +116,19 @@ def _labels_for(model_a, n_steps, first_foot) -> tuple[int, ...]:
     return tuple(int(i) for i in model_walk_labels(model_a, n_steps, first_foot))
 
 
-def _frames_for(model_a, model_b, interps, labels, relaxed) -> int:
+@eqx.filter_jit
+def _walk_length(model_a, model_b, interps, labels, relaxed):
     wm, _ = walk_model(model_a, model_b, interps, labels)
     d = state_durations(wm, jnp.arange(len(labels)))
-    n = float(jnp.sum(soft_durations(d))) if relaxed else int(jnp.sum(integer_durations(d)))
-    return round_up(n + (2 if relaxed else 0), 32)
+    return jnp.sum(soft_durations(d)) if relaxed else jnp.sum(integer_durations(d))
+
+
+def _frames_for(model_a, model_b, interps, labels, relaxed) -> int:
+    # compiled once per (steps, relaxed): run op by op, this cost seconds per call
+    n = _walk_length(model_a, model_b, jnp.asarray(interps, model_a.mean.dtype),
+                     tuple(labels), bool(relaxed))
+    n = float(n) if relaxed else int(n)
+    return round_up(n + 2, 32) if relaxed else walk_frames(n)  # as synthesize pads
 
 
 def profile_frames(model_a: GaitModel, model_b: GaitModel, interps, *,
@@ -304,7 +312,10 @@ def fit_speed_profile(
     (:func:`profile_speeds`, gradients through MLPG's adjoint solve) and ``w_i = 1`` for every
     step but the first and the last (a start or stop step's speed is not steady: those steps
     only follow their neighbours through the smoothness term). The start point maps each
-    target through the constant-interp speed curve of the two models.
+    target through the constant-interp speed curve of the two models. The written walk has
+    whole-frame step boundaries, which can make a step one frame longer or shorter than the
+    relaxed one, so a discrete search then corrects each steady step's interp on that walk,
+    keeping the order of neighbouring interps that the relaxed fit has.
 
     **Arguments:**
 
@@ -362,12 +373,80 @@ def fit_speed_profile(
     interps = np.asarray(sol.value, np.float64)
     ok = bool(sol.result == optx.RESULTS.successful)
     result = "successful" if ok else str(optx.RESULTS[sol.result])
-    walk = synthesize_profile(model_a, model_b, interps, first_foot=first_foot)
+    interps, n_hard = _whole_frame_refinement(model_a, model_b, interps, labels, target, bounds)
+    walk = synthesize_profile(model_a, model_b, interps, first_foot=first_foot, pad_to=n_hard)
     fit = SpeedProfileFit(interps, step_speeds(walk), target, walk, ok, result,
                           int(sol.stats["num_steps"]))
     report_fit(ok, f"fit_speed_profile: BFGS did not converge ({result}) after "
                 f"{fit.n_steps_taken} steps", throw)
     return fit
+
+
+_REFINE_STEPS = np.linspace(-0.2, 0.2, 21)  # candidate changes of one step's interp
+_REFINE_GOOD = 0.01  # a step within 1 % of its target is left alone
+
+
+def _whole_frame_refinement(model_a, model_b, interps, labels, target, bounds):
+    """Per-step corrections of the relaxed fit for the walk that is written.
+
+    The relaxed walk, which BFGS fits, has continuous step durations; the written walk's step
+    boundaries are whole frames (:func:`integer_durations`: the nearest frame to each
+    continuous end), so a step can last up to one frame longer or shorter than the relaxed
+    one: 6 % of a 16-frame step, and its speed changes by as much. The integer walk's speeds
+    are piecewise continuous in the interps, with jumps where a boundary crosses half a frame,
+    so this is a discrete search, not a gradient step: two sweeps over the steady steps, left
+    to right (a step's change moves every later boundary, which its successors then correct),
+    each trying ``interps[i] + _REFINE_STEPS`` and keeping the candidate with the smallest
+    worst relative error over this step and the ones before it. A candidate must keep the
+    order that the relaxed fit has between the step and each neighbour (a ramp fitted with
+    rising interps keeps them rising; where left and right steps differ, the fit's zig-zag is
+    kept), and stays within the walk's frame budget.
+
+    Returns ``(interps, n_frames)``: ``n_frames`` pads every candidate walk, so one compiled
+    integer-path walk serves the search and the walk written afterwards.
+    """
+    dtype = model_a.mean.dtype
+    t = np.array(interps, np.float64)
+    lo = min(bounds[0], float(t.min())) + _REFINE_STEPS[0]
+    hi = max(bounds[1], float(t.max())) + _REFINE_STEPS[-1]
+    n_frames = max(_frames_for(model_a, model_b, jnp.full(t.shape, g, dtype), labels, False)
+                   for g in (lo, hi))
+    n_frames = max(n_frames, _frames_for(model_a, model_b, jnp.asarray(t, dtype), labels, False))
+
+    def errors(interps):
+        out, _, _, v = _profile_jit(model_a, model_b, jnp.asarray(interps, dtype), labels,
+                                    n_frames, False, 0.25)
+        if int(out.n_valid) > n_frames:
+            return None
+        rel = np.abs(np.asarray(v, np.float64) / target - 1.0)
+        rel[0] = rel[-1] = 0.0  # the start and stop steps follow their neighbours
+        return rel
+
+    rel = errors(t)
+    if rel is None:  # the budget covers t itself, so this cannot happen; keep the fit
+        return t, n_frames
+    order = np.sign(np.diff(t))  # the relaxed fit's shape: rising, falling, left/right zig-zag
+    n = t.shape[0]
+    for _ in range(2):
+        for i in range(1, n - 1):
+            if rel[i] <= _REFINE_GOOD:
+                continue
+            best_score, best_t, best_rel = float(rel[: i + 1].max()), t[i], rel
+            for step in _REFINE_STEPS:
+                c = t[i] + step
+                if (order[i - 1] and np.sign(c - t[i - 1]) != order[i - 1]) or (
+                        order[i] and np.sign(t[i + 1] - c) != order[i]):
+                    continue
+                trial = t.copy()
+                trial[i] = c
+                r = errors(trial)
+                if r is None:
+                    continue
+                score = float(r[: i + 1].max()) + 0.02 * abs(step)  # ties: the smaller change
+                if score < best_score:
+                    best_score, best_t, best_rel = score, c, r
+            t[i], rel = best_t, best_rel
+    return t, n_frames
 
 
 class _ProfileLikelihood(eqx.Module):
