@@ -157,3 +157,41 @@ def test_walks_use_only_trained_step_models():
     assert start_only == ["start_right", "left", "right", "left"]
     with pytest.raises(jaxgait.ShapeError, match="cyclic"):
         walk_labels(4, "left", names, ("start_left", "stop_right", "left"))
+
+
+@pytest.mark.parametrize("n_steps", [5, 9])
+def test_contact_path_ratio_is_the_root_rebuilt_from_the_stance_feet(n_steps):
+    """``contact_path_ratio`` (the recordings' foot slide, hence every model's stride scale):
+    its rebuilt path is the root of :func:`jaxgait.root_trajectory` from the take's own foot
+    points and one-hot stance of its steps, measured along the path between the steady steps'
+    boundaries, and its recorded path the same measure of the recorded root. The function pads
+    frames and steps to powers of two (one compilation for many takes); the oracle pads
+    nothing. 5 and 9 steps pad to 8 and 16."""
+    from jaxgait.internal import contact_path_ratio, foot_points, stance_from_boundaries
+
+    subject = jaxgait.synthetic_subject(1, key=jax.random.key(2))
+    motion, steps = jaxgait.synthetic_take(subject, "fast", n_steps=n_steps,
+                                           key=jax.random.key(3))
+    b = np.asarray(steps.boundaries)
+    n = b[-1] - b[0]
+    sk = motion.skeleton
+    rot = motion.rotations[b[0]:b[-1]]
+    recorded, rebuilt = contact_path_ratio(rot.reshape(n, -1), sk, b, steps.labels,
+                                           motion.root_positions)
+
+    feet = jaxgait.foot_joints(sk.names, sk.parents, sk.end_site_parents)
+    pts = foot_points(sk.parents, jnp.asarray(sk.offsets), sk.end_site_parents,
+                      jnp.asarray(sk.end_site_offsets), jnp.asarray(rot), feet)
+    swing_left = np.array([lab.endswith("left") for lab in steps.labels])
+    root = np.asarray(jaxgait.root_trajectory(
+        pts, stance_from_boundaries(jnp.asarray(b[1:] - b[0], jnp.float32), swing_left, n)))
+
+    def path(r, idx):
+        d = np.diff(r[idx], axis=0)
+        return np.sum(np.hypot(d[:, 0], d[:, 2]))
+
+    inner = b[1:-1] - b[0]
+    assert rebuilt > 0.5  # metres: several steady steps
+    np.testing.assert_allclose(rebuilt, path(root, inner), rtol=1e-5)
+    np.testing.assert_allclose(recorded, path(motion.root_positions[b[0]:b[-1]], inner),
+                               rtol=1e-12)

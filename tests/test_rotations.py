@@ -176,3 +176,34 @@ def test_make_expmap_continuous_removes_2pi_jumps(rng):
     # ... and no jumps: equal to the continuous truth (first frame agrees).
     np.testing.assert_allclose(out, true, atol=1e-8)
     np.testing.assert_array_equal(out[0], wrapped[0])
+
+
+def test_host_conversions_of_takes_compile_once_per_length_bucket(rng):
+    """Converting takes of many lengths (the database's host-side exp maps, ``on_frames``)
+    compiles once per power-of-two bucket of frames, not once per length: 29 more lengths in
+    the bucket of the first call compile nothing (before, the cut of the device result
+    compiled a slice per length: 119 compilations and 4 of the 14 s of loading the paper-sized
+    database's takes). The values match scipy's rotation vectors."""
+    from jax import monitoring
+
+    from jaxgait.internal import principal_expmaps
+
+    compiles = []
+
+    def listen(name, _secs, **_):
+        if name == "/jax/core/compile/backend_compile_duration":
+            compiles.append(name)
+
+    monitoring.register_event_duration_secs_listener(listen)
+    try:
+        mats = Rotation.random(64 * 3, random_state=7).as_matrix().reshape(64, 3, 3, 3)
+        principal_expmaps(mats[:35])  # the bucket of 64 frames compiles here
+        compiles.clear()
+        for n in range(36, 65):
+            out = principal_expmaps(mats[:n])
+            assert out.shape == (n, 3, 3)
+        assert compiles == []
+    finally:
+        monitoring.unregister_event_duration_listener(listen)
+    ref = Rotation.from_matrix(mats.reshape(-1, 3, 3)).as_rotvec().reshape(64, 3, 3)
+    np.testing.assert_allclose(out, ref, atol=1e-9)

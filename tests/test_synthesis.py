@@ -105,6 +105,26 @@ def test_padding_never_changes_the_walk(data):
         jax.block_until_ready(synthesize_arrays(model, lab, 3.0 * d, n_frames=PAD).rotations)
 
 
+def test_walks_at_many_interps_share_a_few_compilations(data):
+    """``synthesize`` pads a walk to a bucket of frames (a power of two up to 1024), so the
+    README's loop, one walk per interp, compiles the synthesis core at most twice for the
+    seven interps of -1 .. 2 (walks of many lengths), where padding to a multiple of 32 frames
+    compiled it once per length bucket of 32 (six times in ``jaxgait demo --small``, 2.3 s
+    each). The padding leaves the walk as it is (the test above); the walk's own frame count
+    is the sum of its whole-frame durations."""
+    slow, fast = data.models[(2, "slow")], data.models[(2, "fast")]
+    cache = synthesize_arrays._cached._cache_size
+    before = cache()
+    lengths = set()
+    for t in GRID:
+        walk = synthesize(interpolate(slow, fast, t), n_steps=N_STEPS + 2)
+        assert walk.motion.n_frames == int(np.sum(integer_durations(walk.durations)))
+        lengths.add(walk.motion.n_frames)
+    buckets_of_32 = {-(-n // 32) for n in lengths}
+    assert len(buckets_of_32) >= 4, sorted(lengths)  # many lengths ...
+    assert cache() - before <= 2, (sorted(lengths), cache() - before)  # ... few compilations
+
+
 def test_relaxed_path_tends_to_the_integer_path(data):
     model = data.models[(1, "fast")]
     lab = walk_labels(N_STEPS)

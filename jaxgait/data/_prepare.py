@@ -317,10 +317,16 @@ def contact_path_ratio(
     rot = rot.reshape(padded, -1, 3)
     fj = foot_joints(skeleton.names, skeleton.parents, skeleton.end_site_parents, feet=feet)
     swing_left = np.array([str(lab).endswith("left") for lab in labels])
+    ends = b[1:] - b[0]
+    # steps padded to a power of two (one compilation for many takes): empty steps ending at
+    # the last frame, which only the padding frames after the take fall into
+    extra = power_of_two(len(ends), 8) - len(ends)
+    ends = np.concatenate([ends, np.full(extra, ends[-1])])
+    swing_left = np.concatenate([swing_left, np.full(extra, not swing_left[-1])])
     root = np.asarray(_contact_path_jit(
         skeleton.parents, skeleton.end_site_parents, fj, jnp.asarray(skeleton.offsets),
         jnp.asarray(skeleton.end_site_offsets), jnp.asarray(rot),
-        jnp.asarray(b[1:] - b[0], jnp.float32), jnp.asarray(swing_left),
+        jnp.asarray(ends, jnp.float32), jnp.asarray(swing_left),
     ), np.float64)[:n]
 
     def path(r, idx):

@@ -40,7 +40,9 @@ def on_frames(fn, *arrays: np.ndarray) -> np.ndarray:
         for a in arrays
     ]
     with jax.enable_x64(True):
-        return np.array(_jit_apply(fn, *[jnp.asarray(a) for a in args])[:n], dtype=np.float64)
+        # cut on the host: slicing the device array would compile one slice per length
+        return np.array(np.asarray(_jit_apply(fn, *[jnp.asarray(a) for a in args]))[:n],
+                        dtype=np.float64)
 
 
 def _matrices_to_continuous_expmaps(matrices):

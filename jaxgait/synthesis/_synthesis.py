@@ -51,7 +51,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._buckets import round_up
+from .._buckets import round_up, walk_frames
 from .._types import Array, ArrayLike, Bool, DurationRule, FirstFoot, Float, Int, PRNGKeyArray
 from ..errors import ConfigurationError, ShapeError
 from ..hsmm._features import window_valid_mask
@@ -672,9 +672,13 @@ def synthesize(
         n_frames = int(np.ceil(float(jnp.sum(soft_durations(d)))))
     else:
         n_frames = int(jnp.sum(integer_durations(d)))
-    # pad to a multiple of 32 frames so that walks of similar length share one compilation
-    # (padding does not change the integer path; the relaxed walker stands after its walk)
-    padded = round_up(n_frames, 32) if pad_to is None else int(pad_to)
+    # padded so that walks of many lengths share a few compilations (_buckets.walk_frames; the
+    # padding does not change the integer path); the relaxed walker stands after its walk, so
+    # its padding stays under 32 frames
+    if pad_to is not None:
+        padded = int(pad_to)
+    else:
+        padded = round_up(n_frames, 32) if relaxed else walk_frames(n_frames)
     if padded < n_frames:
         raise ConfigurationError(f"pad_to={pad_to} is shorter than the walk ({n_frames} frames)")
     _check_walk_size(padded, len(labels) * model.n_states, n_steps)
