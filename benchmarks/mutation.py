@@ -11,6 +11,16 @@ are those of the snapshot. Each worker keeps a persistent XLA compilation cache,
 the programs a mutant changes are compiled again (a surviving mutant costs about a third of a
 cold run).
 
+Test selection (the default; ``--all-tests`` turns it off): a first run of each test file on
+the unmutated snapshot records which tests run which lines of the module
+(benchmarks/_mutation_coverage.py, a ``sys.settrace`` pytest plugin that clears the jit
+caches before each test so that a test's tracing shows its lines) and how long each test
+takes. A mutant then runs only the tests that execute a line of the innermost statement
+holding it, cheapest first, with ``-x``: a mutant no test executes survives without a run, and
+a statement that also runs at import (module constants, default arguments) gets the whole
+files. Measured on ``_interpolation`` (22 mutants, 2 workers, the 2-core box): 89 s in all
+(coverage 30 s) against ~600 s running the whole file per mutant, with the same 22 kills.
+
 Mutants (found with ``ast``, applied one at a time by rewriting the module with
 ``ast.unparse``; comments and formatting are lost in the mutated copy, semantics are kept):
 
@@ -59,8 +69,10 @@ MODULES: dict[str, list[str]] = {
     "_statistics": ["tests/test_em.py", "tests/test_training_oracles.py"],
     "_solvers": ["tests/test_linalg.py", "tests/test_training_oracles.py", "tests/test_em.py"],
     "_transforms": ["tests/test_training_oracles.py", "tests/test_adaptation.py"],
-    "_adaptation": ["tests/test_adaptation.py", "tests/test_training_oracles.py"],
-    "_sat": ["tests/test_training_oracles.py", "tests/test_adaptation.py"],
+    "_adaptation": ["tests/test_adapt_all_oracles.py", "tests/test_adaptation.py",
+                    "tests/test_training_oracles.py"],
+    "_sat": ["tests/test_adapt_all_oracles.py", "tests/test_training_oracles.py",
+             "tests/test_adaptation.py"],
     "_duration": ["tests/test_hsmm.py", "tests/test_training_oracles.py"],
     "_interpolation": ["tests/test_interpolation.py"],
 }
@@ -181,18 +193,75 @@ def _copy_repo(dest: Path, source: Path) -> None:
     shutil.copy(source / "pyproject.toml", dest / "pyproject.toml")
 
 
-def _run_tests(workdir: Path, module: str, timeout: float) -> tuple[str, str]:
+def _env(workdir: Path, **extra: str) -> dict[str, str]:
     # one persistent XLA compilation cache per worker copy: a mutant changes the programs that
     # contain its line only, every other jitted function of the test files is read back from
     # the cache instead of compiled again (test_em.py + test_training_oracles.py: 208 s with a
     # cold cache, 72 s warm, measured 2026-12-22 on the 2-core box)
-    env = dict(os.environ, PYTHONPATH=str(workdir), JAX_PLATFORMS="cpu",
-               PYTHONDONTWRITEBYTECODE="1",
-               JAX_COMPILATION_CACHE_DIR=str(workdir / ".jax-cache"),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-               JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
-    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
-           "-p", "no:randomly", "-m", "not slow", "-W", "ignore", *MODULES[module]]
+    return dict(os.environ, PYTHONPATH=str(workdir), JAX_PLATFORMS="cpu",
+                PYTHONDONTWRITEBYTECODE="1",
+                JAX_COMPILATION_CACHE_DIR=str(workdir / ".jax-cache"),
+                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+                JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0", **extra)
+
+
+_PYTEST = ["-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:randomly",
+           "-m", "not slow", "-W", "ignore"]
+
+
+def coverage_of(workdir: Path, modules: list[str], test_file: str,
+                timeout: float) -> dict[str, dict]:
+    """Which tests of ``test_file`` run which lines of each of ``modules`` (benchmarks/
+    _mutation_coverage.py), and each test's seconds, on the unmutated snapshot in
+    ``workdir``: ``{module: {"import": lines, "tests": {nodeid: {"lines", "seconds"}}}}``.
+    Its tests must pass (this run is also the baseline of the selection)."""
+    shutil.copy(REPO / "benchmarks" / "_mutation_coverage.py",
+                workdir / "_mutation_coverage.py")
+    out = workdir / f".coverage-{Path(test_file).stem}.json"
+    paths = {m: str(_module_path(workdir, m).resolve()) for m in modules}
+    env = _env(workdir, JAXGAIT_MUTATION_TARGET=os.pathsep.join(paths.values()),
+               JAXGAIT_MUTATION_COVERAGE=str(out))
+    proc = subprocess.run([sys.executable, *_PYTEST, "-p", "_mutation_coverage", test_file],
+                          cwd=workdir, env=env, capture_output=True, text=True,
+                          timeout=timeout)
+    if proc.returncode != 0 or not out.exists():
+        raise SystemExit(f"coverage run of {test_file} failed (rc "
+                         f"{proc.returncode}):\n{proc.stdout[-2000:]}{proc.stderr[-2000:]}")
+    targets = json.loads(out.read_text())["targets"]
+    return {m: targets[p] for m, p in paths.items()}
+
+
+def statement_span(module: str, root: Path) -> dict[int, tuple[int, int]]:
+    """mutant index -> (first, last) line of the innermost statement holding its site."""
+    tree = ast.parse(_module_path(root, module).read_text())
+    parent = {id(c): n for n in ast.walk(tree) for c in ast.iter_child_nodes(n)}
+    spans = {}
+    for i, (node, _, _) in enumerate(_sites(tree)):
+        stmt = node
+        while not isinstance(stmt, ast.stmt):
+            stmt = parent[id(stmt)]
+        spans[i] = (stmt.lineno, stmt.end_lineno or stmt.lineno)
+    return spans
+
+
+def select_tests(coverages: list[dict], span: tuple[int, int]) -> list[str] | None:
+    """The tests that run a line of ``span``, cheapest first; ``None`` (all the files) when
+    the statement also runs at import (module constants, default arguments), where a test's
+    lines do not tell whether it depends on it."""
+    lo, hi = span
+    hits = []
+    for cov in coverages:
+        if any(lo <= ln <= hi for ln in cov["import"]):
+            return None
+        hits += [(d["seconds"], t) for t, d in cov["tests"].items()
+                 if any(lo <= ln <= hi for ln in d["lines"])]
+    return [t for _, t in sorted(hits)]
+
+
+def _run_tests(workdir: Path, module: str, timeout: float,
+               tests: list[str] | None = None) -> tuple[str, str]:
+    env = _env(workdir)
+    cmd = [sys.executable, *_PYTEST, "-x", *(MODULES[module] if tests is None else tests)]
     try:
         proc = subprocess.run(cmd, cwd=workdir, env=env, capture_output=True, text=True,
                               timeout=timeout)
@@ -207,14 +276,17 @@ def _run_tests(workdir: Path, module: str, timeout: float) -> tuple[str, str]:
 
 
 def run_mutant(workdir: Path, mutant: Mutant | None, module: str, timeout: float,
-               root: Path) -> Result:
+               root: Path, tests: list[str] | None = None) -> Result:
+    """Run ``tests`` (node ids; ``None``: the module's whole test files) on the mutant."""
+    if tests is not None and not tests:
+        return Result(mutant, "survived", 0.0, "no test runs this statement")
     target = _module_path(workdir, module)
     original = target.read_text()
     t0 = time.perf_counter()
     try:
         target.write_text(mutated_source(module, None if mutant is None else mutant.index,
                                          root))
-        outcome, detail = _run_tests(workdir, module, timeout)
+        outcome, detail = _run_tests(workdir, module, timeout, tests)
     finally:
         target.write_text(original)
     return Result(mutant, outcome, time.perf_counter() - t0, detail)
@@ -237,6 +309,9 @@ def main(argv=None) -> int:
     ap.add_argument("--worktree", action="store_true",
                     help="mutate the working tree (default: the code of git HEAD)")
     ap.add_argument("--json", type=Path, help="write every result here")
+    ap.add_argument("--all-tests", action="store_true",
+                    help="run every test of the module's files on each mutant (default: only "
+                         "the tests that run the mutated statement, from a coverage run)")
     args = ap.parse_args(argv)
     modules = args.module or list(MODULES)
 
@@ -273,12 +348,39 @@ def main(argv=None) -> int:
 
         lock = threading.Lock()
 
+        selection: dict[tuple[str, int], list[str] | None] = {}
+        if not args.all_tests:
+            todo = sorted({mu.module for mu in plan})
+            files = sorted({f for m in todo for f in MODULES[m]})
+
+            def cover(test_file):  # one run per test file, for every module it tests
+                with lock:
+                    w = free.pop()
+                try:
+                    mods = [m for m in todo if test_file in MODULES[m]]
+                    return coverage_of(w, mods, test_file, args.timeout * 4)
+                finally:
+                    with lock:
+                        free.append(w)
+
+            t0 = time.perf_counter()
+            with ThreadPoolExecutor(len(workers)) as ex:
+                covs = dict(zip(files, ex.map(cover, files), strict=True))
+            for m in todo:
+                mine = [covs[f][m] for f in MODULES[m]]
+                spans = statement_span(m, root)
+                for mu in plan:
+                    if mu.module == m:
+                        selection[m, mu.index] = select_tests(mine, spans[mu.index])
+            print(f"coverage of {', '.join(todo)}: {time.perf_counter() - t0:.0f} s", flush=True)
+
         def job(item):
             mutant, module = item
             with lock:
                 w = free.pop()
             try:
-                r = run_mutant(w, mutant, module, args.timeout, root)
+                tests = None if mutant is None else selection.get((module, mutant.index))
+                r = run_mutant(w, mutant, module, args.timeout, root, tests)
             finally:
                 with lock:
                     free.append(w)
