@@ -688,43 +688,68 @@ def cmd_synth(args) -> int:
     from .synthesis._synthesis import synthesize
 
     _stage(f"loading {path}")
+    single = None  # why the walk has one model only (then --speed/--speed-profile cannot work)
     if args.model_b:
         model_a = load_model(path)
         model_b = load_model(_existing(args.model_b, "model file"))
         if model_a.batch_shape or model_b.batch_shape:
             raise CLIError("with --model-b, both files must hold single models")
         what = f"{path.name} (interp 0) and {Path(args.model_b).name} (interp 1)"
+    if args.subject_b and (args.model_b or not args.subject):
+        raise CLIError("--subject-b names the second subject of a bank: give --subject too "
+                       "(and no --model-b)")
     else:
         bank, keys = _load_bank(path)
         if not bank.batch_shape:
             model_a = model_b = bank
             what = path.name
+            single = f"{path} holds a single model: give a bank with --subject, or --model-b"
         else:
             if not args.subject:
                 raise CLIError(f"{path} holds a bank: choose --subject (and --style-a/--style-b); "
                                f"subjects: {_listing(sorted({k[0] for k in keys}))}")
-            own = sorted({k[-1] for k in keys if k[0] == args.subject})
-            style_a, style_b = args.style_a, args.style_b
-            if len(own) == 1 and (args.subject, style_a) not in keys \
-                    and (args.subject, style_b) not in keys:
-                style_a = style_b = own[0]  # one style recorded: its model is the walk
-                _say(f"{args.subject} has one style, {own[0]!r}: synthesizing its model "
-                     "(give --style-a/--style-b for banks with several)")
-            model_a = _pick(bank, keys, args.subject, style_a, path)
-            model_b = _pick(bank, keys, args.subject, style_b, path)
-            what = f"{args.subject}: {style_a} (interp 0) and {style_b} (interp 1)"
+            subject_a, subject_b = args.subject, args.subject_b or args.subject
+
+            def style_of(subject, wanted):
+                own = sorted({k[-1] for k in keys if k[0] == subject})
+                if (subject, wanted) in keys or len(own) != 1:
+                    return wanted, own
+                return own[0], own  # one style recorded: that style
+
+            style_a, own_a = style_of(subject_a, args.style_a)
+            style_b, _ = style_of(subject_b, args.style_b)
+            model_a = _pick(bank, keys, subject_a, style_a, path)
+            model_b = _pick(bank, keys, subject_b, style_b, path)
+            if subject_a == subject_b:
+                what = f"{subject_a}: {style_a} (interp 0) and {style_b} (interp 1)"
+            else:
+                what = f"{subject_a} {style_a} (interp 0) and {subject_b} {style_b} (interp 1)"
+            if (subject_a, style_a) == (subject_b, style_b) and len(own_a) == 1:
+                from collections import Counter
+
+                count = Counter(k[0] for k in keys)
+                several = sorted(k for k, c in count.items() if c > 1)
+                single = (
+                    f"subject {subject_a!r} has one style in {path}, {style_a!r}, and a model "
+                    "cannot be interpolated with itself: give --subject-b to walk between two "
+                    "subjects" + (f", or choose a subject with several styles "
+                                  f"({_listing(several)})" if several else ""))
+                if profile is None and args.speed is None:
+                    _say(f"{subject_a} has one style, {style_a!r}: synthesizing its model "
+                         "(give --style-a/--style-b for banks with several, or --subject-b)")
+            elif (subject_a, style_a) == (subject_b, style_b):
+                single = (f"--style-a and --style-b are both {style_a!r}: give two different "
+                          f"styles of {subject_a!r} ({', '.join(own_a)}), or --subject-b")
     if profile is not None:
-        if model_a is model_b:
-            raise CLIError("--speed-profile interpolates two models: give a bank with "
-                           "--subject, or --model-b")
+        if single is not None:
+            raise CLIError(f"--speed-profile interpolates two models; {single}")
         return _synth_profile(args, model_a, model_b, profile, n_steps, what, out, gif)
     interp = 0.5 if args.interp is None else args.interp
     if args.speed is not None:
         from .synthesis._control import fit_interp_to_speed
 
-        if model_a is model_b:
-            raise CLIError("--speed interpolates two models: give a bank with --subject, or "
-                           "--model-b")
+        if single is not None:
+            raise CLIError(f"--speed interpolates two models; {single}")
         _stage(f"fitting the interp of {what} to {args.speed:g} m/s")
         lo, hi = sorted(_speed_range(model_a, model_b, n_steps))
         if not lo <= args.speed <= hi:
@@ -1062,6 +1087,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("model", help="a bank file (from adapt) or a single model file")
     s.add_argument("--model-b", help="second single model file (interp 1)")
     s.add_argument("--subject", help="subject in the bank")
+    s.add_argument("--subject-b", help="subject at interp 1 (default: --subject): walks "
+                   "between two subjects, e.g. of a bank with one style per subject")
     s.add_argument("--style-a", default="slow", help="style at interp 0 (slow)")
     s.add_argument("--style-b", default="fast", help="style at interp 1 (fast)")
     s.add_argument("--interp", type=_finite, default=None, help="interpolation factor (0.5)")

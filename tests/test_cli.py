@@ -664,6 +664,54 @@ def test_synth_speed_profile_argument_errors(argv, needles, status, tiny_db, tmp
     assert_one_line_error(rc, err, *needles)
 
 
+def test_speed_control_on_a_subject_with_one_style(models, tmp_path, capsys):
+    """--speed-profile and --speed interpolate two models. A subject recorded at one speed
+    only (as every CMU subject is) gets one line saying so and what to do instead (--subject-b:
+    walk between two subjects), not a 'reachable speeds X to X m/s' range of a model
+    interpolated with itself; nothing is written. Plain synthesis of that subject still walks
+    its one model."""
+    _, _, bank, _ = models
+    model = jaxgait.load_model(bank)
+    n = model.batch_shape[0]
+    assert n >= 3, model.batch_shape
+    out = tmp_path / "w.bvh"
+    # every subject has one style: --subject-b is the way
+    solo = tmp_path / "solo.h5"
+    jaxgait.save_model(solo, model, metadata={"keys": [[f"p{i}", "walk"] for i in range(n)]})
+    for flags in (["--speed-profile", "0.9:1.3"], ["--speed", "1.1"]):
+        rc, _, err = run(capsys, "synth", solo, "--subject", "p1", *flags, "--out", out)
+        assert_one_line_error(rc, err, flags[0], "interpolates two models",
+                              "subject 'p1' has one style", "'walk'", "--subject-b")
+        assert "reachable" not in err and "outside what" not in err
+    # another subject has several: it is named
+    mixed = tmp_path / "mixed.h5"
+    keys = [["anna", "slow"], ["anna", "fast"]] + [[f"p{i}", "walk"] for i in range(2, n)]
+    jaxgait.save_model(mixed, model, metadata={"keys": keys})
+    rc, _, err = run(capsys, "synth", mixed, "--subject", "p2", "--speed-profile", "0.9:1.3",
+                     "--out", out)
+    assert_one_line_error(rc, err, "subject 'p2' has one style", "several styles (anna)",
+                          "--subject-b")
+    # the same style twice on a subject that has two
+    rc, _, err = run(capsys, "synth", mixed, "--subject", "anna", "--style-a", "slow",
+                     "--style-b", "slow", "--speed", "1.1", "--out", out)
+    assert_one_line_error(rc, err, "--style-a and --style-b are both 'slow'", "fast, slow")
+    # --subject-b: between two subjects of one style each (the speed range is theirs)
+    rc, _, err = run(capsys, "synth", solo, "--subject", "p0", "--subject-b", "p2", "--speed",
+                     "50", "--out", out)
+    assert_one_line_error(rc, err, "cannot be reached with p0 walk (interp 0) and p2 walk "
+                          "(interp 1)", "reachable range is")
+    rc, _, err = run(capsys, "synth", solo, "--subject-b", "p2", "--out", out)
+    assert_one_line_error(rc, err, "--subject-b", "--subject")
+    assert not out.exists()
+    # without speed control the one style is the walk
+    rc, stdout, err = run(capsys, "synth", solo, "--subject", "p1", "--steps", "4",
+                          "--out", out)
+    assert rc == 0, err
+    assert "p1 has one style, 'walk'" in stdout and f"wrote {out}" in stdout
+    walk = jaxgait.read_bvh(out)
+    assert walk.n_frames > 0
+
+
 def test_progress_bars_need_no_ipywidgets():
     """In a notebook without ipywidgets, tqdm.auto warns 'IProgress not found' on import; the
     library's bars pick tqdm's text bar then and import nothing until a bar is made. Oracle:
