@@ -689,15 +689,15 @@ def cmd_synth(args) -> int:
 
     _stage(f"loading {path}")
     single = None  # why the walk has one model only (then --speed/--speed-profile cannot work)
+    if args.subject_b and (args.model_b or not args.subject):
+        raise CLIError("--subject-b names the second subject of a bank: give --subject too "
+                       "(and no --model-b)")
     if args.model_b:
         model_a = load_model(path)
         model_b = load_model(_existing(args.model_b, "model file"))
         if model_a.batch_shape or model_b.batch_shape:
             raise CLIError("with --model-b, both files must hold single models")
         what = f"{path.name} (interp 0) and {Path(args.model_b).name} (interp 1)"
-    if args.subject_b and (args.model_b or not args.subject):
-        raise CLIError("--subject-b names the second subject of a bank: give --subject too "
-                       "(and no --model-b)")
     else:
         bank, keys = _load_bank(path)
         if not bank.batch_shape:

@@ -664,6 +664,40 @@ def test_synth_speed_profile_argument_errors(argv, needles, status, tiny_db, tmp
     assert_one_line_error(rc, err, *needles)
 
 
+def test_synth_from_two_model_files(models, tmp_path, capsys):
+    """MODEL --model-b B interpolates the two files: at --interp 1 the walk is B's, the same
+    walk the bank gives for that subject and style; the speed range is the pair's."""
+    _, _, bank, _ = models
+    model = jaxgait.load_model(bank)
+    keys = [tuple(k) for k in jaxgait.load_model_metadata(bank)["keys"]]
+    a, b = tmp_path / "slow.h5", tmp_path / "fast.h5"
+    jaxgait.save_model(a, model[keys.index(("s01", "slow"))])
+    jaxgait.save_model(b, model[keys.index(("s01", "fast"))])
+    walks = {}
+    for name, argv in (("files", [a, "--model-b", b]), ("bank", [bank, "--subject", "s01"])):
+        walks[name] = tmp_path / f"{name}.bvh"
+        rc, _, err = run(capsys, "synth", *argv, "--interp", "1", "--steps", "4",
+                         "--out", walks[name])
+        assert rc == 0, err
+    got, want = (jaxgait.read_bvh(walks[n]) for n in ("files", "bank"))
+    np.testing.assert_allclose(got.rotations, want.rotations, atol=1e-6)
+    np.testing.assert_allclose(got.root_positions, want.root_positions, atol=1e-6)
+    # interp 0 of the files is the slow model: a different, slower walk
+    rc, out, err = run(capsys, "synth", a, "--model-b", b, "--interp", "0", "--steps", "4",
+                       "--out", tmp_path / "slow.bvh")
+    assert rc == 0, err
+    slow = jaxgait.read_bvh(tmp_path / "slow.bvh")
+    assert jaxgait.walking_speed(slow, jaxgait.detect_steps(slow)) < jaxgait.walking_speed(
+        got, jaxgait.detect_steps(got))
+    rc, _, err = run(capsys, "synth", a, "--model-b", b, "--speed", "50", "--out",
+                     tmp_path / "far.bvh")
+    assert_one_line_error(rc, err, "cannot be reached with slow.h5 (interp 0) and fast.h5 "
+                          "(interp 1)")
+    rc, _, err = run(capsys, "synth", bank, "--subject", "s01", "--subject-b", "s01",
+                     "--model-b", b, "--out", tmp_path / "x.bvh")
+    assert_one_line_error(rc, err, "--subject-b", "no --model-b")
+
+
 def test_speed_control_on_a_subject_with_one_style(models, tmp_path, capsys):
     """--speed-profile and --speed interpolate two models. A subject recorded at one speed
     only (as every CMU subject is) gets one line saying so and what to do instead (--subject-b:
