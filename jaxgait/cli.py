@@ -477,27 +477,54 @@ def _em_lines():
     return callback
 
 
+def _read_mapping(mapping: Path, folder: Path) -> list[tuple[Path, str, str]]:
+    """The ``(file, subject, style)`` rows of a mapping CSV (UTF-8, a byte-order mark allowed;
+    header names and cells stripped of spaces, header names case-insensitive); every mistake
+    is one error naming the file and its line."""
+    need = ("file", "subject", "style")
+    entries, seen = [], {}
+    try:
+        with open(mapping, newline="", encoding="utf-8-sig") as f:
+            reader = csv.reader(f)
+            header = [h.strip().lower() for h in next(reader, [])]
+            if not set(need) <= set(header):
+                raise CLIError(
+                    f"{mapping}: the first line must name the columns file,subject,style "
+                    f"(got {','.join(header) or 'nothing'})")
+            col = {n: header.index(n) for n in need}
+            for row in reader:
+                line = reader.line_num
+                if not any(c.strip() for c in row):
+                    continue  # blank line
+                if len(row) < len(header):
+                    raise CLIError(f"{mapping}, line {line}: {len(row)} values where the "
+                                   f"header names {len(header)} columns")
+                file, subject, style = (row[col[n]].strip() for n in need)
+                if not file or not subject or not style:
+                    raise CLIError(f"{mapping}, line {line}: empty file, subject or style")
+                if file in seen:
+                    raise CLIError(f"{mapping}, line {line}: {file} is listed already on "
+                                   f"line {seen[file]}")
+                seen[file] = line
+                entries.append((folder / file, subject, style))
+    except UnicodeDecodeError as e:
+        bad = e.object[e.start:e.start + 1]
+        raise CLIError(f"{mapping}: not UTF-8 text ({e.reason} at byte {bad!r}); save the "
+                       "mapping as UTF-8 CSV") from None
+    except csv.Error as e:
+        raise CLIError(f"{mapping}: not a readable CSV file ({e})") from None
+    if not entries:
+        raise CLIError(f"{mapping}: no takes listed")
+    return entries
+
+
 def cmd_import(args) -> int:
     folder = Path(args.folder)
     if not folder.is_dir():
         raise CLIError(f"{folder}: no such folder")
     mapping = _existing(args.mapping, "mapping file")
     out = _free(args.out, args.overwrite)
-    entries = []
-    with open(mapping, newline="", encoding="utf-8") as f:
-        reader = csv.DictReader(f)
-        need = {"file", "subject", "style"}
-        if reader.fieldnames is None or not need <= set(reader.fieldnames):
-            raise CLIError(
-                f"{mapping}: the first line must name the columns file,subject,style "
-                f"(got {','.join(reader.fieldnames or []) or 'nothing'})"
-            )
-        for lineno, row in enumerate(reader, start=2):
-            if not row["file"] or not row["subject"] or not row["style"]:
-                raise CLIError(f"{mapping}, line {lineno}: empty file, subject or style")
-            entries.append((folder / row["file"], row["subject"], row["style"]))
-    if not entries:
-        raise CLIError(f"{mapping}: no takes listed")
+    entries = _read_mapping(mapping, folder)
 
     from .io.database import build_database
 
@@ -509,6 +536,12 @@ def cmd_import(args) -> int:
         report = build_database(out, entries, length_unit=args.length_unit,
                                 up_axis=args.up_axis, fps=args.fps, feet=args.feet,
                                 overwrite=args.overwrite, progress=_Out.bars())
+    if not report.written:
+        for path, why in report.failures:
+            why = _one_line(why)
+            print(why if why.startswith(str(path)) else f"{path}: {why}", file=sys.stderr)
+        raise CLIError(f"none of the {len(entries)} files could be used; nothing written"
+                       + (f" ({out} is kept as it was)" if out.exists() else ""))
     _say(f"wrote {out}: {len(report.stored)} takes")
     if report.failures:
         for path, why in report.failures:

@@ -393,9 +393,11 @@ def test_bad_offsets_and_structure(tmp_path, rng):
     bad = lines.copy()
     bad.insert(k, "\tBANANA")
     _expect_error(tmp_path, "\n".join(bad), k + 1, "unexpected 'BANANA'")
-    bad = lines.copy()
-    bad[lines.index("MOTION") + 2] = "Frame Time: 0"
-    _expect_error(tmp_path, "\n".join(bad), lines.index("MOTION") + 3, "Frame Time")
+    for dt in ("0", "1e-320", "100"):  # no frame rate; an infinite one (1 / 1e-320); 0.01 fps
+        bad = lines.copy()
+        bad[lines.index("MOTION") + 2] = f"Frame Time: {dt}"
+        msg = _expect_error(tmp_path, "\n".join(bad), lines.index("MOTION") + 3, "Frame Time")
+        assert "0.1 to 100000 fps" in msg, msg
 
 
 def test_frame_count_mismatch_and_huge_claims(tmp_path, rng):

@@ -340,13 +340,51 @@ def test_import_reports_each_failure_once(bvh_folder, tmp_path, capsys):
     else:
         assert "slow.bvh: " in err
     # a foot that the rig does not have: every file fails, named once each
+    # and nothing replaces the database that is there (it is not overwritten by an empty one)
+    with jaxgait.GaitDatabase.open(out) as db:
+        before = db.takes()
+    assert before
     rc, _, err = run(capsys, "import", bvh_folder, "--mapping", bvh_folder / "good.csv",
                      "--out", out, "--overwrite", "--feet", "Paw_L,RightFoot")
-    assert rc == 1 and err.count("Paw_L") >= 2 and "2 of 2 files" in err
+    assert_one_line_error(rc, err, "none of the 2 files could be used", "nothing written",
+                          "kept as it was")
+    assert err.count("Paw_L") >= 2
+    with jaxgait.GaitDatabase.open(out) as db:
+        assert db.takes() == before
     bad = tmp_path / "bad.csv"
     bad.write_text("path,who\nx.bvh,anna\n")
     rc, _, err = run(capsys, "import", bvh_folder, "--mapping", bad, "--out", out, "--overwrite")
     assert_one_line_error(rc, err, "file,subject,style")
+
+
+def test_import_mapping_as_spreadsheets_write_it(bvh_folder, tmp_path, capsys):
+    """A mapping saved by a spreadsheet (byte-order mark, CRLF, spaces around cells, capital
+    header names, blank lines) imports; its mistakes name the mapping and the line they are on
+    (counting blank lines), and a mapping that is not UTF-8 says so."""
+    out = tmp_path / "db.h5"
+    mapping = tmp_path / "m.csv"
+    mapping.write_bytes(b"\xef\xbb\xbfFile , Subject,STYLE\r\n\r\n slow.bvh , anna , slow\r\n"
+                        b"fast.bvh,anna,fast\r\n\r\n")
+    rc, stdout, err = run(capsys, "import", bvh_folder, "--mapping", mapping, "--out", out)
+    assert rc == 0 and "2 takes" in stdout, err
+    with jaxgait.GaitDatabase.open(out) as db:
+        assert db.subjects == ["anna"] and db.styles == ["fast", "slow"]
+    cases = [
+        (b"file,subject,style\n\n\n\nslow.bvh,,slow\n", ["m.csv, line 5", "empty"]),
+        (b"file,subject,style\nslow.bvh,anna,slow\nfast.bvh,anna\n",
+         ["m.csv, line 3", "2 values", "3 columns"]),
+        (b"file,subject,style\nslow.bvh,anna,slow\n\nslow.bvh,bob,slow\n",
+         ["m.csv, line 4", "slow.bvh is listed already on line 2"]),
+        (b"file,subject,style\nslow.bvh,\xe9va,slow\n", ["m.csv", "not UTF-8", "UTF-8 CSV"]),
+        (b"file;subject;style\nslow.bvh;anna;slow\n", ["file,subject,style"]),
+    ]
+    for data, needles in cases:
+        mapping.write_bytes(data)
+        rc, _, err = run(capsys, "import", bvh_folder, "--mapping", mapping, "--out",
+                         tmp_path / "never.h5")
+        assert rc == 1, (data, err)
+        assert_one_line_error(rc, err, *needles)
+        assert not (tmp_path / "never.h5").exists()
 
 
 def test_import_through_a_pipe_prints_plain_lines(bvh_folder, tmp_path):

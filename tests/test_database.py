@@ -179,3 +179,67 @@ def test_build_database_from_real_files_reports_failures(tmp_path, bandai_dir, c
     end = take.motion.root_positions[-1]
     assert end[2] > 8.0 and abs(end[0]) < 1e-9
     np.testing.assert_allclose(take.motion.root_positions[0, [0, 2]], 0.0, atol=1e-12)
+
+
+def test_build_database_checks_entries_and_options_before_reading(tmp_path):
+    """Caller mistakes are refused once, up front, naming the entry or option; no file is
+    read and nothing is written."""
+    from jaxgait import ConfigurationError, DatabaseError, build_database
+
+    good = tmp_path / "a.bvh"  # never read: every call below fails before
+    out = tmp_path / "db.h5"
+    for entries, needles in [
+        ([(good, "s01")], ["entry 0", "(bvh_path, subject, style)"]),
+        ("abc", ["single str"]),
+        ([(good, "s01", "slow"), (good, None, "slow")], ["entry 1", "subject", "None"]),
+        ([(good, "s01", " ")], ["entry 0", "style"]),
+        ([], ["no entries"]),
+    ]:
+        with pytest.raises(DatabaseError) as info:
+            build_database(out, entries, progress=False)
+        for n in needles:
+            assert n in str(info.value), (n, str(info.value))
+    for options, needle in [({"length_unit": "furlong"}, "furlong"), ({"fps": -5}, "fps=-5"),
+                            ({"up_axis": "w"}, "up_axis='w'")]:
+        with pytest.raises(ConfigurationError, match=needle):
+            build_database(out, [(good, "s01", "slow")], progress=False, **options)
+    folder = tmp_path / "adir"
+    folder.mkdir()
+    with pytest.raises(DatabaseError, match="is a folder"):
+        build_database(folder, [(good, "s01", "slow")], progress=False, overwrite=True)
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["adir"]
+
+
+def test_build_database_that_stores_nothing_writes_nothing(tmp_path, rng, capsys):
+    """When no file can be used the report says so and an existing database stays as it was
+    (byte for byte), instead of being replaced by an empty one."""
+    from jaxgait import build_database
+
+    out = tmp_path / "db.h5"
+    with GaitDatabase.create(out) as db:
+        db.add_take(*_take(rng), subject="s01", style="normal", take=0)
+    before = out.read_bytes()
+    broken = tmp_path / "broken.bvh"
+    broken.write_text("HIERARCHY\nROOT Hips\n{\n")
+    report = build_database(out, [(broken, "s02", "slow"), (tmp_path / "missing.bvh", "s02",
+                                                             "fast")],
+                            overwrite=True, progress=False)
+    assert not report.written and report.stored == [] and len(report.failures) == 2
+    assert "nothing written" in str(report) and "nothing written" in capsys.readouterr().out
+    assert out.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.bvh", "db.h5"]  # no temp
+    fresh = tmp_path / "fresh.h5"
+    assert not build_database(fresh, [(broken, "s02", "slow")], progress=False).written
+    assert not fresh.exists()
+
+
+def test_load_with_a_malformed_key_is_a_caller_error(tmp_path, rng):
+    out = tmp_path / "db.h5"
+    with GaitDatabase.create(out) as db:
+        db.add_take(*_take(rng), subject="s01", style="normal", take=0)
+    with GaitDatabase.open(out) as db:
+        for key in [("s01",), ("s01", "normal", "x"), None]:
+            with pytest.raises(jaxgait.DatabaseError, match="a take key is") as info:
+                db.load(key)
+            assert "damaged" not in str(info.value)
+        assert db.load(("s01", "normal", 0)).motion.n_frames == 24

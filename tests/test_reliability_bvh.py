@@ -202,7 +202,7 @@ def mutations(base: bytes, seed: int) -> list[tuple[str, bytes]]:
         out.append((f"Frames: {frames.decode()}", _join(
             lines[: at + 1] + [b"Frames: " + frames] + lines[at + 2 :])))
     out.append(("Frames: 0 and no data", _join(lines[: at + 1] + [b"Frames: 0", lines[at + 2]])))
-    for ft in (b"-0.0333333", b"0", b"nan", b"inf", b"abc", b"1e-300", b"1e300"):
+    for ft in (b"-0.0333333", b"0", b"nan", b"inf", b"abc", b"1e-300", b"1e-320", b"1e300"):
         out.append((f"Frame Time: {ft.decode()}", _join(
             lines[: at + 2] + [b"Frame Time: " + ft] + lines[at + 3 :])))
     out.append(("no Frame Time line", _join(lines[: at + 2] + lines[at + 3 :])))

@@ -116,6 +116,7 @@ _CHANNELS = {
 }
 _FRAMES_RE = re.compile(r"^\s*frames\s*:?\s*(\S*)\s*$", re.IGNORECASE)
 _FRAME_TIME_RE = re.compile(r"^\s*frame\s+time\s*:?\s*(\S*)\s*$", re.IGNORECASE)
+_FRAME_TIME_RANGE = (1e-5, 10.0)  # seconds: 100000 fps .. 0.1 fps
 
 
 class _Joint:
@@ -330,11 +331,13 @@ def _parse_motion(lines: list[str], start: int, n_channels: int, path):
         if m is None:
             raise ValueError
         frame_time = float(m.group(1))
-        if not (math.isfinite(frame_time) and frame_time > 0):
+        if not (math.isfinite(frame_time) and _FRAME_TIME_RANGE[0] <= frame_time
+                <= _FRAME_TIME_RANGE[1]):
             raise ValueError
     except ValueError:
         raise BVHError(
-            "expected 'Frame Time: dt' with dt > 0 seconds, found "
+            f"expected 'Frame Time: dt' with {_FRAME_TIME_RANGE[0]:g} <= dt <= "
+            f"{_FRAME_TIME_RANGE[1]:g} seconds (a frame rate of 0.1 to 100000 fps), found "
             f"{lines[header[1]].strip()!r}",
             path=path,
             line=header[1] + 1,

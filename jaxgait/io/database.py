@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import os
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -34,7 +35,7 @@ from typing import Any, NamedTuple
 import h5py
 import numpy as np
 
-from ..errors import DatabaseError, JaxgaitError, SchemaVersionError
+from ..errors import ConfigurationError, DatabaseError, JaxgaitError, SchemaVersionError
 from ..motion._motion import Motion, Skeleton
 from ._atomic import atomic_path
 
@@ -148,6 +149,9 @@ class GaitDatabase:
                attrs: dict | None = None) -> GaitDatabase:
         """A new, empty database, written to ``path`` atomically when closed without error."""
         path = Path(path)
+        if path.is_dir():
+            raise DatabaseError(f"{path} is a folder: give the database a file name, e.g. "
+                                f"{path / 'walks.h5'}")
         if path.exists() and not overwrite:
             raise DatabaseError(f"{path} exists already (pass overwrite=True to replace it)")
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -347,7 +351,12 @@ class GaitDatabase:
         """Read one take back (motion, skeleton, step segmentation, attributes)."""
         from ..data._steps import StepSegmentation
 
-        key = TakeKey(str(key[0]), str(key[1]), int(key[2]))
+        try:
+            subject, style, take = key
+            key = TakeKey(str(subject), str(style), int(take))
+        except (TypeError, ValueError):
+            raise DatabaseError(f"{self.path}: a take key is (subject, style, take number), "
+                                f"e.g. one of db.takes(); got {key!r}") from None
         name = f"takes/{key.subject}/{key.style}/{key.take}"
         f = self._f()
         where = f"{self.path}: take {key.subject}/{key.style}/{key.take}"
@@ -391,11 +400,53 @@ class BuildReport:
     path: Path
     stored: list[TakeKey]
     failures: list[tuple[str, str]]
+    written: bool = True  # False when no file could be used: nothing written, nothing replaced
 
     def __str__(self) -> str:
-        lines = [f"{self.path}: stored {len(self.stored)} takes, {len(self.failures)} failed"]
+        lines = [f"{self.path}: stored {len(self.stored)} takes, {len(self.failures)} failed"
+                 + ("" if self.written else "; nothing written (an existing file is kept)")]
         lines += [f"  {p}: {why}" for p, why in self.failures]
         return "\n".join(lines)
+
+
+def _checked_entries(entries) -> list[tuple[str | os.PathLike, str, str]]:
+    """``entries`` as a list of ``(path, subject, style)``, each checked (the index named)."""
+    if isinstance(entries, str | bytes | os.PathLike):
+        raise DatabaseError(f"build_database: entries must be (bvh_path, subject, style) "
+                            f"tuples, got the single {type(entries).__name__} {entries!r}")
+    out = []
+    for i, entry in enumerate(entries):
+        if isinstance(entry, str | bytes) or not isinstance(entry, Sequence) or len(entry) != 3:
+            raise DatabaseError(f"build_database: entry {i} must be (bvh_path, subject, "
+                                f"style), got {entry!r}")
+        bvh_path, subject, style = entry
+        for what, v in (("subject", subject), ("style", style)):
+            if not isinstance(v, str | int | np.integer) or isinstance(v, bool) or (
+                    isinstance(v, str) and not v.strip()):
+                raise DatabaseError(f"build_database: entry {i} ({bvh_path}): the {what} must "
+                                    f"be a non-empty string, got {v!r}")
+        out.append((bvh_path, str(subject).strip(), str(style).strip()))
+    if not out:
+        raise DatabaseError("build_database got no entries")
+    return out
+
+
+def _check_build_options(length_unit, up_axis, fps) -> None:
+    """Refuse a bad option once, before any file is read (not once per file)."""
+    from .bvh import _parse_unit, _parse_up_axis
+
+    if length_unit is not None:
+        _parse_unit(length_unit)
+    if up_axis is not None:
+        _parse_up_axis(up_axis)
+    if fps is not None:
+        try:
+            ok = math.isfinite(float(fps)) and float(fps) > 0
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ConfigurationError(f"build_database: fps={fps!r} must be a positive number "
+                                     "of frames per second")
 
 
 def build_database(
@@ -415,7 +466,10 @@ def build_database(
     to walk along +Z from the origin (:func:`jaxgait.normalize_heading`) and segmented into
     steps (:func:`jaxgait.detect_steps`); takes are numbered per subject x style in the order
     given. A file that cannot be used is reported (path and reason) in the returned
-    :class:`BuildReport` and printed, never silently dropped; the others are stored.
+    :class:`BuildReport` and printed, never silently dropped; the others are stored. When no
+    file can be used nothing is written (``report.written`` is False): an existing database
+    at ``path`` is not replaced by an empty one. The entries and options are checked before
+    any file is read.
 
     **Arguments:**
 
@@ -444,13 +498,13 @@ def build_database(
     from ..motion._motion import normalize_heading
     from .bvh import read_bvh
 
-    entries = list(entries)
-    if not entries:
-        raise DatabaseError("build_database got no entries")
+    entries = _checked_entries(entries)
+    _check_build_options(length_unit, up_axis, fps)
     stored: list[TakeKey] = []
     failures: list[tuple[str, str]] = []
     counters: dict[tuple[str, str], int] = {}
-    with GaitDatabase.create(path, overwrite=overwrite) as db:
+    db = GaitDatabase.create(path, overwrite=overwrite)
+    try:
         for bvh_path, subject, style in tqdm(entries, desc="importing BVH", disable=not progress):
             try:
                 motion = read_bvh(bvh_path, length_unit=length_unit, up_axis=up_axis,
@@ -468,7 +522,11 @@ def build_database(
                 failures.append((os.fspath(bvh_path), str(e)))
             except OSError as e:
                 failures.append((os.fspath(bvh_path), f"cannot read: {e}"))
-    report = BuildReport(Path(path), stored, failures)
+    except BaseException:
+        db.close(commit=False)
+        raise
+    db.close(commit=bool(stored))
+    report = BuildReport(Path(path), stored, failures, written=bool(stored))
     if failures:
         print(report)
     return report
