@@ -36,7 +36,7 @@ plugins:
           paths: [.]
           options:
             # The docstrings are Markdown with `**Arguments:**` / `**Returns:**` lists (the
-            # equinox style, see GUIDE.md), not Google or NumPy sections: render them as they are.
+            # equinox style), not Google or NumPy sections: render them as they are.
             docstring_style: null
             show_root_heading: true
             show_root_full_path: true

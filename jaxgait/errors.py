@@ -2,7 +2,8 @@
 
 Every error a user can cause with a bad file, argument or data is one of these, so that
 ``except jaxgait.JaxgaitError`` catches them all, and each is also a ``ValueError`` or
-``TypeError`` so that generic code keeps working. Messages say what is wrong and where
+``TypeError`` so that generic code keeps working (``ConvergenceError``, raised when a fit asked
+to raise did not converge, is a ``RuntimeError``). Messages say what is wrong and where
 (file, line, field, take) and, where it is obvious, what to change.
 """
 

@@ -787,7 +787,7 @@ def write_bvh(
 
     By default the file is written on the source rig's joint frames: a motion re-expressed in
     other frames (``Skeleton.source_frames`` not identity, e.g. aligned for modelling) is first
-    brought back with :meth:`jaxgait.Motion.to_source`, so the file has the rig's own offsets and
+    brought back with :func:`jaxgait.internal.to_source`, so the file has the rig's own offsets and
     rotations and any tool reading it sees the original rig. ``frames="model"`` writes the
     skeleton as it is (same world positions, the re-expressed joint frames).
 

@@ -68,7 +68,7 @@ class Skeleton:
     ``source_frames[j]`` (`(joints, 3, 3)`, identity for a skeleton read from a file) is the
     rotation ``C_j`` from this skeleton's frame of joint ``j`` to the frame the source rig gave
     that joint. A skeleton re-expressed in other joint frames (see
-    :func:`jaxgait.internal.align_motion`) keeps every world position; its local rotations are
+    :func:`jaxgait.internal.change_frames`) keeps every world position; its local rotations are
     ``R'_j = C_p^T R_j C_j`` and its offsets ``C_p^T o_j`` (``p`` the parent, ``C_p = I`` above the
     root), so the source rig's are ``R_j = C_p R'_j C_j^T`` and ``o_j = C_p o'_j``
     (:func:`jaxgait.internal.to_source`).

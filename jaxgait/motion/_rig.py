@@ -22,7 +22,7 @@ frame is the world frame there, and the features ``log(R'_j)`` are the deviation
 mean. The construction does not depend on the source rig's choice of joint frames (re-express
 the source rig by any ``D_j`` first and the same aligned skeleton and features come out), which
 is what makes the features rig-independent. ``Skeleton.source_frames`` accumulates the frame
-changes so that :meth:`jaxgait.Motion.to_source` (and :func:`jaxgait.write_bvh`) returns to
+changes so that :func:`jaxgait.internal.to_source` (and :func:`jaxgait.write_bvh`) returns to
 the source rig's own frames.
 """
 

@@ -609,7 +609,8 @@ def estimate_interp(
       residuals far smaller than the model variances, so the full likelihood is dominated by
       its log-determinant term and drifts towards whichever model has the tighter variances
       (measured on trained models: about 0.9 x the true interp, and the wrong basin at -1);
-      with fixed variances the recovery error is below 0.05 over -1 .. 2.
+      with fixed variances the recovery error stays under 0.1 over -1 .. 2 (measured
+      numbers under `objective`).
     - `objective`: ``"hsmm"``: the HSMM likelihood above, summed over every segmentation;
       ``"trajectory"``: the trajectory HMM's likelihood (Zen, Tokuda & Kitamura 2007) of the
       walk's static trajectory, ``log N(c; c_bar(t), R(t)^-1)`` with ``R = W^T P W`` and

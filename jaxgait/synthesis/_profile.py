@@ -487,8 +487,18 @@ def estimate_interp_profile(
     ``interpolate(a, b, 0.5)`` for every step (why: see :func:`jaxgait.estimate_interp`). BFGS
     (optimistix) from the walk's constant interp (:func:`jaxgait.estimate_interp`).
 
-    **Arguments:** as :func:`jaxgait.estimate_interp` (`motion`: a SynthesizedWalk or a recorded
-    Motion with `steps`).
+    **Arguments:**
+
+    - `model_a`, `model_b`: the two models (interp 0 and 1).
+    - `motion`: a SynthesizedWalk, or a recorded Motion with `steps`.
+    - `labels`, `steps`: the walk's step names / segmentation, as for
+      :func:`jaxgait.estimate_interp` (a SynthesizedWalk carries its own).
+    - `max_duration`: the duration support (default: from the models at interps -1.5 and 2.5).
+    - `max_steps`: BFGS iterations at most.
+    - `throw`: raise when BFGS does not converge (default: warn).
+
+    The objective is always the HSMM likelihood with the variances of interp 0.5 (no
+    `objective=`, `variances=` or `bounds=`: the walk's constant interp is its start).
 
     **Returns:** `(steps,)` interps.
 

@@ -645,8 +645,9 @@ def synthesize(
     - `key`: PRNG key for sampled (varied) walks.
     - `relaxed`, `temperature`: the differentiable relaxation.
     - `limits`: :class:`JointLimits` to clamp poses into.
-    - `pad_to`: static frame count to compile for (default: the walk's length rounded up to a
-      multiple of 32, so that walks of similar length share one compilation; the padding does
+    - `pad_to`: static frame count to compile for (default: the walk's length padded to a
+      power of two up to 1024 frames and to a multiple of 256 above, or to a multiple of 32 on
+      the relaxed path, so that walks of similar length share one compilation; the padding does
       not change the walk).
 
     **Returns:** a :class:`SynthesizedWalk`: its :class:`Motion` (``frames = sum of the state
