@@ -364,7 +364,8 @@ def test_wrong_channel_counts(tmp_path, rng):
     bad[k] = lines[k].replace("CHANNELS 3", "CHANNELS 9")
     _expect_error(tmp_path, "\n".join(bad), k + 1, "0 to 6")
     bad[k] = lines[k].replace("Xrotation", "Wrotation")
-    _expect_error(tmp_path, "\n".join(bad), k + 1, "Wrotation")
+    msg = _expect_error(tmp_path, "\n".join(bad), k + 1, "Wrotation")
+    assert "unknown channel 'Wrotation'" in msg, msg
     # A frame line with one value too many.
     frame = lines.index("MOTION") + 4
     bad = lines.copy()
@@ -372,7 +373,8 @@ def test_wrong_channel_counts(tmp_path, rng):
     _expect_error(tmp_path, "\n".join(bad), frame, "frame 1 has 13 values .* 12 channels")
 
 
-@pytest.mark.parametrize("token", ["abc", "1.0.0", "nan", "inf", "-Infinity", "1,5"])
+@pytest.mark.parametrize("token", ["abc", "1.0.0", "nan", "inf", "-Infinity", "1,5", "1e300",
+                                   "-2e9"])
 def test_non_numeric_and_non_finite_values(token, tmp_path, rng):
     lines = _good_text(rng).splitlines()
     frame = lines.index("MOTION") + 6  # third frame

@@ -105,6 +105,12 @@ def test_not_a_model_and_missing(tmp_path):
         f.attrs["format"] = "something-else"
     with pytest.raises(jaxgait.ModelFileError, match="not a jaxgait model"):
         load_model(tmp_path / "other.h5")
+    # a database given where a model is expected says what it is and what to do with it
+    with jaxgait.GaitDatabase.create(tmp_path / "db.h5"):
+        pass
+    with pytest.raises(jaxgait.ModelFileError, match="it is a gait database") as info:
+        load_model(tmp_path / "db.h5")
+    assert "jaxgait train" in str(info.value)
 
 
 def test_truncated_file(tmp_path, rng):

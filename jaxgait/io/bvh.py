@@ -117,6 +117,7 @@ _CHANNELS = {
 _FRAMES_RE = re.compile(r"^\s*frames\s*:?\s*(\S*)\s*$", re.IGNORECASE)
 _FRAME_TIME_RE = re.compile(r"^\s*frame\s+time\s*:?\s*(\S*)\s*$", re.IGNORECASE)
 _FRAME_TIME_RANGE = (1e-5, 10.0)  # seconds: 100000 fps .. 0.1 fps
+_MAX_VALUE = 1e9  # channel values beyond: 1000 km in mm, or 3 million turns
 
 
 class _Joint:
@@ -236,6 +237,12 @@ def _parse_hierarchy(lines: list[str], end: int, path):
             chans = []
             for _ in range(count):
                 c, cl = take(f"{count} channel names")
+                if cl == cln and c.lower() not in _CHANNELS and c[:1].isalpha() and len(
+                        c) == len("Xrotation") and c[1:].lower() in ("position", "rotation"):
+                    raise BVHError(
+                        f"joint {j.name!r}: unknown channel {c!r}; channels are Xposition, "
+                        "Yposition, Zposition, Xrotation, Yrotation, Zrotation",
+                        path=path, line=cln)
                 if c.lower() not in _CHANNELS or cl != cln:
                     raise BVHError(
                         f"joint {j.name!r}: CHANNELS {count} is followed by "
@@ -389,6 +396,16 @@ def _parse_motion(lines: list[str], start: int, n_channels: int, path):
         c = int(np.flatnonzero(~finite[k])[0])
         raise BVHError(
             f"frame {k + 1}, channel {c + 1}: value {rows[k][c]!r} is not finite",
+            path=path,
+            line=data_idx[k] + 1,
+        )
+    huge = np.abs(values) > _MAX_VALUE
+    if huge.any():  # no unit makes these a body's positions or angles; products would overflow
+        k = int(np.flatnonzero(huge.any(axis=1))[0])
+        c = int(np.flatnonzero(huge[k])[0])
+        raise BVHError(
+            f"frame {k + 1}, channel {c + 1}: value {rows[k][c]!r} is out of range (a "
+            f"position or angle of magnitude above {_MAX_VALUE:g})",
             path=path,
             line=data_idx[k] + 1,
         )

@@ -167,9 +167,14 @@ def _open(path: Path) -> h5py.File:
     try:
         fmt = f.attrs.get("format")
         if fmt is None or (fmt.decode() if isinstance(fmt, bytes) else str(fmt)) != _FORMAT:
+            name = fmt.decode() if isinstance(fmt, bytes) else str(fmt)
+            hint = {"jaxgait-database": ": it is a gait database (train on it: jaxgait train, "
+                    "jaxgait.train_gait_models; read it: jaxgait.GaitDatabase.open)",
+                    "jaxgait-checkpoint": ": it is a training checkpoint, not a model"
+                    }.get(name, "")
             raise ModelFileError(
                 f"{path}: not a jaxgait model file (attribute format={fmt!r}, "
-                f"expected {_FORMAT!r})"
+                f"expected {_FORMAT!r}){hint}"
             )
         if "schema_version" not in f.attrs:
             raise ModelFileError(f"{path}: has no schema_version attribute; re-save the model")
