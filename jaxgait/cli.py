@@ -536,17 +536,14 @@ def cmd_import(args) -> int:
         report = build_database(out, entries, length_unit=args.length_unit,
                                 up_axis=args.up_axis, fps=args.fps, feet=args.feet,
                                 overwrite=args.overwrite, progress=_Out.bars())
+    for path, why in report.failures:
+        why = _one_line(why)  # BVH errors name the file (and line) themselves
+        print(why if why.startswith(str(path)) else f"{path}: {why}", file=sys.stderr)
     if not report.written:
-        for path, why in report.failures:
-            why = _one_line(why)
-            print(why if why.startswith(str(path)) else f"{path}: {why}", file=sys.stderr)
         raise CLIError(f"none of the {len(entries)} files could be used; nothing written"
                        + (f" ({out} is kept as it was)" if out.exists() else ""))
     _say(f"wrote {out}: {len(report.stored)} takes")
     if report.failures:
-        for path, why in report.failures:
-            why = _one_line(why)  # BVH errors name the file (and line) themselves
-            print(why if why.startswith(str(path)) else f"{path}: {why}", file=sys.stderr)
         raise CLIError(f"{len(report.failures)} of {len(entries)} files could not be used "
                        f"({len(report.stored)} takes stored in {out})")
     return 0

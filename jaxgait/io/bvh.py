@@ -237,8 +237,8 @@ def _parse_hierarchy(lines: list[str], end: int, path):
             chans = []
             for _ in range(count):
                 c, cl = take(f"{count} channel names")
-                if cl == cln and c.lower() not in _CHANNELS and c[:1].isalpha() and len(
-                        c) == len("Xrotation") and c[1:].lower() in ("position", "rotation"):
+                if cl == cln and c.lower() not in _CHANNELS and c[1:].lower() in (
+                        "position", "rotation"):
                     raise BVHError(
                         f"joint {j.name!r}: unknown channel {c!r}; channels are Xposition, "
                         "Yposition, Zposition, Xrotation, Yrotation, Zrotation",
