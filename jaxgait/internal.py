@@ -22,6 +22,7 @@ from .data._takes import TrainingTake as TrainingTake
 from .data._takes import as_training_takes as as_training_takes
 from .data._takes import convert_takes as convert_takes
 from .hsmm import _forward_backward as _forward_backward_module
+from .hsmm._mlpg import mlpg_walks as mlpg_walks
 from .hsmm._mlpg import trajectory_log_density as trajectory_log_density
 from .io import _atomic as _atomic_module
 from .io._atomic import atomic_path as atomic_path

@@ -134,6 +134,49 @@ def test_vjp_matches_dense_autodiff(rng):
         np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-10)
 
 
+def test_many_lanes_are_solved_in_chunks_as_the_dense_solve(rng):
+    """600 static dimensions are more than one pass of the scans takes (2 x 256 lanes), so the
+    solve maps over chunks of lanes, padding the last one: every column, at the chunk edges
+    too, is still the dense solve's, and so is the gradient through the chunked map."""
+    t_len, d = 9, 600
+    mean, variance = random_inputs(rng, t_len, d, spread=2.0)
+    cols = np.array([0, 255, 256, 511, 512, 599])
+    sub = lambda x: np.concatenate([x[:, w * d + cols] for w in range(3)], axis=1)  # noqa: E731
+    got = np.asarray(jaxgait.mlpg(mean, variance))
+    np.testing.assert_allclose(got[:, cols], dense_mlpg(sub(mean), sub(variance),
+                                                        jaxgait.HTS_WINDOWS),
+                               rtol=1e-9, atol=1e-9)
+    weights = rng.normal(size=(t_len, d))
+    loss = lambda m, v, w: jnp.sum(w * jnp.sin(jaxgait.mlpg(m, v)))  # noqa: E731
+    g_mean, g_var = jax.grad(loss, argnums=(0, 1))(mean, variance, weights)
+    # the columns are independent: their gradient is the one of the 6-column problem alone
+    s_mean, s_var = jax.grad(loss, argnums=(0, 1))(sub(mean), sub(variance), weights[:, cols])
+    np.testing.assert_allclose(sub(np.asarray(g_mean)), s_mean, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(sub(np.asarray(g_var)), s_var, rtol=1e-9, atol=1e-12)
+
+
+def test_mlpg_walks_equals_one_solve_per_walk(rng):
+    """mlpg_walks (batch synthesis' solver) folds chunks of walks into the lanes of one solve:
+    13 walks of 54 dimensions make chunks of 4 walks and 3 padded ones; each walk and its
+    gradient must be the single solve's."""
+    from jaxgait.internal import mlpg_walks
+
+    n_walks, t_len, d = 13, 11, 54
+    pairs = [random_inputs(rng, t_len, d, spread=2.0) for _ in range(n_walks)]
+    means = np.stack([p[0] for p in pairs])
+    variances = np.stack([p[1] for p in pairs])
+    got = np.asarray(jax.jit(lambda m, v: mlpg_walks(m, v, jaxgait.HTS_WINDOWS))(means,
+                                                                               variances))
+    assert got.shape == (n_walks, t_len, d)
+    weights = rng.normal(size=(n_walks, t_len, d))
+    g_walks = jax.grad(lambda m: jnp.sum(weights * mlpg_walks(m, variances,
+                                                              jaxgait.HTS_WINDOWS)))(means)
+    for i, (m, v) in enumerate(pairs):
+        np.testing.assert_allclose(got[i], jaxgait.mlpg(m, v), rtol=1e-12, atol=1e-12)
+        g_one = jax.grad(lambda x: jnp.sum(weights[i] * jaxgait.mlpg(x, v)))(m)
+        np.testing.assert_allclose(g_walks[i], g_one, rtol=1e-12, atol=1e-12)
+
+
 def test_vmap_and_jit_equal_loop(rng):
     batch = [random_inputs(rng, 20, 3) for _ in range(4)]
     means = np.stack([b[0] for b in batch])

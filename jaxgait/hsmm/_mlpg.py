@@ -13,7 +13,11 @@ leave the sequence get precision zero (HTS's convention, see :func:`jaxgait.wind
 ``2 * max half-width`` (2 for the HTS windows), so the solve is a banded Cholesky
 :math:`A = L L^\top` plus two triangular solves: two ``lax.scan`` passes over frames, each step
 vectorised over all static dimensions, ``O(frames * static_feat)`` time and memory. No dense
-``frames x frames`` matrix is ever formed.
+``frames x frames`` matrix is ever formed. The arrays are frame-major ``(frames, windows, D)``
+(a free reshape of the ``(frames, feat)`` features); the normal equations are built in one pass
+into the rows the factorisation scans, packed ``(frames, half_band + 2, D)``, because XLA:CPU
+pays per scanned array and per step; many lanes are solved in chunks (:func:`_solve_lanes`,
+:func:`mlpg_walks`). Timings and what was tried: benchmarks/README.md.
 
 The VJP is the adjoint solve (one more pair of triangular solves with the stored factor):
 with :math:`\lambda = A^{-1} \bar c`,
@@ -38,7 +42,7 @@ from .._types import Array, ArrayLike, Float
 from ..errors import ShapeError
 from ._features import HTS_WINDOWS, Windows, check_windows, window_valid_mask
 
-__all__ = ["mlpg", "trajectory_log_density"]
+__all__ = ["mlpg", "mlpg_walks", "trajectory_log_density"]
 
 _UNROLL = 1  # measured: unrolling the tiny step only adds compile time on CPU
 
@@ -67,126 +71,152 @@ def _half_band(windows: Windows) -> int:
 
 
 def _apply_windows(x: Array, windows: Windows) -> Array:
-    """``(W x)``: ``(frames, D) -> (windows, frames, D)``, zero-filled outside the sequence."""
+    """``(W x)``: ``(frames, D) -> (frames, windows, D)``, zero-filled outside the sequence."""
     outs = []
     for taps in _taps(windows):
         acc = jnp.zeros_like(x)
         for off, c in taps:
             acc = acc + c * _shift(x, off)
         outs.append(acc)
-    return jnp.stack(outs)
+    return jnp.stack(outs, axis=1)
 
 
-def _apply_windows_transpose(y: Array, windows: Windows) -> Array:
-    """``W^T y``: ``(windows, frames, D) -> (frames, D)``."""
-    acc = jnp.zeros_like(y[0])
-    for w_i, taps in enumerate(_taps(windows)):
-        for off, c in taps:
-            acc = acc + c * _shift(y[w_i], -off)
-    return acc
+def _scan_rows(mean, precision, windows: Windows, half_band: int):
+    """Row ``t`` of the normal equations as the factorisation scans it.
 
-
-def _normal_equations(mean, precision, windows: Windows, half_band: int):
-    """Bands ``A_m[t] = A[t, t + m]`` (``m = 0 .. half_band``) and ``b = W^T P mu``."""
-    bands = [jnp.zeros_like(mean[0]) for _ in range(half_band + 1)]
-    for w_i, taps in enumerate(_taps(windows)):
-        p = precision[w_i]
-        for a, (off_a, c_a) in enumerate(taps):
-            for off_b, c_b in taps[a:]:
-                # row r touches frames r + off_a <= r + off_b: entry A[t, t + m] at t = r + off_a
-                bands[off_b - off_a] = bands[off_b - off_a] + c_a * c_b * _shift(p, -off_a)
-    b = _apply_windows_transpose(precision * mean, windows)
-    return jnp.stack(bands), b
-
-
-def _factor_and_forward(bands, b, half_band: int):
-    """Banded Cholesky ``A = L L^T`` fused with ``y = L^{-1} b``.
-
-    The factor is returned as a tuple ``chol`` of ``half_band + 1`` arrays ``(frames, D)``:
-    ``chol[0][t] = 1 / L[t, t]`` and ``chol[m][t] = L[t, t - m]``. The scan carries the last
-    ``half_band`` rows as a tuple (no concatenation per step) and multiplies by stored
-    reciprocals instead of dividing.
+    ``(frames, windows, D)`` frame-major means and precisions ->
+    ``(frames, half_band + 2, D)``: ``[A[t, t], A[t, t - 1], ..., A[t, t - half_band], b[t]]``
+    with ``A = W^T P W`` and ``b = W^T P mu``. Row ``r`` of window ``w`` with taps ``(o_a, c_a)``
+    adds ``c_a c_b P_w[r]`` to ``A[r + o_a, r + o_b]``, so ``A[t, t - m]`` sums
+    ``c_a c_b P_w[t - o_a]`` over the tap pairs with ``o_a - o_b = m``, and ``b[t]`` sums
+    ``c P_w mu_w [t - o]``. Every term is a static slice of ONE zero-padded array, so XLA builds
+    the scan's input in one pass (measured: 0.18 ms against 0.33 ms for bands built by shifted
+    copies in a windows-major layout, T=1000, D=54).
     """
-    zeros = jnp.zeros_like(b[0])
-    ones = jnp.ones_like(b[0])
-    # lower entries A[t, t - m] = A_m[t - m]
-    lower = tuple(_shift(bands[m], -m) for m in range(1, half_band + 1))
-    # previous rows (t-1, t-2, ...), each (inv_diag, L[., . - 1], ...); before frame 0: identity
-    rows0 = tuple((ones,) + (zeros,) * half_band for _ in range(half_band))
-    y0 = (zeros,) * half_band
+    taps = _taps(windows)
+    n, n_win = mean.shape[0], mean.shape[1]
+    h = max((abs(o) for t in taps for o, _ in t), default=0)
+    both = jnp.concatenate([precision, precision * mean], axis=1)  # (frames, 2 * windows, D)
+    both = jnp.pad(both, ((h, h), (0, 0), (0, 0)))  # frame r at r + h; zero precision outside
 
-    def step(carry, xs):
-        rows, ys = carry  # rows[i] is row t - 1 - i, ys[i] = y[t - 1 - i]
-        diag, low, b_t = xs
-        new = [None] * (half_band + 1)
-        for m in range(half_band, 0, -1):  # static band structure, larger m first
-            acc = low[m - 1]
-            for mp in range(m + 1, half_band + 1):
-                acc = acc - new[mp] * rows[m - 1][mp - m]
-            new[m] = acc * rows[m - 1][0]
-        sq = diag
-        for m in range(1, half_band + 1):
+    def at(d, i):  # input i at frame t + d, for every t
+        return lax.slice_in_dim(both, h + d, h + d + n, axis=0)[:, i]
+
+    zero = jnp.zeros_like(mean[:, 0])
+    entries = []
+    for m in range(half_band + 1):
+        acc = zero
+        for w, tw in enumerate(taps):
+            for off_a, c_a in tw:
+                for off_b, c_b in tw:
+                    if off_a - off_b == m:
+                        acc = acc + c_a * c_b * at(-off_a, w)
+        entries.append(acc)
+    acc = zero
+    for w, tw in enumerate(taps):
+        for off, c in tw:
+            acc = acc + c * at(-off, n_win + w)
+    return jnp.stack(entries + [acc], axis=1)
+
+
+def _factor_and_forward(rows, half_band: int):
+    """Banded Cholesky ``A = L L^T`` fused with ``y = L^{-1} b``, as one packed array.
+
+    ``rows`` is :func:`_scan_rows`'s output. Returns ``fac`` of shape
+    ``(frames, half_band + 2, D)``: ``fac[t, 0] = 1 / L[t, t]``, ``fac[t, m] = L[t, t - m]``
+    (``m = 1 .. half_band``) and ``fac[t, -1] = y[t]``. The scan reads one packed slice per frame,
+    writes one, and carries the last ``half_band`` rows as one array stacked from single
+    vectors: XLA:CPU pays per scanned array and step, so this layout runs the factorisation
+    2.3x faster than one array per band with a tuple carry (0.40 against 0.91 ms at T=1000,
+    D=54, measured 2026-12-23; carrying the rows as a concatenation of slices was as slow as
+    the tuple). Reciprocals of the diagonal are stored, so the solves multiply.
+    """
+    p = half_band
+    if p == 0:  # diagonal A: no recursion
+        inv = lax.rsqrt(rows[:, 0])
+        return jnp.stack([inv, rows[:, 1] * inv], axis=1)
+    k = p + 2  # entries of a row
+    # the carry: the last p rows, flat (row t - 1 - i at [i * k, (i + 1) * k)); identity rows
+    # before frame 0
+    rows0 = jnp.zeros((p * k,) + rows.shape[2:], rows.dtype).at[::k].set(1)
+
+    def step(carry, x):
+        prev = [[carry[i * k + j] for j in range(k)] for i in range(p)]  # row t - 1 - i
+        new = [None] * (p + 1)
+        for m in range(p, 0, -1):  # static band structure, larger m first
+            acc = x[m]
+            for mp in range(m + 1, p + 1):
+                acc = acc - new[mp] * prev[m - 1][mp - m]
+            new[m] = acc * prev[m - 1][0]
+        sq = x[0]
+        for m in range(1, p + 1):
             sq = sq - jnp.square(new[m])
         new[0] = lax.rsqrt(sq)
+        acc = x[p + 1]
+        for m in range(1, p + 1):
+            acc = acc - new[m] * prev[m - 1][p + 1]
+        out = [*new, acc * new[0]]
+        return jnp.stack(out + [e for row in prev[:-1] for e in row]), jnp.stack(out)
+
+    _, fac = lax.scan(step, rows0, rows, unroll=_UNROLL)
+    return fac
+
+
+def _forward_substitute(fac, b, half_band: int):
+    """``y = L^{-1} b`` with the factor of :func:`_factor_and_forward`."""
+    p = half_band
+    if p == 0:
+        return b * fac[:, 0]
+
+    def step(ys, xs):  # ys[i] = y[t - 1 - i]
+        inv_diag, low, b_t = xs
         acc = b_t
-        for m in range(1, half_band + 1):
-            acc = acc - new[m] * ys[m - 1]
-        y_t = acc * new[0]
-        row = tuple(new)
-        rows = (row,) + rows[:-1] if half_band else rows
-        ys = (y_t,) + ys[:-1] if half_band else ys
-        return (rows, ys), (row, y_t)
+        for m in range(1, p + 1):
+            acc = acc - low[m - 1] * ys[m - 1]
+        y_t = acc * inv_diag
+        return (y_t,) + ys[:-1], y_t
 
-    _, (chol, y) = lax.scan(step, (rows0, y0), (bands[0], lower, b), unroll=_UNROLL)
-    return chol, y
-
-
-def _forward_substitute(chol, b, half_band: int):
-    """``y = L^{-1} b``."""
-
-    def step(ys, xs):
-        row, b_t = xs
-        acc = b_t
-        for m in range(1, half_band + 1):
-            acc = acc - row[m] * ys[m - 1]
-        y_t = acc * row[0]
-        return ((y_t,) + ys[:-1] if half_band else ys), y_t
-
-    y0 = (jnp.zeros_like(b[0]),) * half_band
-    _, y = lax.scan(step, y0, (chol, b), unroll=_UNROLL)
+    xs = (fac[:, 0], tuple(fac[:, m] for m in range(1, p + 1)), b)
+    _, y = lax.scan(step, (jnp.zeros_like(b[0]),) * p, xs, unroll=_UNROLL)
     return y
 
 
-def _back_substitute(chol, y, half_band: int):
-    """``x = L^{-T} y``; ``L^T[t, t + m] = L[t + m, t] = chol[m][t + m]``."""
-    upper = tuple(_shift(chol[m], m) for m in range(1, half_band + 1))
+def _back_substitute(fac, y, half_band: int):
+    """``x = L^{-T} y``; ``L^T[t, t + m] = L[t + m, t] = fac[t + m, m]``.
 
-    def step(xs_next, xs):
-        inv_diag, up, y_t = xs  # xs_next[i] = x[t + 1 + i]
+    Unlike the factorisation, the substitutions scan separate arrays with a tuple carry: here
+    that is the faster layout (0.22 ms against 0.40 for the packed factor read directly with
+    the band entries carried, T=1000, D=54).
+    """
+    p = half_band
+    if p == 0:
+        return y * fac[:, 0]
+
+    def step(xs_next, xs):  # xs_next[i] = x[t + 1 + i]
+        inv_diag, up, y_t = xs
         acc = y_t
-        for m in range(1, half_band + 1):
+        for m in range(1, p + 1):
             acc = acc - up[m - 1] * xs_next[m - 1]
         x_t = acc * inv_diag
-        return ((x_t,) + xs_next[:-1] if half_band else xs_next), x_t
+        return (x_t,) + xs_next[:-1], x_t
 
-    x0 = (jnp.zeros_like(y[0]),) * half_band
-    _, x = lax.scan(step, x0, (chol[0], upper, y), reverse=True, unroll=_UNROLL)
+    xs = (fac[:, 0], tuple(_shift(fac[:, m], m) for m in range(1, p + 1)), y)
+    _, x = lax.scan(step, (jnp.zeros_like(y[0]),) * p, xs, reverse=True, unroll=_UNROLL)
     return x
 
 
 def _precision(variance, windows: Windows):
-    n = variance.shape[1]
-    valid = window_valid_mask(n, windows).T[:, :, None]  # (windows, frames, 1)
+    """``(frames, windows, D)`` precisions, zero on window rows with a tap outside."""
+    valid = window_valid_mask(variance.shape[0], windows)[:, :, None]  # (frames, windows, 1)
     return jnp.where(valid, 1 / jnp.where(valid, variance, 1), 0)
 
 
 def _solve_fwd_parts(mean, variance, windows: Windows):
     half_band = _half_band(windows)
     precision = _precision(variance, windows)
-    bands, b = _normal_equations(mean, precision, windows, half_band)
-    chol, y = _factor_and_forward(bands, b, half_band)
-    c = _back_substitute(chol, y, half_band)
-    return c, (chol, precision)
+    fac = _factor_and_forward(_scan_rows(mean, precision, windows, half_band), half_band)
+    c = _back_substitute(fac, fac[:, -1], half_band)
+    return c, (fac, precision)
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(2,))
@@ -195,14 +225,14 @@ def _mlpg_solve(mean, variance, windows):
 
 
 def _mlpg_solve_fwd(mean, variance, windows):
-    c, (chol, precision) = _solve_fwd_parts(mean, variance, windows)
-    return c, (mean, precision, chol, c)
+    c, (fac, precision) = _solve_fwd_parts(mean, variance, windows)
+    return c, (mean, precision, fac, c)
 
 
 def _mlpg_solve_bwd(windows, res, g):
-    mean, precision, chol, c = res
+    mean, precision, fac, c = res
     half_band = _half_band(windows)
-    lam = _back_substitute(chol, _forward_substitute(chol, g, half_band), half_band)
+    lam = _back_substitute(fac, _forward_substitute(fac, g, half_band), half_band)
     w_lam = _apply_windows(lam, windows)
     w_c = _apply_windows(c, windows)
     d_mean = precision * w_lam
@@ -212,6 +242,61 @@ def _mlpg_solve_bwd(windows, res, g):
 
 
 _mlpg_solve.defvjp(_mlpg_solve_fwd, _mlpg_solve_bwd)
+
+# Lanes (static dimensions, or walks x dimensions folded together) solved per pass of the scans.
+# Beyond ~500 lanes a step's slices stop fitting the caches and the time per lane rises 2-3x;
+# a lax.map over chunks of 256 lanes keeps each pass small (measured 2026-12-23, T=256, 3024
+# lanes = 56 walks of 54: 9.1 ms min / 12.8 median chunked against 24.3 / 30.2 in one pass and
+# 18.9 / 21.6 for the previous solver; chunks of 216-512 lanes were alike).
+_LANE_CHUNK = 256
+
+
+def _solve_lanes(mean, variance, windows: Windows):
+    """:func:`_mlpg_solve` of ``(frames, windows, lanes)``, in chunks of lanes when many."""
+    n, n_win, d = mean.shape
+    if d <= 2 * _LANE_CHUNK:
+        return _mlpg_solve(mean, variance, windows)
+    c = _LANE_CHUNK
+    k = -(-d // c)
+    if k * c > d:  # padded lanes: mean 0, variance 1 (a well-posed solve, then dropped)
+        pad = ((0, 0), (0, 0), (0, k * c - d))
+        mean, variance = jnp.pad(mean, pad), jnp.pad(variance, pad, constant_values=1)
+    chunks = lambda x: jnp.moveaxis(x.reshape(n, n_win, k, c), 2, 0)  # noqa: E731
+    out = lax.map(lambda mv: _mlpg_solve(*mv, windows), (chunks(mean), chunks(variance)))
+    return jnp.moveaxis(out, 0, 1).reshape(n, k * c)[:, :d]
+
+
+def mlpg_walks(mean, variance, windows: Windows):
+    """MLPG of many walks of one length: ``(walks, frames, feat) -> (walks, frames, D)``.
+
+    The walks are solved a chunk at a time (a ``lax.map``), the walks of a chunk folded into the
+    lanes of one solve (about :data:`_LANE_CHUNK` lanes). The chunks are cut along the walks
+    axis, where the walks lie contiguous, so each chunk's fold is a small transpose that stays in
+    the caches. Measured 2026-12-23 (T=256, 56 walks of 54 dimensions, 2-core CPU): 10-12 ms,
+    against 27-31 ms for all walks folded into 3024 lanes of one solve (the fold is then a
+    transpose of every frame-level Gaussian) and 26-28 ms for ``vmap`` of the single solve.
+    Each column is solved exactly as alone.
+    """
+    windows = check_windows(windows)
+    n_walks, n, f = mean.shape
+    n_win = len(windows)
+    d = f // n_win
+    c = max(1, min(n_walks, _LANE_CHUNK // d))  # walks per chunk
+    k = -(-n_walks // c)
+    if k * c > n_walks:  # padded walks: mean 0, variance 1 (well posed, then dropped)
+        pad = ((0, k * c - n_walks), (0, 0), (0, 0))
+        mean, variance = jnp.pad(mean, pad), jnp.pad(variance, pad, constant_values=1)
+
+    def fold(x):  # (c, frames, feat) -> (frames, windows, c * D)
+        return jnp.moveaxis(x.reshape(c, n, n_win, d), 0, 2).reshape(n, n_win, c * d)
+
+    def solve(mv):
+        out = _mlpg_solve(fold(mv[0]), fold(mv[1]), windows)  # (frames, c * D)
+        return jnp.moveaxis(out.reshape(n, c, d), 1, 0)
+
+    chunks = lambda x: x.reshape(k, c, n, f)  # noqa: E731
+    out = lax.map(solve, (chunks(mean), chunks(variance)))  # (k, c, frames, D)
+    return out.reshape(k * c, n, d)[:n_walks]
 
 
 @eqx.filter_jit
@@ -264,8 +349,8 @@ def mlpg(
     if n == 0:
         raise ShapeError("mlpg got 0 frames")
     d = f // n_win
-    to_wtd = lambda x: jnp.moveaxis(x.reshape(n, n_win, d), 1, 0)
-    return _mlpg_solve(to_wtd(mean), to_wtd(variance), windows)
+    # (frames, windows, D) is a free reshape of the window-major feature layout
+    return _solve_lanes(mean.reshape(n, n_win, d), variance.reshape(n, n_win, d), windows)
 
 
 def trajectory_log_density(
@@ -322,22 +407,20 @@ def trajectory_log_density(
     if static.shape != (n, d) or variance.shape != mean.shape:
         raise ShapeError(f"static (frames, {d}) and mean/variance (frames, {f}) must match; got "
                          f"{static.shape}, {mean.shape}, {variance.shape}")
-    to_wtd = lambda x: jnp.moveaxis(x.reshape(n, n_win, d), 1, 0)
-    mean_w, var_w = to_wtd(mean), to_wtd(variance)
-    precision = _precision(var_w, windows)  # (windows, frames, D)
+    mean_w, var_w = mean.reshape(n, n_win, d), variance.reshape(n, n_win, d)
+    precision = _precision(var_w, windows)  # (frames, windows, D)
     if n_valid is not None:
         n_valid = jnp.asarray(n_valid)
-        rows = window_valid_mask(n, windows, n_valid=n_valid.astype(jnp.int32)).T[:, :, None]
-        pad = (jnp.arange(n) >= n_valid)[None, :, None]
+        rows = window_valid_mask(n, windows, n_valid=n_valid.astype(jnp.int32))[:, :, None]
+        pad = (jnp.arange(n) >= n_valid)[:, None, None]
         precision = jnp.where(rows, precision, 0.0)
-        unit = jnp.zeros_like(precision).at[0].set(1.0)
-        precision = jnp.where(pad & (jnp.arange(n_win) == 0)[:, None, None], unit, precision)
-        mean_w = mean_w.at[0].set(jnp.where(pad[0], static, mean_w[0]))
+        static_row = (jnp.arange(n_win) == 0)[None, :, None]
+        precision = jnp.where(pad, jnp.where(static_row, 1.0, 0.0), precision)
+        mean_w = mean_w.at[:, 0].set(jnp.where(pad[:, 0], static, mean_w[:, 0]))
     half_band = _half_band(windows)
-    bands, b = _normal_equations(mean_w, precision, windows, half_band)
-    chol, y = _factor_and_forward(bands, b, half_band)
-    c_bar = _back_substitute(chol, y, half_band)
+    fac = _factor_and_forward(_scan_rows(mean_w, precision, windows, half_band), half_band)
+    c_bar = _back_substitute(fac, fac[:, -1], half_band)
     wr = _apply_windows(static - c_bar, windows)
     quad = jnp.sum(precision * wr * wr)
-    logdet = -2.0 * jnp.sum(jnp.log(chol[0]))
+    logdet = -2.0 * jnp.sum(jnp.log(fac[:, 0]))
     return -0.5 * quad + 0.5 * logdet - 0.5 * n * d * jnp.log(2 * jnp.pi)

@@ -34,7 +34,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from .._buckets import round_up
 from .._types import ArrayLike, FirstFoot, Float
 from ..errors import ShapeError
-from ..hsmm._mlpg import mlpg
+from ..hsmm._mlpg import mlpg_walks
 from ..model._model import GaitModel
 from ._interpolation import interpolate
 from ._synthesis import (
@@ -69,25 +69,22 @@ def _grid(fn, out_axes=0):
 @eqx.filter_jit
 def _batch_core(bank_a, bank_b, interps, labels, n_frames, relaxed, temperature):
     # Measured (benchmarks/README.md, bench_synthesis): the per-walk stages run vmapped (the
-    # frame-level Gaussians, then the poses, root and speed), and in between ONE mlpg solves
-    # every walk, the walks folded into its static_feat axis (its solve is independent per
-    # column, so each walk is solved exactly as on its own): one frame scan of
-    # models * interps * D lanes instead of a batch axis on a scan of D lanes per walk.
-    n_w = len(bank_a.windows)
+    # frame-level Gaussians, then the poses, root and speed), and in between mlpg_walks solves
+    # every walk, chunks of walks folded into the lanes of one solve (independent per column,
+    # so each walk is solved exactly as on its own) instead of a batch axis on a scan of D
+    # lanes per walk.
 
     def gaussians(a, b, t):
         m = interpolate(a, b, t)
         mean, var, ends, _ = frame_gaussians(m, labels, state_durations(m, labels),
                                              n_frames=n_frames, relaxed=relaxed,
                                              temperature=temperature)
-        # (windows, frames, D): the layout mlpg solves in (its own transpose then cancels)
-        split = lambda x: jnp.moveaxis(x.reshape(n_frames, n_w, -1), 1, 0)  # noqa: E731
-        return split(mean), split(var), ends
+        return mean, var, ends
 
     def build(operands):
-        # (windows, frames, models, interps, D): every walk's frame-level Gaussians, the walks
-        # next to static_feat
-        return _grid(gaussians, out_axes=(2, 2, 0))(*operands)
+        # (models, interps, frames, feat): every walk's frame-level Gaussians, walk-major (the
+        # layout vmap writes; mlpg_walks folds chunks of walks into its lanes)
+        return _grid(gaussians)(*operands)
 
     operands = (bank_a, bank_b, interps)
     if relaxed:  # (under autodiff a conditional would save and transpose every residual)
@@ -100,18 +97,17 @@ def _batch_core(bank_a, bank_b, interps, labels, n_frames, relaxed, temperature)
         # fusion); the outputs of a conditional's branch are materialised. Both branches are
         # the same computation: the predicate changes nothing but where it runs.
         mean, var, ends = jax.lax.cond(jnp.all(jnp.isfinite(interps)), build, build, operands)
-    n_models, n_interps, dim = mean.shape[2:]
+    n_models, n_interps = mean.shape[:2]
     tau = float(temperature) if relaxed else None
-    mean, var = (jnp.moveaxis(x, 0, 1) for x in (mean, var))
-    fold = lambda x: x.reshape(n_frames, -1)  # noqa: E731
-    static = mlpg(fold(mean), fold(var), windows=bank_a.windows)
-    static = static.reshape(n_frames, n_models, n_interps, dim)
+    walks = lambda x: x.reshape((n_models * n_interps,) + x.shape[2:])  # noqa: E731
+    static = mlpg_walks(walks(mean), walks(var), bank_a.windows)
+    static = static.reshape((n_models, n_interps) + static.shape[1:])
 
     def finish(a, b, t, static, ends):
         return finish_walk(interpolate(a, b, t), labels, static, ends, tau=tau)
 
-    over_interps = jax.vmap(finish, in_axes=(None, None, 0, 1, 0))
-    over_models = jax.vmap(over_interps, in_axes=(0, 0, None, 1, 0))
+    over_interps = jax.vmap(finish, in_axes=(None, None, 0, 0, 0))
+    over_models = jax.vmap(over_interps, in_axes=(0, 0, None, 0, 0))
     return over_models(bank_a, bank_b, interps, static, ends)
 
 
