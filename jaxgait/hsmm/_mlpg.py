@@ -30,12 +30,13 @@ with :math:`\lambda = A^{-1} \bar c`,
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from functools import partial
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 from .._types import Array, ArrayLike, Float
@@ -221,7 +222,31 @@ def _solve_fwd_parts(mean, variance, windows: Windows):
 
 @partial(jax.custom_vjp, nondiff_argnums=(2,))
 def _mlpg_solve(mean, variance, windows):
-    return _solve_fwd_parts(mean, variance, windows)[0]
+    return _batchable_solve(windows)(mean, variance)
+
+
+@functools.cache
+def _batchable_solve(windows: Windows):
+    """The solve of ``(frames, windows, D)`` whose ``vmap`` folds the walks into its lanes.
+
+    vmapped as it is, the packed scan of :func:`_factor_and_forward` carries and writes a
+    ``(batch, rows, D)`` slab per step: measured 137-145 ms for 123 walks of T=400, D=54,
+    against 90-95 ms for the previous tuple-carry solver. The rule instead solves the walks
+    as :func:`mlpg_walks` does (chunks of walks folded into ~256 lanes). Forward only: under
+    ``grad`` the custom VJP's own forward is batched as usual.
+    """
+
+    @jax.custom_batching.custom_vmap
+    def solve(mean, variance):
+        return _solve_fwd_parts(mean, variance, windows)[0]
+
+    @solve.def_vmap
+    def _rule(axis_size, in_batched, mean, variance):
+        mean, variance = (x if b else jnp.broadcast_to(x, (axis_size,) + x.shape)
+                          for x, b in zip((mean, variance), in_batched))
+        return _solve_walks(mean, variance, solve), True
+
+    return solve
 
 
 def _mlpg_solve_fwd(mean, variance, windows):
@@ -266,6 +291,28 @@ def _solve_lanes(mean, variance, windows: Windows):
     return jnp.moveaxis(out, 0, 1).reshape(n, k * c)[:, :d]
 
 
+def _solve_walks(mean, variance, solve):
+    """``solve`` of ``(walks, frames, windows, D)`` a chunk of walks at a time, each chunk's
+    walks folded into the lanes of one solve: ``-> (walks, frames, D)``."""
+    n_walks, n, n_win, d = mean.shape
+    c = max(1, min(n_walks, _LANE_CHUNK // d))  # walks per chunk
+    k = -(-n_walks // c)
+    if k * c > n_walks:  # padded walks: mean 0, variance 1 (well posed, then dropped)
+        pad = ((0, k * c - n_walks), (0, 0), (0, 0), (0, 0))
+        mean, variance = jnp.pad(mean, pad), jnp.pad(variance, pad, constant_values=1)
+
+    def fold(x):  # (c, frames, windows, D) -> (frames, windows, c * D)
+        return jnp.moveaxis(x, 0, 2).reshape(n, n_win, c * d)
+
+    def one_chunk(mv):
+        out = solve(fold(mv[0]), fold(mv[1]))  # (frames, c * D)
+        return jnp.moveaxis(out.reshape(n, c, d), 1, 0)
+
+    chunks = lambda x: x.reshape(k, c, n, n_win, d)  # noqa: E731
+    out = lax.map(one_chunk, (chunks(mean), chunks(variance)))  # (k, c, frames, D)
+    return out.reshape(k * c, n, d)[:n_walks]
+
+
 def mlpg_walks(mean, variance, windows: Windows):
     """MLPG of many walks of one length: ``(walks, frames, feat) -> (walks, frames, D)``.
 
@@ -275,31 +322,16 @@ def mlpg_walks(mean, variance, windows: Windows):
     the caches. Measured 2026-12-23 (T=256, 56 walks of 54 dimensions, 2-core CPU): 10-12 ms,
     against 27-31 ms for all walks folded into 3024 lanes of one solve (the fold is then a
     transpose of every frame-level Gaussian) and 26-28 ms for ``vmap`` of the single solve.
-    Each column is solved exactly as alone.
+    Each column is solved exactly as alone; differentiable (the custom VJP per chunk).
     """
     windows = check_windows(windows)
     n_walks, n, f = mean.shape
     n_win = len(windows)
-    d = f // n_win
-    c = max(1, min(n_walks, _LANE_CHUNK // d))  # walks per chunk
-    k = -(-n_walks // c)
-    if k * c > n_walks:  # padded walks: mean 0, variance 1 (well posed, then dropped)
-        pad = ((0, k * c - n_walks), (0, 0), (0, 0))
-        mean, variance = jnp.pad(mean, pad), jnp.pad(variance, pad, constant_values=1)
-
-    def fold(x):  # (c, frames, feat) -> (frames, windows, c * D)
-        return jnp.moveaxis(x.reshape(c, n, n_win, d), 0, 2).reshape(n, n_win, c * d)
-
-    def solve(mv):
-        out = _mlpg_solve(fold(mv[0]), fold(mv[1]), windows)  # (frames, c * D)
-        return jnp.moveaxis(out.reshape(n, c, d), 1, 0)
-
-    chunks = lambda x: x.reshape(k, c, n, f)  # noqa: E731
-    out = lax.map(solve, (chunks(mean), chunks(variance)))  # (k, c, frames, D)
-    return out.reshape(k * c, n, d)[:n_walks]
+    split = lambda x: x.reshape(n_walks, n, n_win, f // n_win)  # noqa: E731
+    return _solve_walks(split(mean), split(variance),
+                        lambda m, v: _mlpg_solve(m, v, windows))
 
 
-@eqx.filter_jit
 def mlpg(
     mean: Float[ArrayLike, "frames feat"],
     variance: Float[ArrayLike, "frames feat"],
@@ -335,19 +367,32 @@ def mlpg(
     ```
     """
     windows = check_windows(windows)
-    mean = jnp.asarray(mean)
-    if not jnp.issubdtype(mean.dtype, jnp.floating):
-        mean = mean.astype(jnp.result_type(float))
-    variance = jnp.asarray(variance, dtype=mean.dtype)
+    if not hasattr(mean, "shape"):
+        mean = np.asarray(mean)
+    if not hasattr(variance, "shape"):
+        variance = np.asarray(variance)
     n_win = len(windows)
-    if mean.ndim != 2 or variance.shape != mean.shape or mean.shape[1] % n_win:
+    if len(mean.shape) != 2 or variance.shape != mean.shape or mean.shape[1] % n_win:
         raise ShapeError(
             f"mlpg takes one sequence: mean and variance (frames, {n_win} * static_feat); got "
             f"{mean.shape} and {variance.shape}. Batch with eqx.filter_vmap"
         )
-    n, f = mean.shape
-    if n == 0:
+    if mean.shape[0] == 0:
         raise ShapeError("mlpg got 0 frames")
+    return _mlpg_jit(mean, variance, windows)
+
+
+# jax.jit with the windows static, called by a plain function that checks the arguments: its C++
+# dispatch costs ~15 us a call where eqx.filter_jit's costs ~70-100 us (measured 2026-12-23, a
+# tenth of a T=1000, D=54 solve).
+@partial(jax.jit, static_argnames="windows")
+def _mlpg_jit(mean, variance, windows: Windows):
+    mean = jnp.asarray(mean)
+    if not jnp.issubdtype(mean.dtype, jnp.floating):
+        mean = mean.astype(jnp.result_type(float))
+    variance = jnp.asarray(variance, dtype=mean.dtype)
+    n, f = mean.shape
+    n_win = len(windows)
     d = f // n_win
     # (frames, windows, D) is a free reshape of the window-major feature layout
     return _solve_lanes(mean.reshape(n, n_win, d), variance.reshape(n, n_win, d), windows)
