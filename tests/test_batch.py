@@ -85,6 +85,28 @@ def test_relaxed_batch_equals_the_single_relaxed_walks(banks):
         np.testing.assert_allclose(out.speed[i, k], ref.speed, rtol=1e-10)
 
 
+def test_a_big_grid_runs_in_chunks_of_models_with_the_same_walks():
+    """More walks than one pass of the pipeline takes (56): 5 models x 20 interps run as a
+    lax.map over chunks of 2 models, the last chunk padded. Every walk must be the one-pass
+    batch's, and a few the single walk's."""
+    from jaxgait.internal import batch_core, batch_frames
+
+    a, b = _bank("slow", 5), _bank("fast", 5)
+    interps = jnp.linspace(-1.0, 2.0, 20)
+    lab = jnp.asarray(walk_labels(N_STEPS))
+    n_frames = batch_frames(a, b, interps, lab)
+    chunked = batch_core(a, b, interps, lab, n_frames, False, 0.25)
+    one_pass = batch_core(a, b, interps, lab, n_frames, False, 0.25, chunked=False)
+    assert chunked.rotations.shape[:2] == (5, 20)
+    for x, y in zip(jax.tree_util.tree_leaves(chunked), jax.tree_util.tree_leaves(one_pass)):
+        np.testing.assert_allclose(x, y, rtol=1e-10, atol=1e-10)
+    for i, k in ((0, 0), (4, 19), (2, 7)):
+        m = interpolate(a[i], b[i], interps[k])
+        ref = synthesize_arrays(m, lab, state_durations(m, lab), n_frames=n_frames)
+        np.testing.assert_allclose(chunked.rotations[i, k], ref.rotations, atol=1e-10)
+        np.testing.assert_allclose(chunked.speed[i, k], ref.speed, rtol=1e-10)
+
+
 def test_a_new_bank_of_the_same_shapes_does_not_recompile(banks, monkeypatch):
     a, b = banks
     traces = []

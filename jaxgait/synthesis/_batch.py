@@ -66,8 +66,38 @@ def _grid(fn, out_axes=0):
     return jax.vmap(over_interps, in_axes=(0, 0, None), out_axes=out_axes)
 
 
+# Walks synthesized per pass of the pipeline: a bigger grid is a lax.map over chunks of models,
+# so that the per-walk temporaries stay in the caches (measured 2026-12-23, 2-core CPU: 0.36 ms a
+# walk at 56 walks in one pass, 0.50 ms at 224 and 896, whose temporaries are 86-339 MiB).
+_CHUNK_WALKS = 56
+
+
 @eqx.filter_jit
-def _batch_core(bank_a, bank_b, interps, labels, n_frames, relaxed, temperature):
+def _batch_core(bank_a, bank_b, interps, labels, n_frames, relaxed, temperature, chunked=True):
+    """Every walk of the ``models x interps`` grid: one pass of :func:`_grid_walks`, or a
+    ``lax.map`` over chunks of about ``_CHUNK_WALKS`` walks (whole models; the last chunk padded
+    with copies of the last model, then dropped)."""
+    n_models, n_interps = bank_a.mean.shape[0], interps.shape[0]
+    per_chunk = max(1, _CHUNK_WALKS // n_interps)
+    if not chunked or n_models <= 2 * per_chunk:
+        return _grid_walks(bank_a, bank_b, interps, labels, n_frames, relaxed, temperature)
+    k = -(-n_models // per_chunk)
+    idx = jnp.minimum(jnp.arange(k * per_chunk), n_models - 1)
+    (arr_a, static_a), (arr_b, static_b) = (eqx.partition(b, eqx.is_array)
+                                            for b in (bank_a, bank_b))
+    split = lambda tree: jax.tree_util.tree_map(  # noqa: E731
+        lambda x: x[idx].reshape((k, per_chunk) + x.shape[1:]), tree)
+
+    def one_chunk(arrays):
+        a, b = eqx.combine(arrays[0], static_a), eqx.combine(arrays[1], static_b)
+        return _grid_walks(a, b, interps, labels, n_frames, relaxed, temperature)
+
+    out = jax.lax.map(one_chunk, (split(arr_a), split(arr_b)))
+    return jax.tree_util.tree_map(lambda x: x.reshape((k * per_chunk,) + x.shape[2:])[:n_models],
+                                  out)
+
+
+def _grid_walks(bank_a, bank_b, interps, labels, n_frames, relaxed, temperature):
     # Measured (benchmarks/README.md, bench_synthesis): the per-walk stages run vmapped (the
     # frame-level Gaussians, then the poses, root and speed), and in between mlpg_walks solves
     # every walk, chunks of walks folded into the lanes of one solve (independent per column,
@@ -192,6 +222,7 @@ def synthesize_batch(
     if mesh is None:
         return _batch_core(bank_a, bank_b, interps, labels, int(n_frames), relaxed,
                            float(temperature))
+    # sharded: each device's models in one pass (chunks would gather across the devices)
     if len(mesh.axis_names) != 1:
         raise ShapeError(f"mesh must be one-dimensional (its axis shards models); got "
                          f"{mesh.axis_names}")
@@ -208,5 +239,5 @@ def synthesize_batch(
 
     out = _batch_core(place(bank_a), place(bank_b), jax.device_put(interps, replicated),
                       jax.device_put(labels, replicated), int(n_frames), relaxed,
-                      float(temperature))
+                      float(temperature), chunked=False)
     return jax.tree_util.tree_map(lambda x: x[:n_models], out)
