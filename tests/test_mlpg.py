@@ -196,6 +196,25 @@ def test_vmap_and_jit_equal_loop(rng):
                                atol=1e-12)
 
 
+def test_vmap_rule_nested_and_with_one_argument_batched(rng):
+    """vmap of mlpg folds the walks into the solver's lanes (a custom_vmap rule): nested vmaps,
+    an unbatched variance and grad of a vmap must give the single solves."""
+    m = rng.normal(size=(2, 3, 15, 9))
+    v = np.exp(rng.uniform(-1, 1, size=(2, 3, 15, 9)))
+    nested = jax.vmap(jax.vmap(jaxgait.mlpg))(m, v)
+    shared_var = jax.vmap(jaxgait.mlpg, in_axes=(0, None))(m[0], v[0, 0])
+    grad = jax.grad(lambda x: jnp.sum(jnp.sin(jax.vmap(jaxgait.mlpg)(x, v[0]))))(m[0])
+    for i in range(2):
+        for j in range(3):
+            np.testing.assert_allclose(nested[i, j], jaxgait.mlpg(m[i, j], v[i, j]),
+                                       rtol=1e-12, atol=1e-12)
+    for j in range(3):
+        np.testing.assert_allclose(shared_var[j], jaxgait.mlpg(m[0, j], v[0, 0]),
+                                   rtol=1e-12, atol=1e-12)
+        one = jax.grad(lambda x: jnp.sum(jnp.sin(jaxgait.mlpg(x, v[0, j]))))(m[0, j])
+        np.testing.assert_allclose(grad[j], one, rtol=1e-12, atol=1e-12)
+
+
 def test_shape_errors():
     with pytest.raises(jaxgait.ShapeError):
         jaxgait.mlpg(jnp.zeros((5, 7)), jnp.ones((5, 7)))
