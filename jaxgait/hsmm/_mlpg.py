@@ -250,8 +250,33 @@ def _batchable_solve(windows: Windows):
 
 
 def _mlpg_solve_fwd(mean, variance, windows):
-    c, (fac, precision) = _solve_fwd_parts(mean, variance, windows)
+    c, fac, precision = _batchable_fwd(windows)(mean, variance)
     return c, (mean, precision, fac, c)
+
+
+@functools.cache
+def _batchable_fwd(windows: Windows):
+    """The custom VJP's forward, its batch axis first under ``vmap``.
+
+    JAX batches a ``custom_vjp`` by giving the forward's primal output the batch axis that the
+    batched primal function (:func:`_batchable_solve`'s rule: axis 0) has. Batched as usual,
+    the forward's scan writes its output with the batch axis second, and ``grad`` of a
+    ``vmap`` then read ``(walks, frames, D)`` as ``(frames, walks, D)``. This rule puts it
+    first."""
+
+    def parts(mean, variance):
+        c, (fac, precision) = _solve_fwd_parts(mean, variance, windows)
+        return c, fac, precision
+
+    fwd = jax.custom_batching.custom_vmap(parts)
+
+    @fwd.def_vmap
+    def _rule(axis_size, in_batched, mean, variance):
+        in_axes = tuple(0 if b else None for b in in_batched)
+        out = jax.vmap(parts, in_axes=in_axes, out_axes=0, axis_size=axis_size)(mean, variance)
+        return out, (True, True, True)
+
+    return fwd
 
 
 def _mlpg_solve_bwd(windows, res, g):
