@@ -203,7 +203,9 @@ def test_vmap_rule_nested_and_with_one_argument_batched(rng):
     v = np.exp(rng.uniform(-1, 1, size=(2, 3, 15, 9)))
     nested = jax.vmap(jax.vmap(jaxgait.mlpg))(m, v)
     shared_var = jax.vmap(jaxgait.mlpg, in_axes=(0, None))(m[0], v[0, 0])
-    grad = jax.grad(lambda x: jnp.sum(jnp.sin(jax.vmap(jaxgait.mlpg)(x, v[0]))))(m[0])
+    # weighted, so that walks and frames swapped (a wrong batch axis) would change the number
+    w = rng.normal(size=(3, 15, 3))
+    grad = jax.grad(lambda x: jnp.sum(w * jnp.sin(jax.vmap(jaxgait.mlpg)(x, v[0]))))(m[0])
     for i in range(2):
         for j in range(3):
             np.testing.assert_allclose(nested[i, j], jaxgait.mlpg(m[i, j], v[i, j]),
@@ -211,7 +213,7 @@ def test_vmap_rule_nested_and_with_one_argument_batched(rng):
     for j in range(3):
         np.testing.assert_allclose(shared_var[j], jaxgait.mlpg(m[0, j], v[0, 0]),
                                    rtol=1e-12, atol=1e-12)
-        one = jax.grad(lambda x: jnp.sum(jnp.sin(jaxgait.mlpg(x, v[0, j]))))(m[0, j])
+        one = jax.grad(lambda x: jnp.sum(w[j] * jnp.sin(jaxgait.mlpg(x, v[0, j]))))(m[0, j])
         np.testing.assert_allclose(grad[j], one, rtol=1e-12, atol=1e-12)
 
 
