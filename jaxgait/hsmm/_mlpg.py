@@ -308,11 +308,12 @@ def _solve_lanes(mean, variance, windows: Windows):
         return _mlpg_solve(mean, variance, windows)
     c = _LANE_CHUNK
     k = -(-d // c)
-    if k * c > d:  # padded lanes: mean 0, variance 1 (a well-posed solve, then dropped)
-        pad = ((0, 0), (0, 0), (0, k * c - d))
-        mean, variance = jnp.pad(mean, pad), jnp.pad(variance, pad, constant_values=1)
-    chunks = lambda x: jnp.moveaxis(x.reshape(n, n_win, k, c), 2, 0)  # noqa: E731
-    out = lax.map(lambda mv: _mlpg_solve(*mv, windows), (chunks(mean), chunks(variance)))
+    # padded lanes: mean 0, variance 1 (a well-posed solve, then dropped)
+    pad = ((0, 0), (0, 0), (0, k * c - d))
+    mean, variance = jnp.pad(mean, pad), jnp.pad(variance, pad, constant_values=1)
+    as_walks = lambda x: jnp.moveaxis(x.reshape(n, n_win, k, c), 2, 0)  # noqa: E731
+    out = _solve_walks(as_walks(mean), as_walks(variance),
+                       lambda m, v: _mlpg_solve(m, v, windows))  # (k, frames, c)
     return jnp.moveaxis(out, 0, 1).reshape(n, k * c)[:, :d]
 
 

@@ -77,22 +77,16 @@ def _batch_core(bank_a, bank_b, interps, labels, n_frames, relaxed, temperature,
     """Every walk of the ``models x interps`` grid: one pass of :func:`_grid_walks`, or a
     ``lax.map`` over chunks of about ``_CHUNK_WALKS`` walks (whole models; the last chunk padded
     with copies of the last model, then dropped)."""
-    n_models, n_interps = bank_a.mean.shape[0], interps.shape[0]
+    n_models, n_interps = bank_a.batch_shape[0], interps.shape[0]
     per_chunk = max(1, _CHUNK_WALKS // n_interps)
     if not chunked or n_models <= 2 * per_chunk:
         return _grid_walks(bank_a, bank_b, interps, labels, n_frames, relaxed, temperature)
     k = -(-n_models // per_chunk)
-    idx = jnp.minimum(jnp.arange(k * per_chunk), n_models - 1)
-    (arr_a, static_a), (arr_b, static_b) = (eqx.partition(b, eqx.is_array)
-                                            for b in (bank_a, bank_b))
-    split = lambda tree: jax.tree_util.tree_map(  # noqa: E731
-        lambda x: x[idx].reshape((k, per_chunk) + x.shape[1:]), tree)
-
-    def one_chunk(arrays):
-        a, b = eqx.combine(arrays[0], static_a), eqx.combine(arrays[1], static_b)
-        return _grid_walks(a, b, interps, labels, n_frames, relaxed, temperature)
-
-    out = jax.lax.map(one_chunk, (split(arr_a), split(arr_b)))
+    chunks = lambda bank: jax.tree_util.tree_map(  # noqa: E731
+        lambda x: x.reshape((k, per_chunk) + x.shape[1:]), _pad_models(bank, k * per_chunk))
+    out = jax.lax.map(
+        lambda ab: _grid_walks(*ab, interps, labels, n_frames, relaxed, temperature),
+        (chunks(bank_a), chunks(bank_b)))
     return jax.tree_util.tree_map(lambda x: x.reshape((k * per_chunk,) + x.shape[2:])[:n_models],
                                   out)
 
