@@ -247,10 +247,12 @@ def _pick(bank, keys, subject, style, path):
     key = (subject, style)
     if key not in keys:
         subjects = sorted({k[0] for k in keys})
-        styles = sorted({k[-1] for k in keys})
+        if subject not in subjects:
+            raise CLIError(f"{path} has no subject {subject!r}; subjects: {_listing(subjects)}")
+        styles = sorted({k[-1] for k in keys if k[0] == subject})
         raise CLIError(
             f"{path} has no model for subject {subject!r}, style {style!r}; "
-            f"subjects: {_listing(subjects)}; styles: {', '.join(styles)}"
+            f"styles of {subject!r}: {', '.join(styles)}"
         )
     return bank[keys.index(key)]
 

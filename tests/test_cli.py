@@ -498,7 +498,12 @@ def test_synth_interp_quiet_and_units(models, tmp_path, capsys):
     np.testing.assert_allclose(jaxgait.read_bvh(cm).root_positions, a.root_positions,
                                rtol=1e-5, atol=1e-7)  # inferred back as cm
     rc, _, err = run(capsys, "synth", bank, "--subject", "nobody", "--out", tmp_path / "n.bvh")
-    assert_one_line_error(rc, err, "no model for subject 'nobody'", "subjects: s01")
+    assert_one_line_error(rc, err, "has no subject 'nobody'", "subjects: s01")
+    assert "slow" not in err  # the style of a subject that is not there is not the problem
+    rc, _, err = run(capsys, "synth", bank, "--subject", "s01", "--style-a", "brisk",
+                     "--out", tmp_path / "n.bvh")
+    assert_one_line_error(rc, err, "no model for subject 's01', style 'brisk'",
+                          "styles of 's01': fast, normal, slow")
     rc, _, err = run(capsys, "synth", bank, "--out", tmp_path / "n.bvh")
     assert_one_line_error(rc, err, "--subject", "subjects: s01")
 
