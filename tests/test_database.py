@@ -193,6 +193,8 @@ def test_build_database_checks_entries_and_options_before_reading(tmp_path):
         ("abc", ["single str"]),
         ([(good, "s01", "slow"), (good, None, "slow")], ["entry 1", "subject", "None"]),
         ([(good, "s01", " ")], ["entry 0", "style"]),
+        ([(good, "s01", "slow"), (tmp_path / "." / "a.bvh", "s02", "fast")],
+         ["entry 1", "file of entry 0", "list each take once"]),
         ([], ["no entries"]),
     ]:
         with pytest.raises(DatabaseError) as info:

@@ -410,11 +410,12 @@ class BuildReport:
 
 
 def _checked_entries(entries) -> list[tuple[str | os.PathLike, str, str]]:
-    """``entries`` as a list of ``(path, subject, style)``, each checked (the index named)."""
+    """``entries`` as a list of ``(path, subject, style)``, each checked (the index named); a
+    file listed twice is refused (its take would be stored, and weigh in training, twice)."""
     if isinstance(entries, str | bytes | os.PathLike):
         raise DatabaseError(f"build_database: entries must be (bvh_path, subject, style) "
                             f"tuples, got the single {type(entries).__name__} {entries!r}")
-    out = []
+    out, seen = [], {}
     for i, entry in enumerate(entries):
         if isinstance(entry, str | bytes) or not isinstance(entry, Sequence) or len(entry) != 3:
             raise DatabaseError(f"build_database: entry {i} must be (bvh_path, subject, "
@@ -425,6 +426,13 @@ def _checked_entries(entries) -> list[tuple[str | os.PathLike, str, str]]:
                     isinstance(v, str) and not v.strip()):
                 raise DatabaseError(f"build_database: entry {i} ({bvh_path}): the {what} must "
                                     f"be a non-empty string, got {v!r}")
+        where = os.path.realpath(os.fspath(bvh_path)) if isinstance(
+            bvh_path, str | os.PathLike) else None
+        if where is not None and where in seen:
+            raise DatabaseError(f"build_database: entry {i} ({bvh_path}) is the file of entry "
+                                f"{seen[where]} again; list each take once")
+        if where is not None:
+            seen[where] = i
         out.append((bvh_path, str(subject).strip(), str(style).strip()))
     if not out:
         raise DatabaseError("build_database got no entries")
@@ -474,7 +482,7 @@ def build_database(
     **Arguments:**
 
     - `path`: the database file to write (atomically).
-    - `entries`: ``(bvh_path, subject, style)`` tuples.
+    - `entries`: ``(bvh_path, subject, style)`` tuples, each file once.
     - `length_unit`: the files' length unit, or metres per file unit (default: inferred per
       file from the body's size, see :func:`jaxgait.read_bvh`).
     - `up_axis`: the files' up axis (``"y"``, ``"z"``, ...; default: inferred per file from
