@@ -285,6 +285,25 @@ def test_harmless_mutations_load_identically(synthetic_base, tmp_path):
         assert m.skeleton == ref.skeleton
 
 
+def test_one_latin1_line_leaves_the_utf8_names_alone(synthetic_base, tmp_path):
+    """A file in UTF-8 with one Latin-1 byte elsewhere: the UTF-8 joint name reads as written
+    and the Latin-1 one as Latin-1 (line by line, not the whole file as Latin-1), whatever the
+    line ends (oracle: the names as encoded)."""
+    lines = synthetic_base.split(b"\n")
+    joints = [i for i, ln in enumerate(lines) if ln.strip().startswith(b"JOINT")]
+    i, j = joints[0], joints[1]
+    lines[i] = lines[i].split(b"JOINT")[0] + "JOINT Hüfte_ß".encode()
+    lines[j] = lines[j].split(b"JOINT")[0] + "JOINT Knie_ü".encode("latin-1")
+    data = b"\n".join(lines)
+    for what, blob in [("lf", data), ("crlf", data.replace(b"\n", b"\r\n")),
+                       ("cr", data.replace(b"\n", b"\r")), ("bom", b"\xef\xbb\xbf" + data)]:
+        p = tmp_path / f"mixed_{what}.bvh"
+        p.write_bytes(blob)
+        names = read_bvh(p, length_unit="cm").skeleton.names
+        assert "Hüfte_ß" in names and "Knie_ü" in names, (what, names)
+        assert not any(n.startswith("\ufeff") for n in names)
+
+
 # ------------------------------------------------------------------------------ pathological
 def _chain_bvh(depth: int, frames: int = 2) -> bytes:
     parts = ["HIERARCHY", "ROOT j0", "{", "OFFSET 0 0 0",

@@ -123,3 +123,29 @@ def test_rotation_oracle_is_what_the_names_say():
         want = np.zeros(3)
         want["xyz".index(axis[-1])] = -1.0 if axis.startswith("-") else 1.0
         np.testing.assert_allclose(r.apply([0.0, 1.0, 0.0]), want, atol=1e-12)
+
+
+@pytest.mark.parametrize("end_site", [True, False])
+def test_a_body_without_feet_is_read_y_up_with_a_warning_that_says_why(tmp_path, end_site):
+    """A root-only file (or one whose feet cannot be found) cannot tell its up axis: +Y is
+    assumed and the warning says which of the two cases it is, never a made-up axis."""
+    spine = ("JOINT Spine\n{\nOFFSET 0 0 10\nCHANNELS 3 Zrotation Xrotation Yrotation\n"
+             "End Site\n{\nOFFSET 0 0 10\n}\n}\n")
+    body = spine if not end_site else "End Site\n{\nOFFSET 0 10 0\n}\n"
+    n = 6 if end_site else 9
+    text = ("HIERARCHY\nROOT Hips\n{\nOFFSET 0 0 0\n"
+            "CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
+            f"{body}}}\nMOTION\nFrames: 2\nFrame Time: 0.0333\n"
+            + "".join(" ".join(["90" if i == 1 else "0" for i in range(n)]) + "\n"
+                      for _ in range(2)))
+    path = tmp_path / "nofeet.bvh"
+    path.write_text(text)
+    with pytest.warns(UserWarning) as caught:
+        m = jaxgait.read_bvh(path, length_unit="cm")
+    assert m.up_axis == "y"
+    said = " ".join(str(w.message) for w in caught)
+    assert "nofeet.bvh" in said and "up_axis=" in said
+    if end_site:  # one joint: every joint at one point
+        assert "all lie at one point (1 joint)" in said and "largest along" not in said
+    else:  # two joints along Z
+        assert "largest along Z" in said

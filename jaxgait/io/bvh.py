@@ -526,7 +526,12 @@ def _infer_up_axis(names, parents, offsets, local, es_parents, feet, path) -> st
         (left, _, _), (right, _, _) = foot_joints(names, parents, es_parents, feet=feet)
     except JaxgaitError:
         extent = np.median(pos.max(axis=1) - pos.min(axis=1), axis=0)
-        if int(np.argmax(extent)) != 1:
+        if not np.any(extent > 0):
+            warnings.warn(f"{path}: no feet found and the body's joints all lie at one point "
+                          f"({len(names)} joint{'s' if len(names) != 1 else ''}), so its up "
+                          "axis cannot be told; assuming +Y: pass up_axis= if it is another",
+                          stacklevel=3)
+        elif int(np.argmax(extent)) != 1:
             warnings.warn(f"{path}: no feet found to tell the up axis; assuming +Y although the "
                           f"body is largest along {'XYZ'[int(np.argmax(extent))]}: pass "
                           "up_axis= (and feet= to name the feet)", stacklevel=3)
@@ -550,6 +555,25 @@ def _infer_up_axis(names, parents, offsets, local, es_parents, feet, path) -> st
                       stacklevel=3)
         return "y"
     return ("" if v[a] > 0 else "-") + "xyz"[a]
+
+
+def _decode_text(raw: bytes) -> str:
+    """UTF-8 text (a byte-order mark allowed); a line that is not UTF-8 is read as Latin-1, the
+    usual encoding of older exporters, line by line, so that one stray byte does not change how
+    the names on every other line read."""
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        pass
+    if raw.startswith(b"\xef\xbb\xbf"):
+        raw = raw[3:]
+    out = []
+    for line in raw.splitlines(keepends=True):
+        try:
+            out.append(line.decode("utf-8"))
+        except UnicodeDecodeError:
+            out.append(line.decode("latin-1"))
+    return "".join(out)
 
 
 def read_bvh(
@@ -596,10 +620,7 @@ def read_bvh(
     """
     path = Path(path)
     raw = path.read_bytes()
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        text = raw.decode("latin-1")
+    text = _decode_text(raw)
     if "\x00" in text:
         raise BVHError("the file contains NUL bytes: not a text BVH file", path=path,
                        line=len(text[: text.index("\x00") + 1].splitlines()))
