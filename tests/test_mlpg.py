@@ -169,12 +169,15 @@ def test_mlpg_walks_equals_one_solve_per_walk(rng):
                                                                                variances))
     assert got.shape == (n_walks, t_len, d)
     weights = rng.normal(size=(n_walks, t_len, d))
-    g_walks = jax.grad(lambda m: jnp.sum(weights * mlpg_walks(m, variances,
-                                                              jaxgait.HTS_WINDOWS)))(means)
+    # its own VJP (the factor recomputed chunk by chunk): both gradients, padded chunk included
+    g_walks = jax.grad(lambda m, v: jnp.sum(weights * mlpg_walks(m, v, jaxgait.HTS_WINDOWS)),
+                       argnums=(0, 1))(means, variances)
     for i, (m, v) in enumerate(pairs):
         np.testing.assert_allclose(got[i], jaxgait.mlpg(m, v), rtol=1e-12, atol=1e-12)
-        g_one = jax.grad(lambda x: jnp.sum(weights[i] * jaxgait.mlpg(x, v)))(m)
-        np.testing.assert_allclose(g_walks[i], g_one, rtol=1e-12, atol=1e-12)
+        g_one = jax.grad(lambda x, y: jnp.sum(weights[i] * jaxgait.mlpg(x, y)),
+                         argnums=(0, 1))(m, v)
+        for a, b in zip(g_walks, g_one):
+            np.testing.assert_allclose(a[i], b, rtol=1e-12, atol=1e-12)
 
 
 def test_vmap_and_jit_equal_loop(rng):

@@ -317,26 +317,76 @@ def _solve_lanes(mean, variance, windows: Windows):
     return jnp.moveaxis(out, 0, 1).reshape(n, k * c)[:, :d]
 
 
+def _walk_chunking(n_walks: int, d: int) -> tuple[int, int]:
+    """``(walks per chunk, chunks)`` for walks of ``d`` lanes: about :data:`_LANE_CHUNK` lanes a
+    chunk."""
+    c = max(1, min(n_walks, _LANE_CHUNK // d))
+    return c, -(-n_walks // c)
+
+
+def _over_walk_chunks(fn, arrays, fills, n_walks: int):
+    """``fn`` over chunks of walks: each array ``(walks, frames, ..., D)`` is cut into chunks
+    of walks (padded with ``fills``, well-posed dummy walks that are dropped), each chunk's walks
+    folded into the lanes ``(frames, ..., c * D)``; ``fn``'s folded outputs come back
+    ``(walks, frames, ..., D)``."""
+    d = arrays[0].shape[-1]
+    c, k = _walk_chunking(n_walks, d)
+    if k * c > n_walks:
+        arrays = [jnp.pad(x, ((0, k * c - n_walks),) + ((0, 0),) * (x.ndim - 1),
+                          constant_values=v) for x, v in zip(arrays, fills)]
+
+    def fold(x):  # (c, frames, ..., D) -> (frames, ..., c * D)
+        return jnp.moveaxis(x, 0, -2).reshape(x.shape[1:-1] + (c * d,))
+
+    def unfold(y):  # (frames, ..., c * D) -> (c, frames, ..., D)
+        return jnp.moveaxis(y.reshape(y.shape[:-1] + (c, d)), -2, 0)
+
+    def one_chunk(xs):
+        out = fn(*(fold(x) for x in xs))
+        return tuple(unfold(y) for y in out)
+
+    chunks = [x.reshape((k, c) + x.shape[1:]) for x in arrays]
+    out = lax.map(one_chunk, tuple(chunks))
+    return tuple(y.reshape((k * c,) + y.shape[2:])[:n_walks] for y in out)
+
+
 def _solve_walks(mean, variance, solve):
     """``solve`` of ``(walks, frames, windows, D)`` a chunk of walks at a time, each chunk's
     walks folded into the lanes of one solve: ``-> (walks, frames, D)``."""
-    n_walks, n, n_win, d = mean.shape
-    c = max(1, min(n_walks, _LANE_CHUNK // d))  # walks per chunk
-    k = -(-n_walks // c)
-    if k * c > n_walks:  # padded walks: mean 0, variance 1 (well posed, then dropped)
-        pad = ((0, k * c - n_walks), (0, 0), (0, 0), (0, 0))
-        mean, variance = jnp.pad(mean, pad), jnp.pad(variance, pad, constant_values=1)
+    (out,) = _over_walk_chunks(lambda m, v: (solve(m, v),), (mean, variance), (0, 1),
+                               mean.shape[0])
+    return out
 
-    def fold(x):  # (c, frames, windows, D) -> (frames, windows, c * D)
-        return jnp.moveaxis(x, 0, 2).reshape(n, n_win, c * d)
 
-    def one_chunk(mv):
-        out = solve(fold(mv[0]), fold(mv[1]))  # (frames, c * D)
-        return jnp.moveaxis(out.reshape(n, c, d), 1, 0)
+@partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _walks_solve(mean, variance, windows: Windows):
+    """MLPG of ``(walks, frames, windows, D)`` in chunks of walks (:func:`mlpg_walks`).
 
-    chunks = lambda x: x.reshape(k, c, n, n_win, d)  # noqa: E731
-    out = lax.map(one_chunk, (chunks(mean), chunks(variance)))  # (k, c, frames, D)
-    return out.reshape(k * c, n, d)[:n_walks]
+    Its own VJP so that the backward pass recomputes each chunk's factor, instead of the
+    chunks' ``lax.map`` stacking every chunk's residuals (folded means, precisions and factor
+    rows, ~14 MiB per array for 56 walks of 288 frames) in zero-filled buffers that the
+    backward reads again."""
+    return _solve_walks(mean, variance, lambda m, v: _solve_fwd_parts(m, v, windows)[0])
+
+
+def _walks_solve_fwd(mean, variance, windows):
+    c = _walks_solve(mean, variance, windows)
+    return c, (mean, variance, c)
+
+
+def _walks_solve_bwd(windows, res, g):
+    mean, variance, c = res
+    half_band = _half_band(windows)
+
+    def chunk_bwd(m, v, c_chunk, g_chunk):
+        precision = _precision(v, windows)
+        fac = _factor_and_forward(_scan_rows(m, precision, windows, half_band), half_band)
+        return _mlpg_solve_bwd(windows, (m, precision, fac, c_chunk), g_chunk)
+
+    return _over_walk_chunks(chunk_bwd, (mean, variance, c, g), (0, 1, 0, 0), mean.shape[0])
+
+
+_walks_solve.defvjp(_walks_solve_fwd, _walks_solve_bwd)
 
 
 def mlpg_walks(mean, variance, windows: Windows):
@@ -348,14 +398,14 @@ def mlpg_walks(mean, variance, windows: Windows):
     the caches. Measured 2026-12-23 (T=256, 56 walks of 54 dimensions, 2-core CPU): 10-12 ms,
     against 27-31 ms for all walks folded into 3024 lanes of one solve (the fold is then a
     transpose of every frame-level Gaussian) and 26-28 ms for ``vmap`` of the single solve.
-    Each column is solved exactly as alone; differentiable (the custom VJP per chunk).
+    Each column is solved exactly as alone; differentiable (a custom VJP that solves the
+    adjoint system chunk by chunk, the factor recomputed there).
     """
     windows = check_windows(windows)
     n_walks, n, f = mean.shape
     n_win = len(windows)
     split = lambda x: x.reshape(n_walks, n, n_win, f // n_win)  # noqa: E731
-    return _solve_walks(split(mean), split(variance),
-                        lambda m, v: _mlpg_solve(m, v, windows))
+    return _walks_solve(split(mean), split(variance), windows)
 
 
 def mlpg(
