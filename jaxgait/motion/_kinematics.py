@@ -140,9 +140,12 @@ def compose_levels(parents, local_entries, offsets, root, xp, *, joints=None, ba
             pos = tuple(ppos[i] + prot[i][0] * off[:, 0] + prot[i][1] * off[:, 1]
                         + prot[i][2] * off[:, 2] for i in range(3))
         if barrier is not None:
-            flat = barrier(xp.stack([e for row in rot for e in row] + list(pos)))
-            rot = tuple(tuple(flat[3 * i + k] for k in range(3)) for i in range(3))
-            pos = tuple(flat[9 + i] for i in range(3))
+            # stacked (one materialised array: as a pytree of 12 the forward of 56 walks took
+            # 1.3-1.5x as long) and split back, not indexed: the transpose of a split is one
+            # concatenation, that of 12 index slices pads each cotangent to all 12 and adds
+            flat = xp.split(barrier(xp.stack([e for row in rot for e in row] + list(pos))), 12)
+            rot = tuple(tuple(flat[3 * i + k][0] for k in range(3)) for i in range(3))
+            pos = tuple(flat[9 + i][0] for i in range(3))
         for i, j in enumerate(level):
             where[int(j)] = i
         out.append((level, rot, pos))
