@@ -19,7 +19,8 @@ into the rows the factorisation scans, packed ``(frames, half_band + 2, D)``, be
 pays per scanned array and per step; many lanes are solved in chunks (:func:`_solve_lanes`,
 :func:`mlpg_walks`). Timings and what was tried: benchmarks/README.md.
 
-The VJP is the adjoint solve (one more pair of triangular solves with the stored factor):
+The VJP is the adjoint solve (one more pair of triangular solves with the stored factor;
+:func:`mlpg_walks` recomputes the factor chunk by chunk instead of storing it):
 with :math:`\lambda = A^{-1} \bar c`,
 
 .. math::
@@ -212,11 +213,18 @@ def _precision(variance, windows: Windows):
     return jnp.where(valid, 1 / jnp.where(valid, variance, 1), 0)
 
 
-def _solve_fwd_parts(mean, variance, windows: Windows):
+def _factor(mean, variance, windows: Windows):
+    """The packed banded factor (its last row the forward-substituted right-hand side) and the
+    precisions."""
     half_band = _half_band(windows)
     precision = _precision(variance, windows)
     fac = _factor_and_forward(_scan_rows(mean, precision, windows, half_band), half_band)
-    c = _back_substitute(fac, fac[:, -1], half_band)
+    return fac, precision
+
+
+def _solve_fwd_parts(mean, variance, windows: Windows):
+    fac, precision = _factor(mean, variance, windows)
+    c = _back_substitute(fac, fac[:, -1], _half_band(windows))
     return c, (fac, precision)
 
 
@@ -317,20 +325,14 @@ def _solve_lanes(mean, variance, windows: Windows):
     return jnp.moveaxis(out, 0, 1).reshape(n, k * c)[:, :d]
 
 
-def _walk_chunking(n_walks: int, d: int) -> tuple[int, int]:
-    """``(walks per chunk, chunks)`` for walks of ``d`` lanes: about :data:`_LANE_CHUNK` lanes a
-    chunk."""
-    c = max(1, min(n_walks, _LANE_CHUNK // d))
-    return c, -(-n_walks // c)
-
-
 def _over_walk_chunks(fn, arrays, fills, n_walks: int):
     """``fn`` over chunks of walks: each array ``(walks, frames, ..., D)`` is cut into chunks
     of walks (padded with ``fills``, well-posed dummy walks that are dropped), each chunk's walks
     folded into the lanes ``(frames, ..., c * D)``; ``fn``'s folded outputs come back
     ``(walks, frames, ..., D)``."""
     d = arrays[0].shape[-1]
-    c, k = _walk_chunking(n_walks, d)
+    c = max(1, min(n_walks, _LANE_CHUNK // d))  # walks per chunk: about _LANE_CHUNK lanes
+    k = -(-n_walks // c)
     if k * c > n_walks:
         arrays = [jnp.pad(x, ((0, k * c - n_walks),) + ((0, 0),) * (x.ndim - 1),
                           constant_values=v) for x, v in zip(arrays, fills)]
@@ -376,11 +378,9 @@ def _walks_solve_fwd(mean, variance, windows):
 
 def _walks_solve_bwd(windows, res, g):
     mean, variance, c = res
-    half_band = _half_band(windows)
 
     def chunk_bwd(m, v, c_chunk, g_chunk):
-        precision = _precision(v, windows)
-        fac = _factor_and_forward(_scan_rows(m, precision, windows, half_band), half_band)
+        fac, precision = _factor(m, v, windows)
         return _mlpg_solve_bwd(windows, (m, precision, fac, c_chunk), g_chunk)
 
     return _over_walk_chunks(chunk_bwd, (mean, variance, c, g), (0, 1, 0, 0), mean.shape[0])

@@ -426,12 +426,11 @@ def _checked_entries(entries) -> list[tuple[str | os.PathLike, str, str]]:
                     isinstance(v, str) and not v.strip()):
                 raise DatabaseError(f"build_database: entry {i} ({bvh_path}): the {what} must "
                                     f"be a non-empty string, got {v!r}")
-        where = os.path.realpath(os.fspath(bvh_path)) if isinstance(
-            bvh_path, str | os.PathLike) else None
-        if where is not None and where in seen:
-            raise DatabaseError(f"build_database: entry {i} ({bvh_path}) is the file of entry "
-                                f"{seen[where]} again; list each take once")
-        if where is not None:
+        if isinstance(bvh_path, str | os.PathLike):
+            where = os.path.realpath(bvh_path)
+            if where in seen:
+                raise DatabaseError(f"build_database: entry {i} ({bvh_path}) is the file of "
+                                    f"entry {seen[where]} again; list each take once")
             seen[where] = i
         out.append((bvh_path, str(subject).strip(), str(style).strip()))
     if not out:

@@ -60,10 +60,10 @@ def _one(model_a, model_b, interp, labels, n_frames, relaxed, temperature):
                              temperature=temperature)
 
 
-def _grid(fn, out_axes=0):
+def _grid(fn):
     """``fn(a, b, t)`` over the ``models x interps`` grid (``a, b`` vmapped together)."""
-    over_interps = jax.vmap(fn, in_axes=(None, None, 0), out_axes=out_axes)
-    return jax.vmap(over_interps, in_axes=(0, 0, None), out_axes=out_axes)
+    over_interps = jax.vmap(fn, in_axes=(None, None, 0))
+    return jax.vmap(over_interps, in_axes=(0, 0, None))
 
 
 # Walks synthesized per pass of the pipeline: a bigger grid is a lax.map over chunks of models,
