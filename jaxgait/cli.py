@@ -742,14 +742,14 @@ def cmd_synth(args) -> int:
                                f"subjects: {_listing(sorted({k[0] for k in keys}))}")
             subject_a, subject_b = args.subject, args.subject_b or args.subject
 
-            def style_of(subject, wanted):
+            def style_of(subject, wanted, default):
                 own = sorted({k[-1] for k in keys if k[0] == subject})
-                if (subject, wanted) in keys or len(own) != 1:
-                    return wanted, own
-                return own[0], own  # one style recorded: that style
+                if wanted is not None or (subject, default) in keys or len(own) != 1:
+                    return wanted or default, own  # asked for (checked by _pick)
+                return own[0], own  # not asked for, one style recorded: that style
 
-            style_a, own_a = style_of(subject_a, args.style_a)
-            style_b, _ = style_of(subject_b, args.style_b)
+            style_a, own_a = style_of(subject_a, args.style_a, "slow")
+            style_b, _ = style_of(subject_b, args.style_b, "fast")
             model_a = _pick(bank, keys, subject_a, style_a, path)
             model_b = _pick(bank, keys, subject_b, style_b, path)
             if subject_a == subject_b:
@@ -1121,8 +1121,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--subject", help="subject in the bank")
     s.add_argument("--subject-b", help="subject at interp 1 (default: --subject): walks "
                    "between two subjects, e.g. of a bank with one style per subject")
-    s.add_argument("--style-a", default="slow", help="style at interp 0 (slow)")
-    s.add_argument("--style-b", default="fast", help="style at interp 1 (fast)")
+    s.add_argument("--style-a", default=None,
+                   help="style at interp 0 (slow; a subject's one style when it has one)")
+    s.add_argument("--style-b", default=None,
+                   help="style at interp 1 (fast; a subject's one style when it has one)")
     s.add_argument("--interp", type=_finite, default=None, help="interpolation factor (0.5)")
     s.add_argument("--speed", type=_positive, help="target speed in m/s (fits interp)")
     s.add_argument("--speed-profile", type=_speed_profile, metavar="FROM:TO|V1,V2,...",

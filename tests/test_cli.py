@@ -768,6 +768,12 @@ def test_speed_control_on_a_subject_with_one_style(models, tmp_path, capsys):
                      "--out", out)
     assert_one_line_error(rc, err, "subject 'p2' has one style", "several styles (anna)",
                           "--subject-b")
+    # a style asked for by name is never swapped for the subject's one style
+    rc, _, err = run(capsys, "synth", mixed, "--subject", "p2", "--style-a", "brisk",
+                     "--out", out)
+    assert_one_line_error(rc, err, "no model for subject 'p2', style 'brisk'",
+                          "styles of 'p2': walk")
+    assert not out.exists()
     # the same style twice on a subject that has two
     rc, _, err = run(capsys, "synth", mixed, "--subject", "anna", "--style-a", "slow",
                      "--style-b", "slow", "--speed", "1.1", "--out", out)
