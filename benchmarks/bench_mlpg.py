@@ -1,4 +1,4 @@
-"""Benchmark: MLPG (jaxgait banded Cholesky scan) vs scipy per-dimension banded solve and dense.
+"""Benchmark: MLPG (jaxgait twisted banded Cholesky) vs scipy per-dimension banded solve, dense.
 
 Times, after compilation, median (and min) of repeats at T=1000, D=54 (the paper's 54 static
 values, 162 features): ``jaxgait.mlpg`` against (1) ``scipy.linalg.solveh_banded`` called per
@@ -107,9 +107,12 @@ def floor_report(compiled, t_len, d, itemsize, measured_s, dtype):
           f"memory {traffic / 1e6:.2f} MB at {byte_rate / 1e9:.1f} GB/s (numpy copy here) = "
           f"{traffic / byte_rate * 1e6:.0f} us; measured {measured_s * 1e6:.0f} us "
           f"= {measured_s / max(hand / flop_rate, traffic / byte_rate):.0f}x the floor")
-    # the sequential algorithm: 2 * frames dependent scan steps (factor + forward, back)
-    print(f"  sequential steps: {2 * t_len} (two lax.scan over frames); measured "
-          f"{measured_s / (2 * t_len) * 1e6:.2f} us per step")
+    # the twisted solve (half-band 2, from 8 frames): a top and a reversed bottom part of
+    # n1 = (frames - 1) // 2 frames side by side in the lanes, two scans of n1 dependent steps
+    # (factor + forward, back substitution): about `frames` steps instead of 2 * frames
+    steps = 2 * ((t_len - 1) // 2) if t_len >= 8 else 2 * t_len
+    print(f"  sequential steps: {steps} (two lax.scan over half the frames each, both halves in "
+          f"the lanes); measured {measured_s / steps * 1e6:.2f} us per step")
 
 
 def main():
@@ -134,9 +137,16 @@ def main():
     ref_scipy = scipy_mlpg(mean, variance, windows)
     err = np.abs(np.asarray(fwd(), np.float64) - ref_scipy).max() / np.abs(ref_scipy).max()
     print(f"  agreement with scipy: max relative error {err:.1e}")
-    ours, sc = timeit_pair(fwd, lambda: scipy_mlpg(mean, variance, windows), max(5, reps // 4))
+    scipy_fn = lambda: scipy_mlpg(mean, variance, windows)  # noqa: E731
+    # alternating blocks of calls (each timed warm, as in a loop of its own calls), and, for
+    # comparison with earlier runs, single calls alternately (each right after the other's)
+    ours, sc = timeit_pair(fwd, scipy_fn, max(5, reps // 10), block=6)
     report("mlpg vs scipy solveh_banded per dim (band built in numpy)", ours, sc, "scipy", 3)
-    print(f"  ratio of mins {sc[1] / ours[1]:.1f}")
+    print(f"  ratio of mins {sc[1] / ours[1]:.1f} (alternating blocks of 5 timed calls)")
+    ours_1, sc_1 = timeit_pair(fwd, scipy_fn, max(5, reps // 4))
+    print(f"  single calls alternately: jaxgait {ours_1[0] * 1e3:.3f} ms (min "
+          f"{ours_1[1] * 1e3:.3f}), scipy {sc_1[0] * 1e3:.3f} ms (min {sc_1[1] * 1e3:.3f}), "
+          f"ratio {sc_1[0] / ours_1[0]:.1f} (of mins {sc_1[1] / ours_1[1]:.1f})")
     compiled = jax.jit(lambda m, v: jaxgait.mlpg(m, v)).lower(m_j, v_j).compile()
     floor_report(compiled, T, D, m_j.dtype.itemsize, ours[1], args.dtype)
     ab, rhs = numpy_band(mean, variance, windows)

@@ -57,7 +57,9 @@ def random_inputs(rng, t_len, d, n_win=3, spread=1.0):
 WIDE = ((1.0,), (0.1, -0.3, 0.0, 0.3, -0.1), (1.0, -2.0, 1.0))
 
 
-@pytest.mark.parametrize("t_len", [1, 2, 3, 4, 5, 17, 64])
+# Below 4 x the half-band (2 for the HTS windows, 4 for WIDE) the solve is one-ended; from there
+# it is twisted (two parts and a separator), with parts of equal or unequal length (odd / even).
+@pytest.mark.parametrize("t_len", [1, 2, 3, 4, 5, 7, 8, 9, 10, 15, 16, 17, 18, 64])
 @pytest.mark.parametrize("windows", [jaxgait.HTS_WINDOWS, WIDE, ((1.0,), (-0.5, 0.0, 0.5))])
 def test_matches_dense_solve(rng, t_len, windows):
     mean, variance = random_inputs(rng, t_len, 3, len(windows), spread=2.0)
@@ -92,8 +94,9 @@ def test_float32(rng):
     np.testing.assert_allclose(got, want, atol=2e-4 * np.abs(want).max())
 
 
-def test_vjp_matches_finite_differences(rng):
-    t_len, d = 7, 2
+@pytest.mark.parametrize("t_len", [7, 11])  # one-ended, twisted
+def test_vjp_matches_finite_differences(rng, t_len):
+    d = 2
     mean, variance = random_inputs(rng, t_len, d)
     weights = rng.normal(size=(t_len, d))
     loss = lambda m, v: jnp.sum(weights * jnp.sin(jaxgait.mlpg(m, v)))
@@ -227,12 +230,15 @@ def test_shape_errors():
         jaxgait.mlpg(jnp.zeros((2, 5, 6)), jnp.ones((2, 5, 6)))
 
 
-def test_trajectory_log_density_matches_a_dense_gaussian_and_ignores_padding():
+# 5 frames: the one-ended solve; 8, 11, 12: the twisted one (even and odd parts, log det of the
+# separator's Schur complement)
+@pytest.mark.parametrize("n", [5, 8, 11, 12])
+def test_trajectory_log_density_matches_a_dense_gaussian_and_ignores_padding(n):
     """log N(c; c_bar, R^-1) with R = W^T P W built densely (edge rows of precision zero)."""
     from jaxgait.internal import trajectory_log_density
 
     rng = np.random.default_rng(3)
-    n, d = 11, 2
+    d = 2
     mean = rng.normal(size=(n, 3 * d))
     var = rng.uniform(0.3, 3.0, size=(n, 3 * d))
     c = rng.normal(size=(n, d))

@@ -11,8 +11,13 @@ where row ``(w, t)`` of :math:`W` applies window ``w`` centred on frame ``t``. R
 leave the sequence get precision zero (HTS's convention, see :func:`jaxgait.window_valid_mask`).
 :math:`A = W^\top P W` is symmetric positive definite and banded with half-bandwidth
 ``2 * max half-width`` (2 for the HTS windows), so the solve is a banded Cholesky
-:math:`A = L L^\top` plus two triangular solves: two ``lax.scan`` passes over frames, each step
-vectorised over all static dimensions, ``O(frames * static_feat)`` time and memory. No dense
+:math:`A = L L^\top` plus two triangular solves, each step vectorised over all static
+dimensions, ``O(frames * static_feat)`` time and memory. It is *twisted*: the frames before a
+separator of ``half_band`` frames are factorised from the first frame on, those after it from
+the last frame back, both in the lanes of one ``lax.scan`` of about ``frames / 2`` steps; a
+``half_band x half_band`` Schur complement solves the separator, and one more scan
+back-substitutes from the separator outwards (about ``frames`` sequential steps instead of
+``2 * frames``; XLA:CPU pays per step far more than per lane at these sizes). No dense
 ``frames x frames`` matrix is ever formed. The arrays are frame-major ``(frames, windows, D)``
 (a free reshape of the ``(frames, feat)`` features); the normal equations are built in one pass
 into the rows the factorisation scans, packed ``(frames, half_band + 2, D)``, because XLA:CPU
@@ -213,19 +218,155 @@ def _precision(variance, windows: Windows):
     return jnp.where(valid, 1 / jnp.where(valid, variance, 1), 0)
 
 
+# ------------------------------------------------------------------ the twisted (two-ended) solve
+# The frames are cut into a top part [0, n1), a separator of p = half_band frames and a bottom
+# part [n1 + p, T). The top is factorised from frame 0 down, the bottom from frame T - 1 up (the
+# Cholesky factor of the reversed bottom block), both in the lanes of ONE scan of n1 ~ T / 2
+# steps; the two parts touch the separator only through their last p rows, so the separator's
+# p x p Schur complement needs just those rows' factor entries, and the back substitution runs
+# from the separator outwards, again both parts in one scan. Sequential steps: T instead of 2T,
+# each step with twice the lanes (XLA:CPU pays per step, not per lane, at these sizes).
+# Shorter sequences (T < 4p) use the one-ended solve.
+
+
+def _split(n: int, p: int) -> tuple[int, int] | None:
+    """``(n1, pad)`` of the twisted solve of ``n`` frames (``pad`` identity rows lengthen the
+    reversed bottom part to ``n1`` rows), or None for the one-ended solve."""
+    if p == 0 or n < 4 * p:
+        return None
+    n1 = (n - p + 1) // 2
+    return n1, n1 - (n - n1 - p)
+
+
+def _twist(x, n1: int, p: int, pad: int):
+    """``(frames, ..., D) -> (n1, ..., 2D)``: the top part, then the reversed bottom part behind
+    ``pad`` zero rows, side by side in the lanes."""
+    bottom = x[n1 + p:][::-1]
+    if pad:
+        bottom = jnp.concatenate([jnp.zeros((pad,) + x.shape[1:], x.dtype), bottom], axis=0)
+    return jnp.concatenate([x[:n1], bottom], axis=-1)
+
+
+def _end_rows(fac, coupling, p: int, n1: int):
+    """``G = L_end^{-1} C`` for a part whose coupling ``C`` to the separator sits in its last
+    ``p`` rows (``L^{-1} C`` is zero above them): ``(p, p, lanes)``, row r, separator column j."""
+    g = [[None] * p for _ in range(p)]
+    for j in range(p):
+        for r in range(p):
+            t = n1 - p + r
+            acc = coupling[r][j]
+            for q in range(r):  # L[t, t - (r - q)] = fac[t, r - q]
+                acc = acc - fac[t, r - q] * g[q][j]
+            g[r][j] = acc * fac[t, 0]
+    return jnp.stack([jnp.stack(row) for row in g])
+
+
+def _twisted_factor(rows, n: int, p: int, n1: int, pad: int):
+    """The factor of the twisted solve from :func:`_scan_rows`'s ``rows``: ``(fac, sep)`` with
+    ``fac`` the packed factor of both parts ``(n1, p + 2, 2D)`` (last entry: the forward-
+    substituted right-hand side) and ``sep = (g, chol, b)``: the parts' end rows ``L^{-1} C``
+    ``(2, p, p, D)``, the Cholesky factor of the separator's Schur complement ``(p, p, D)``
+    (lower triangle) and the separator's right-hand side ``(p, D)``."""
+    d = rows.shape[-1]
+    # the bottom part reversed: its row s is frame n - 1 - s, whose entries towards s - m are
+    # A[t, t + m] = rows[t + m, m]
+    sup = [_shift(rows[:, m], m) for m in range(1, p + 1)]
+    flipped = jnp.stack([rows[:, 0], *sup, rows[:, -1]], axis=1)
+    both = jnp.concatenate([rows[:n1], _twist(flipped, n1, p, pad)[..., d:]], axis=-1)
+    if pad:  # the padding rows: identity, decoupled
+        both = both.at[:pad, 0, d:].set(1)
+    fac = _factor_and_forward(both, p)
+
+    def a(i, j):  # A[i, j] of the whole system
+        return rows[max(i, j), abs(i - j)] if abs(i - j) <= p else jnp.zeros((d,), rows.dtype)
+
+    g = jnp.stack([
+        _end_rows(fac[..., :d], [[a(n1 - p + r, n1 + j) for j in range(p)] for r in range(p)],
+                  p, n1),
+        _end_rows(fac[..., d:], [[a(n1 + 2 * p - 1 - r, n1 + j) for j in range(p)]
+                                 for r in range(p)], p, n1),
+    ])
+    chol = [[None] * p for _ in range(p)]
+    for i in range(p):
+        for j in range(i + 1):
+            acc = a(n1 + i, n1 + j) - jnp.sum(g[:, :, i] * g[:, :, j], axis=(0, 1))
+            for k in range(j):
+                acc = acc - chol[i][k] * chol[j][k]
+            chol[i][j] = jnp.sqrt(acc) if i == j else acc / chol[j][j]
+    zero = jnp.zeros((d,), rows.dtype)
+    chol = jnp.stack([jnp.stack([chol[i][j] if j <= i else zero for j in range(p)])
+                      for i in range(p)])
+    return fac, (g, chol, rows[n1:n1 + p, -1])
+
+
+def _twisted_finish(fac, y, sep, b_sep, p: int, n1: int, pad: int):
+    """The solution from the forward-substituted right-hand side ``y`` ``(n1, 2D)`` of the two
+    parts and the separator's own right-hand side ``b_sep`` ``(p, D)``."""
+    g, chol, _ = sep
+    d = b_sep.shape[-1]
+    y_end = jnp.stack([y[n1 - p:, :d], y[n1 - p:, d:]])  # (2, p, D)
+    r = b_sep - jnp.sum(g * y_end[:, :, None], axis=(0, 1))  # (p, D)
+    z = [None] * p
+    for i in range(p):
+        acc = r[i]
+        for k in range(i):
+            acc = acc - chol[i, k] * z[k]
+        z[i] = acc / chol[i, i]
+    x_sep = [None] * p
+    for i in reversed(range(p)):
+        acc = z[i]
+        for k in range(i + 1, p):
+            acc = acc - chol[k, i] * x_sep[k]
+        x_sep[i] = acc / chol[i, i]
+    x_sep = jnp.stack(x_sep)  # (p, D)
+    y_end = y_end - jnp.sum(g * x_sep[None, None], axis=2)
+    y = y.at[n1 - p:].set(jnp.concatenate([y_end[0], y_end[1]], axis=-1))
+    x = _back_substitute(fac, y, p)
+    return jnp.concatenate([x[:, :d], x_sep, x[pad:, d:][::-1]], axis=0)
+
+
 def _factor(mean, variance, windows: Windows):
-    """The packed banded factor (its last row the forward-substituted right-hand side) and the
-    precisions."""
+    """The factor of ``A = W^T P W`` (with the right-hand side ``W^T P mu`` forward-substituted)
+    and the precisions: ``((fac, sep), precision)``, ``sep`` None for the one-ended solve."""
     half_band = _half_band(windows)
     precision = _precision(variance, windows)
-    fac = _factor_and_forward(_scan_rows(mean, precision, windows, half_band), half_band)
-    return fac, precision
+    rows = _scan_rows(mean, precision, windows, half_band)
+    split = _split(mean.shape[0], half_band)
+    if split is None:
+        return (_factor_and_forward(rows, half_band), None), precision
+    return _twisted_factor(rows, mean.shape[0], half_band, *split), precision
+
+
+def _solve_factored(factor, n: int, half_band: int, g=None):
+    """``A^{-1} b`` for the factored right-hand side (``g`` None) or ``A^{-1} g``."""
+    fac, sep = factor
+    split = _split(n, half_band)
+    if split is None:
+        y = fac[:, -1] if g is None else _forward_substitute(fac, g, half_band)
+        return _back_substitute(fac, y, half_band)
+    n1, pad = split
+    if g is None:
+        y, b_sep = fac[:, -1], sep[2]
+    else:
+        y, b_sep = _forward_substitute(fac, _twist(g, n1, half_band, pad), half_band), \
+            g[n1:n1 + half_band]
+    return _twisted_finish(fac, y, sep, b_sep, half_band, n1, pad)
+
+
+def _log_det(factor):
+    """``log det A`` (scalar, every lane summed)."""
+    fac, sep = factor
+    out = -2.0 * jnp.sum(jnp.log(fac[:, 0]))
+    if sep is not None:
+        chol = sep[1]
+        out = out + 2.0 * sum(jnp.sum(jnp.log(chol[i, i])) for i in range(chol.shape[0]))
+    return out
 
 
 def _solve_fwd_parts(mean, variance, windows: Windows):
-    fac, precision = _factor(mean, variance, windows)
-    c = _back_substitute(fac, fac[:, -1], _half_band(windows))
-    return c, (fac, precision)
+    factor, precision = _factor(mean, variance, windows)
+    c = _solve_factored(factor, mean.shape[0], _half_band(windows))
+    return c, (factor, precision)
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(2,))
@@ -258,8 +399,8 @@ def _batchable_solve(windows: Windows):
 
 
 def _mlpg_solve_fwd(mean, variance, windows):
-    c, fac, precision = _batchable_fwd(windows)(mean, variance)
-    return c, (mean, precision, fac, c)
+    c, factor, precision = _batchable_fwd(windows)(mean, variance)
+    return c, (mean, precision, factor, c)
 
 
 @functools.cache
@@ -273,8 +414,8 @@ def _batchable_fwd(windows: Windows):
     first."""
 
     def parts(mean, variance):
-        c, (fac, precision) = _solve_fwd_parts(mean, variance, windows)
-        return c, fac, precision
+        c, (factor, precision) = _solve_fwd_parts(mean, variance, windows)
+        return c, factor, precision
 
     fwd = jax.custom_batching.custom_vmap(parts)
 
@@ -282,15 +423,14 @@ def _batchable_fwd(windows: Windows):
     def _rule(axis_size, in_batched, mean, variance):
         in_axes = tuple(0 if b else None for b in in_batched)
         out = jax.vmap(parts, in_axes=in_axes, out_axes=0, axis_size=axis_size)(mean, variance)
-        return out, (True, True, True)
+        return out, jax.tree.map(lambda _: True, out)
 
     return fwd
 
 
 def _mlpg_solve_bwd(windows, res, g):
-    mean, precision, fac, c = res
-    half_band = _half_band(windows)
-    lam = _back_substitute(fac, _forward_substitute(fac, g, half_band), half_band)
+    mean, precision, factor, c = res
+    lam = _solve_factored(factor, mean.shape[0], _half_band(windows), g)
     w_lam = _apply_windows(lam, windows)
     w_c = _apply_windows(c, windows)
     d_mean = precision * w_lam
@@ -305,8 +445,11 @@ _mlpg_solve.defvjp(_mlpg_solve_fwd, _mlpg_solve_bwd)
 # Beyond ~500 lanes a step's slices stop fitting the caches and the time per lane rises 2-3x;
 # a lax.map over chunks of 256 lanes keeps each pass small (measured 2026-12-23, T=256, 3024
 # lanes = 56 walks of 54: 9.1 ms min / 12.8 median chunked against 24.3 / 30.2 in one pass and
-# 18.9 / 21.6 for the previous solver; chunks of 216-512 lanes were alike).
-_LANE_CHUNK = 256
+# 18.9 / 21.6 for the previous solver; chunks of 216-512 lanes were alike). The twisted solve
+# runs each chunk's lanes twice over (its two parts side by side), so 128 lanes per chunk keep
+# its scans at ~256 lanes (measured 2026-12-23, 123 walks of T=400: 64 ms min against 75 with
+# 256 per chunk and 79 for the one-ended solve).
+_LANE_CHUNK = 128
 
 
 def _solve_lanes(mean, variance, windows: Windows):
@@ -380,8 +523,8 @@ def _walks_solve_bwd(windows, res, g):
     mean, variance, c = res
 
     def chunk_bwd(m, v, c_chunk, g_chunk):
-        fac, precision = _factor(m, v, windows)
-        return _mlpg_solve_bwd(windows, (m, precision, fac, c_chunk), g_chunk)
+        factor, precision = _factor(m, v, windows)
+        return _mlpg_solve_bwd(windows, (m, precision, factor, c_chunk), g_chunk)
 
     return _over_walk_chunks(chunk_bwd, (mean, variance, c, g), (0, 1, 0, 0), mean.shape[0])
 
@@ -539,9 +682,12 @@ def trajectory_log_density(
         precision = jnp.where(pad, jnp.where(static_row, 1.0, 0.0), precision)
         mean_w = mean_w.at[:, 0].set(jnp.where(pad[:, 0], static, mean_w[:, 0]))
     half_band = _half_band(windows)
-    fac = _factor_and_forward(_scan_rows(mean_w, precision, windows, half_band), half_band)
-    c_bar = _back_substitute(fac, fac[:, -1], half_band)
+    rows = _scan_rows(mean_w, precision, windows, half_band)
+    split = _split(n, half_band)
+    factor = ((_factor_and_forward(rows, half_band), None) if split is None
+              else _twisted_factor(rows, n, half_band, *split))
+    c_bar = _solve_factored(factor, n, half_band)
     wr = _apply_windows(static - c_bar, windows)
     quad = jnp.sum(precision * wr * wr)
-    logdet = -2.0 * jnp.sum(jnp.log(fac[:, 0]))
+    logdet = _log_det(factor)
     return -0.5 * quad + 0.5 * logdet - 0.5 * n * d * jnp.log(2 * jnp.pi)
