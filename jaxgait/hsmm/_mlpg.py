@@ -261,7 +261,7 @@ def _end_rows(fac, coupling, p: int, n1: int):
     return jnp.stack([jnp.stack(row) for row in g])
 
 
-def _twisted_factor(rows, n: int, p: int, n1: int, pad: int):
+def _twisted_factor(rows, p: int, n1: int, pad: int):
     """The factor of the twisted solve from :func:`_scan_rows`'s ``rows``: ``(fac, sep)`` with
     ``fac`` the packed factor of both parts ``(n1, p + 2, 2D)`` (last entry: the forward-
     substituted right-hand side) and ``sep = (g, chol, b)``: the parts' end rows ``L^{-1} C``
@@ -328,13 +328,19 @@ def _twisted_finish(fac, y, sep, b_sep, p: int, n1: int, pad: int):
 def _factor(mean, variance, windows: Windows):
     """The factor of ``A = W^T P W`` (with the right-hand side ``W^T P mu`` forward-substituted)
     and the precisions: ``((fac, sep), precision)``, ``sep`` None for the one-ended solve."""
-    half_band = _half_band(windows)
     precision = _precision(variance, windows)
+    return _factor_rows(mean, precision, windows), precision
+
+
+def _factor_rows(mean, precision, windows: Windows):
+    """The factor ``(fac, sep)`` of the normal equations of ``(frames, windows, D)`` means and
+    precisions: twisted, or one-ended (``sep`` None) for short sequences."""
+    half_band = _half_band(windows)
     rows = _scan_rows(mean, precision, windows, half_band)
     split = _split(mean.shape[0], half_band)
     if split is None:
-        return (_factor_and_forward(rows, half_band), None), precision
-    return _twisted_factor(rows, mean.shape[0], half_band, *split), precision
+        return _factor_and_forward(rows, half_band), None
+    return _twisted_factor(rows, half_band, *split)
 
 
 def _solve_factored(factor, n: int, half_band: int, g=None):
@@ -348,8 +354,8 @@ def _solve_factored(factor, n: int, half_band: int, g=None):
     if g is None:
         y, b_sep = fac[:, -1], sep[2]
     else:
-        y, b_sep = _forward_substitute(fac, _twist(g, n1, half_band, pad), half_band), \
-            g[n1:n1 + half_band]
+        y = _forward_substitute(fac, _twist(g, n1, half_band, pad), half_band)
+        b_sep = g[n1:n1 + half_band]
     return _twisted_finish(fac, y, sep, b_sep, half_band, n1, pad)
 
 
@@ -681,12 +687,8 @@ def trajectory_log_density(
         static_row = (jnp.arange(n_win) == 0)[None, :, None]
         precision = jnp.where(pad, jnp.where(static_row, 1.0, 0.0), precision)
         mean_w = mean_w.at[:, 0].set(jnp.where(pad[:, 0], static, mean_w[:, 0]))
-    half_band = _half_band(windows)
-    rows = _scan_rows(mean_w, precision, windows, half_band)
-    split = _split(n, half_band)
-    factor = ((_factor_and_forward(rows, half_band), None) if split is None
-              else _twisted_factor(rows, n, half_band, *split))
-    c_bar = _solve_factored(factor, n, half_band)
+    factor = _factor_rows(mean_w, precision, windows)
+    c_bar = _solve_factored(factor, n, _half_band(windows))
     wr = _apply_windows(static - c_bar, windows)
     quad = jnp.sum(precision * wr * wr)
     logdet = _log_det(factor)
