@@ -569,8 +569,9 @@ def mlpg(
         \hat c = \arg\max_c \mathcal N(W c;\, \mu, \Sigma)
                = (W^\top \Sigma^{-1} W)^{-1} W^\top \Sigma^{-1} \mu
 
-    solved per static dimension as a banded SPD system by a banded Cholesky in ``lax.scan``
-    (``O(frames * static_feat)``), with a custom VJP by the adjoint banded solve. Window rows
+    solved per static dimension as a banded SPD system by a banded Cholesky in ``lax.scan``,
+    factorised from both ends of the sequence at once (about ``frames`` sequential steps,
+    ``O(frames * static_feat)`` work), with a custom VJP by the adjoint banded solve. Window rows
     whose nonzero taps fall outside the sequence get precision zero. Keeps the input dtype;
     works under ``jit``, ``vmap`` and ``grad``.
 
