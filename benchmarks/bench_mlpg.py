@@ -140,9 +140,10 @@ def main():
     scipy_fn = lambda: scipy_mlpg(mean, variance, windows)  # noqa: E731
     # alternating blocks of calls (each timed warm, as in a loop of its own calls), and, for
     # comparison with earlier runs, single calls alternately (each right after the other's)
-    ours, sc = timeit_pair(fwd, scipy_fn, max(5, reps // 10), block=6)
+    block = 6  # calls per block, the first of each untimed
+    ours, sc = timeit_pair(fwd, scipy_fn, max(5, reps // 10), block=block)
     report("mlpg vs scipy solveh_banded per dim (band built in numpy)", ours, sc, "scipy", 3)
-    print(f"  ratio of mins {sc[1] / ours[1]:.1f} (alternating blocks of 5 timed calls)")
+    print(f"  ratio of mins {sc[1] / ours[1]:.1f} (alternating blocks of {block - 1} timed calls)")
     ours_1, sc_1 = timeit_pair(fwd, scipy_fn, max(5, reps // 4))
     print(f"  single calls alternately: jaxgait {ours_1[0] * 1e3:.3f} ms (min "
           f"{ours_1[1] * 1e3:.3f}), scipy {sc_1[0] * 1e3:.3f} ms (min {sc_1[1] * 1e3:.3f}), "

@@ -238,13 +238,18 @@ def _split(n: int, p: int) -> tuple[int, int] | None:
     return n1, n1 - (n - n1 - p)
 
 
-def _twist(x, n1: int, p: int, pad: int):
-    """``(frames, ..., D) -> (n1, ..., 2D)``: the top part, then the reversed bottom part behind
-    ``pad`` zero rows, side by side in the lanes."""
+def _bottom(x, n1: int, p: int, pad: int):
+    """``(frames, ..., D) -> (n1, ..., D)``: the bottom part reversed, behind ``pad`` zero rows."""
     bottom = x[n1 + p:][::-1]
     if pad:
         bottom = jnp.concatenate([jnp.zeros((pad,) + x.shape[1:], x.dtype), bottom], axis=0)
-    return jnp.concatenate([x[:n1], bottom], axis=-1)
+    return bottom
+
+
+def _twist(x, n1: int, p: int, pad: int):
+    """``(frames, ..., D) -> (n1, ..., 2D)``: the top part and the reversed bottom part
+    (:func:`_bottom`) side by side in the lanes."""
+    return jnp.concatenate([x[:n1], _bottom(x, n1, p, pad)], axis=-1)
 
 
 def _end_rows(fac, coupling, p: int, n1: int):
@@ -272,7 +277,7 @@ def _twisted_factor(rows, p: int, n1: int, pad: int):
     # A[t, t + m] = rows[t + m, m]
     sup = [_shift(rows[:, m], m) for m in range(1, p + 1)]
     flipped = jnp.stack([rows[:, 0], *sup, rows[:, -1]], axis=1)
-    both = jnp.concatenate([rows[:n1], _twist(flipped, n1, p, pad)[..., d:]], axis=-1)
+    both = jnp.concatenate([rows[:n1], _bottom(flipped, n1, p, pad)], axis=-1)
     if pad:  # the padding rows: identity, decoupled
         both = both.at[:pad, 0, d:].set(1)
     fac = _factor_and_forward(both, p)
@@ -363,9 +368,8 @@ def _log_det(factor):
     """``log det A`` (scalar, every lane summed)."""
     fac, sep = factor
     out = -2.0 * jnp.sum(jnp.log(fac[:, 0]))
-    if sep is not None:
-        chol = sep[1]
-        out = out + 2.0 * sum(jnp.sum(jnp.log(chol[i, i])) for i in range(chol.shape[0]))
+    if sep is not None:  # the separator's Schur complement
+        out = out + 2.0 * jnp.sum(jnp.log(jnp.diagonal(sep[1], axis1=0, axis2=1)))
     return out
 
 
