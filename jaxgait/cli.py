@@ -705,6 +705,9 @@ def cmd_synth(args) -> int:
                                 ("--sample", args.sample or None)) if v is not None]
         if given:
             raise CLIError(f"--speed-profile sets every step's speed itself; drop {given[0]}")
+        if args.contacts != "off":
+            raise CLIError("--contacts works on walks at one interp; drop it with "
+                           "--speed-profile")
         if profile[0] == "list" and args.steps is not None and args.steps != len(profile) - 1:
             raise CLIError(f"--speed-profile lists {len(profile) - 1} speeds (one per step) but "
                            f"--steps is {args.steps}; drop --steps or give {args.steps} speeds")
@@ -800,7 +803,9 @@ def cmd_synth(args) -> int:
         key = jax.random.key(0 if args.seed is None else args.seed)
     how = f"sampled, seed {0 if args.seed is None else args.seed}" if args.sample else "mean"
     _stage(f"synthesizing {n_steps} steps at interp {interp:+.3f} ({how})")
-    walk = synthesize(interpolate(model_a, model_b, interp), n_steps=n_steps, key=key)
+    contacts = {"off": False, "auto": "auto", "on": True}[args.contacts]
+    walk = synthesize(interpolate(model_a, model_b, interp), n_steps=n_steps, key=key,
+                      contacts=contacts)
     unit, up = _output_conventions(path, args)
     write_bvh(out, walk.motion, length_unit=unit, up_axis=up)
     _say(
@@ -1135,6 +1140,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="number of steps (8; with a --speed-profile list, its length)")
     s.add_argument("--sample", action="store_true",
                    help="sample durations and trajectory noise instead of the mean walk")
+    s.add_argument("--contacts", choices=("off", "auto", "on"), default="off",
+                   help="keep the stance foot the lowest foot by correcting the poses: 'auto' "
+                   "where the stance foot is more than 1 cm above the other, 'on' always "
+                   "(meant for extrapolated walks; it changes the speed a little; default off)")
     s.add_argument("--seed", type=int, help="random seed of --sample (0)")
     s.add_argument("--out", required=True, help="BVH file to write")
     s.add_argument("--length-unit", type=_length_unit, default=None, metavar="UNIT",

@@ -37,16 +37,23 @@ from .motion._rig import nearest_rotations as nearest_rotations
 from .motion._rig import principal_expmaps as principal_expmaps
 from .motion._rig import to_source as to_source
 from .motion._root import boundary_responsibilities as boundary_responsibilities
+from .motion._root import foot_joint_heights as foot_joint_heights
 from .motion._root import foot_points as foot_points
 from .motion._root import stance_from_boundaries as stance_from_boundaries
 from .motion._rotations import EULER_ORDERS as EULER_ORDERS
 from .motion._rotations import quaternion_multiply as quaternion_multiply
 from .synthesis import _batch as _batch_module
 from .synthesis._batch import batch_frames as batch_frames
+from .synthesis._contacts import band_of_normal_equations as band_of_normal_equations
+from .synthesis._contacts import contact_residuals as contact_residuals
+from .synthesis._contacts import enforce_contacts as enforce_contacts
+from .synthesis._contacts import foot_chain_dims as foot_chain_dims
+from .synthesis._contacts import solve_block_banded as solve_block_banded
 from .synthesis._profile import step_speeds as step_speeds
 from .synthesis._profile import walk_model as walk_model
 from .synthesis._synthesis import frame_gaussians as frame_gaussians
 from .synthesis._synthesis import model_walk_labels as model_walk_labels
+from .synthesis._synthesis import walk_stance as walk_stance
 from .training import _adaptation as _adaptation_module  # noqa: F401  (tests patch it)
 from .training import _em as _em_module  # noqa: F401  (tests patch what it reads)
 from .training import _transforms as _transforms_module  # noqa: F401  (tests read it)

@@ -28,6 +28,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
                  "io.checkpoint", "training._transforms",
                  "training._adaptation", "training._sat", "training._pipeline"),
     "synthesis and control": ("synthesis", "synthesis._interpolation", "synthesis._limits",
+                              "synthesis._contacts",
                               "synthesis._synthesis", "synthesis._batch", "synthesis._control",
                               "synthesis._profile"),
     "front ends": ("render", "render._stick", "render._plots", "render._figures",

@@ -597,6 +597,22 @@ def test_synth_sample_seed(models, tmp_path, capsys):
     assert "sampled, seed 2" in err
 
 
+def test_synth_contacts(models, tmp_path, capsys):
+    """--contacts on corrects the poses (a different walk than off, both valid BVH files whose
+    poses read back); auto is off or on, whichever the walk needs."""
+    _, _, bank, _ = models
+    texts = {}
+    for mode in ("off", "on", "auto"):
+        p = tmp_path / f"{mode}.bvh"
+        rc, _, err = run(capsys, "synth", bank, "--subject", "s01", "--steps", 4, "--interp", 2,
+                         "--out", p, "--contacts", mode)
+        assert rc == 0, err
+        texts[mode] = p.read_text()
+        assert jaxgait.read_bvh(p).n_frames > 0
+    assert texts["on"] != texts["off"]
+    assert texts["auto"] in (texts["on"], texts["off"])
+
+
 def test_synth_speed_and_gif(models, tmp_path, capsys):
     _, _, bank, _ = models
     walk = tmp_path / "walk.bvh"
@@ -698,6 +714,8 @@ def test_synth_speed_profile_follows_its_targets(models, tmp_path, capsys, monke
     (["--speed-profile", "0.9:1.5", "--interp", "1"], ["drop --interp"], 1),
     (["--speed-profile", "0.9:1.5", "--speed", "1.2"], ["drop --speed"], 1),
     (["--speed-profile", "0.9:1.5", "--sample"], ["drop --sample"], 1),
+    (["--speed-profile", "0.9:1.5", "--contacts", "on"], ["--contacts", "one interp"], 1),
+    (["--interp", "1", "--contacts", "always"], ["--contacts", "invalid choice"], 2),
 ])
 def test_synth_speed_profile_argument_errors(argv, needles, status, tiny_db, tmp_path, capsys):
     """Malformed or conflicting --speed-profile: one line naming the bad value, before any

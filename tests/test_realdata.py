@@ -144,9 +144,13 @@ def _measure_bandai(folder: Path) -> dict:
             rows = []
             for t in INTERPS:
                 walk = jaxgait.synthesize(jaxgait.interpolate(a, b, t), n_steps=N_STEPS)
+                fixed = jaxgait.synthesize(jaxgait.interpolate(a, b, t), n_steps=N_STEPS,
+                                           contacts="auto")
                 rows.append({"t": t, "speed": float(walk.speed),
                              "stance": stance_fraction(walk),
-                             "duration": _steady_durations(walk)})
+                             "duration": _steady_durations(walk),
+                             "speed_contacts": float(fixed.speed),
+                             "stance_contacts": stance_fraction(fixed)})
             pairs[group] = {"lo": lo, "rows": rows}
         anchors = {}
         for subject, style in keys:
@@ -215,6 +219,26 @@ STANCE_CASES = [
 def test_bandai_stance_foot_is_lowest(bandai, group, t):
     row = next(r for r in bandai["pairs"][group]["rows"] if r["t"] == t)
     assert row["stance"] >= 0.95, (group, t, row["stance"])
+
+
+@pytest.mark.parametrize(("group", "t"), [(g, t) for g in BANDAI_GROUPS for t in INTERPS])
+def test_bandai_stance_foot_is_lowest_with_contacts(bandai, group, t):
+    # synthesize(contacts="auto"): the correction of jaxgait.internal.enforce_contacts where
+    # the plain walk's stance foot is more than 1 cm above the other (measured 2026-12-24:
+    # groupA -1 .. 2: 0.96 0.99 1.0 1.0 1.0 1.0 0.96)
+    row = next(r for r in bandai["pairs"][group]["rows"] if r["t"] == t)
+    assert row["stance_contacts"] >= 0.95, (group, t, row["stance_contacts"])
+
+
+@pytest.mark.parametrize("group", list(BANDAI_GROUPS))
+def test_bandai_speed_increases_with_contacts(bandai, group):
+    pair = bandai["pairs"][group]
+    speeds = [r["speed_contacts"] for r in pair["rows"]]
+    assert np.all(np.diff(speeds) > 0), speeds
+    by_t = {r["t"]: r["speed_contacts"] for r in pair["rows"]}
+    for t, style in ((0.0, pair["lo"]), (1.0, "fast")):
+        recorded = float(np.median(bandai["recorded"][f"{group}/{style}"]))
+        assert abs(by_t[t] / recorded - 1) < 0.10, (group, style, by_t[t], recorded)
 
 
 def test_bandai_anchor_durations_match_training_takes(bandai):

@@ -35,7 +35,8 @@ from ._feet import FootJoints, foot_joints
 from ._kinematics import compose_levels
 from ._rotations import SMALL_ANGLE
 
-__all__ = ["foot_joints", "foot_points", "root_trajectory", "stance_foot_slip", "FootJoints"]
+__all__ = ["foot_joints", "foot_points", "foot_joint_heights", "root_trajectory",
+           "stance_foot_slip", "FootJoints"]
 
 _CONTACT_SOFTNESS = 0.001  # metres: temperature of the soft minimum over foot points
 
@@ -145,6 +146,24 @@ def foot_points(
             pts.append(pts[-1])
         sides.append(jnp.stack(pts, axis=1))
     return jnp.stack(sides, axis=1)
+
+
+def foot_joint_heights(
+    parents: tuple[int, ...],
+    offsets: Float[ArrayLike, "joints 3"],
+    rotations: Float[ArrayLike, "frames joints 3"],
+    feet: FootJoints,
+) -> Float[Array, "frames 2"]:
+    """Height (Y, root at the origin) of the lower of each foot's ankle and toe joints:
+    `(frames, 2)` [left, right] (the foot height that validation and the paper experiments
+    compare; :func:`foot_points` gives the sole's points)."""
+    rotations = jnp.asarray(rotations)
+    offsets = jnp.asarray(offsets).astype(rotations.dtype)
+    parents = tuple(int(p) for p in parents)
+    joints = [[ankle] + ([toe] if toe is not None else []) for ankle, toe, _ in feet]
+    world = _chain_transforms(parents, offsets, rotations, [j for side in joints for j in side])
+    return jnp.stack([jnp.min(jnp.stack([world[j][1][1] for j in side]), axis=0)
+                      for side in joints], axis=-1)
 
 
 def _contact_weights(points: Float[Array, "frames 2 3 3"]) -> Float[Array, "frames 2 3"]:

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import equinox as eqx
 import jax
@@ -67,6 +68,7 @@ from ..motion._root import (
     stance_foot_slip,
     stance_from_boundaries,
 )
+from ._contacts import CONTACT_TOLERANCE, contact_residuals, enforce_contacts
 from ._limits import JointLimits, apply_joint_limits
 
 __all__ = [
@@ -292,6 +294,7 @@ def synthesize_arrays(
     temperature: float = 0.25,
     key: PRNGKeyArray | None = None,
     limits: JointLimits | None = None,
+    contacts: bool = False,
 ) -> SynthesisArrays:
     """The jittable synthesis core: one walk of a single model as padded arrays.
 
@@ -310,6 +313,8 @@ def synthesize_arrays(
     - `temperature`: softness of the relaxed boundaries, frames.
     - `key`: draw the trajectory from the trajectory model instead of its mean.
     - `limits`: clamp the exponential maps into these :class:`JointLimits`.
+    - `contacts`: move MLPG's trajectory the least (in its own metric) that keeps the stance
+      foot the lowest foot (:func:`jaxgait.synthesis._contacts.enforce_contacts`; static).
 
     **Returns:** :class:`SynthesisArrays`.
 
@@ -320,7 +325,17 @@ def synthesize_arrays(
     mean, var, ends, tau = frame_gaussians(model, labels, durations, n_frames=n_frames,
                                            relaxed=relaxed, temperature=temperature, key=key)
     static = mlpg(mean, var, windows=model.windows)  # (T, D): one banded solve over the walk
+    if contacts:
+        stance = walk_stance(model, labels, ends, n_frames, tau)
+        static = enforce_contacts(model, static, var, stance, ends[-1])
     return finish_walk(model, labels, static, ends, tau=tau, limits=limits)
+
+
+def walk_stance(model: GaitModel, labels, ends, n_frames: int, tau) -> Float[Array, "frames 2"]:
+    """`(frames, 2)` stance weights [left, right] of a walk from its state end times."""
+    step_ends = ends[model.n_states - 1 :: model.n_states]
+    return stance_from_boundaries(step_ends, _swing_is_left(jnp.asarray(labels), model.step_names),
+                                  n_frames, tau)
 
 
 def frame_gaussians(
@@ -452,9 +467,7 @@ def finish_walk(
     if limits is not None:
         rotations = apply_joint_limits(rotations, limits)
     step_ends = ends[model.n_states - 1 :: model.n_states]
-    stance = stance_from_boundaries(
-        step_ends, _swing_is_left(labels, model.step_names), n_frames, tau
-    )
+    stance = walk_stance(model, labels, ends, n_frames, tau)
     feet = foot_joints(model.joint_names, model.parents, model.end_site_parents, feet=model.feet)
     points = foot_points(model.parents, model.offsets, model.end_site_parents,
                          model.end_site_offsets, rotations, feet)
@@ -611,6 +624,18 @@ def measure_slip(
     return stance_foot_slip(np.stack(cands, axis=1), boundaries, swing)
 
 
+def _violates_contacts(model: GaitModel, out: SynthesisArrays, n_frames: int) -> bool:
+    """Whether a synthesized walk's stance foot is more than ``CONTACT_TOLERANCE`` above the
+    other foot in some frame (host side)."""
+    rot = np.asarray(out.rotations)
+    if not np.isfinite(rot).all():
+        return False  # synthesize's own check reports it
+    feet = foot_joints(model.joint_names, model.parents, model.end_site_parents, feet=model.feet)
+    stance = np.asarray(out.stance)[:n_frames]
+    r = np.asarray(contact_residuals(model, feet, rot[:n_frames], stance))
+    return bool(np.max(r, initial=-np.inf) > CONTACT_TOLERANCE)
+
+
 def synthesize(
     model: GaitModel,
     *,
@@ -624,6 +649,7 @@ def synthesize(
     temperature: float = 0.25,
     limits: JointLimits | None = None,
     pad_to: int | None = None,
+    contacts: bool | Literal["auto"] = False,
 ) -> SynthesizedWalk:
     """Synthesize a walk of ``n_steps`` steps from a gait model (paper section 4).
 
@@ -649,6 +675,15 @@ def synthesize(
       power of two up to 1024 frames and to a multiple of 256 above, or to a multiple of 32 on
       the relaxed path, so that walks of similar length share one compilation; the padding does
       not change the walk).
+    - `contacts`: keep the stance foot the lowest foot by moving MLPG's trajectory the least, in
+      its own metric, that does (:func:`jaxgait.internal.enforce_contacts`): ``True`` always,
+      ``"auto"`` when the plain walk's stance foot is more than 1 cm above the other foot in
+      some frame, ``False`` (default) never. Meant for extrapolations far beyond the data: on
+      Bandai-Namco groupA (elderly -> active), 8 steps, the stance foot is the lowest in 51 /
+      60 / 78 % of frames at interp -1 / -0.5 / 2 without it and in 100 % with it. It moves the
+      stance leg, so the speed changes (there 0.17 -> 0.34, 0.33 -> 0.39, 2.18 -> 1.88 m/s; on
+      the CMU walks at their own models by -3 to +19 %), which is why it is not the default.
+      The first corrected walk of a frame count compiles the correction (~10-25 s).
 
     **Returns:** a :class:`SynthesizedWalk`: its :class:`Motion` (``frames = sum of the state
     durations``, on the model's skeleton, walking along +Z from the origin), step boundaries and
@@ -683,8 +718,15 @@ def synthesize(
     if padded < n_frames:
         raise ConfigurationError(f"pad_to={pad_to} is shorter than the walk ({n_frames} frames)")
     _check_walk_size(padded, len(labels) * model.n_states, n_steps)
+    if contacts not in (True, False, "auto"):
+        raise ConfigurationError(f"contacts must be True, False or 'auto', got {contacts!r}")
     out = synthesize_arrays(model, labels, d, n_frames=padded, relaxed=relaxed,
-                            temperature=temperature, key=traj_key, limits=limits)
+                            temperature=temperature, key=traj_key, limits=limits,
+                            contacts=contacts is True)
+    if contacts == "auto" and _violates_contacts(model, out, n_frames):
+        out = synthesize_arrays(model, labels, d, n_frames=padded, relaxed=relaxed,
+                                temperature=temperature, key=traj_key, limits=limits,
+                                contacts=True)
     if not (np.isfinite(np.asarray(out.rotations)).all()
             and np.isfinite(np.asarray(out.root_positions)).all()):
         raise ConfigurationError(
