@@ -199,11 +199,13 @@ def run_experiments(
     grid_points: int = 9,
     individuality_styles=("slow", "normal", "fast"),
     progress: bool = True,
+    contacts=False,
 ) -> Experiment:
     """Train, adapt, synthesize every (subject, interp) and measure it.
 
     **Arguments:** `db_path`: a gait database; `pairs`: ``(subject, style_a, style_b)`` with
-    interp 0 = style_a, 1 = style_b; the rest are sizes.
+    interp 0 = style_a, 1 = style_b; `contacts`: ``synthesize``'s contact correction (False,
+    True or ``"auto"``); the rest are sizes.
 
     **Returns:** an :class:`Experiment` whose ``rows`` have the keys :data:`COLUMNS`.
     """
@@ -263,7 +265,7 @@ def run_experiments(
             speeds = []
             for t in interps:
                 walk = jaxgait.synthesize(jaxgait.interpolate(a, b, t), n_steps=n_steps,
-                                           pad_to=pad_to)
+                                           pad_to=pad_to, contacts=contacts)
                 step = mean_left_step(walk.motion.rotations, walk.boundaries, walk.labels)
                 t_hat = jaxgait.estimate_interp(a, b, walk.motion, labels=walk.labels,
                                                 bounds=BOUNDS, grid_points=grid_points,
@@ -289,7 +291,8 @@ def run_experiments(
     return Experiment(name, rows, anchors, individuality,
                       {"pairs": pairs, "n_steps": n_steps, "em_iterations": em_iterations,
                        "grid_points": grid_points, "max_duration": max_dur,
-                       "n_models": len(keys), "walk": [average.step_names[i] for i in labels]},
+                       "n_models": len(keys), "walk": [average.step_names[i] for i in labels],
+                       "contacts": contacts},
                       time.perf_counter() - t_start, curves)
 
 
@@ -436,8 +439,9 @@ def write_results(experiments: list[Experiment], out_dir: Path, *, command: str)
         parts += [
             "", f"## {ex.name}", "",
             f"{len(s['pairs'])} subjects, {s['n_models']} adapted models, {s['em_iterations']} "
-            f"EM iterations, {s['n_steps']}-step walks ({', '.join(s['walk'])}); "
-            f"{ex.seconds:.0f} s.", "",
+            f"EM iterations, {s['n_steps']}-step walks ({', '.join(s['walk'])})"
+            + (f", synthesize(contacts={s['contacts']!r})" if s.get("contacts") else "")
+            + f"; {ex.seconds:.0f} s.", "",
         ]
         parts += [f"- {n}" for n in ex.notes] + ([""] if ex.notes else [])
         parts += [
@@ -640,6 +644,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--em-iterations", type=int, help="EM iterations (default 8; small 3)")
     parser.add_argument("--steps", type=int, help="steps per synthesized walk (default 8; small 4)")
     parser.add_argument("--no-bandai", action="store_true", help="synthetic database only")
+    parser.add_argument("--no-synthetic", action="store_true",
+                        help="the Bandai-Namco experiments only")
+    parser.add_argument("--contacts", choices=("off", "auto", "on"), default="off",
+                        help="synthesize(contacts=...): keep the stance foot the lowest foot "
+                        "(default off)")
     parser.add_argument("--out", type=Path, default=HERE / "results", help="output folder")
     args = parser.parse_args(argv)
     n_subjects = args.subjects or (4 if args.small else 10)
@@ -649,17 +658,20 @@ def main(argv: list[str] | None = None) -> int:
     n_steps = args.steps or (4 if args.small else 8)
     shared = Path(os.environ.get("JAXGAIT_SHARED_DATA", REPO.parent / "shared" / "data"))
     bandai = shared / "bandai-namco-motiondataset"
+    if args.no_synthetic and (args.no_bandai or not bandai.is_dir()):
+        parser.error("--no-synthetic leaves nothing to run without the Bandai-Namco walks "
+                     f"(looked in {bandai})")
+    contacts = {"off": False, "auto": "auto", "on": True}[args.contacts]
+    sizes = {"n_steps": n_steps, "em_iterations": em, "grid_points": grid, "contacts": contacts}
     experiments = []
     with tempfile.TemporaryDirectory(prefix="jaxgait-paper-") as tmp:
         work = Path(tmp)
-        experiments.append(synthetic_experiment(work, n_subjects=n_subjects, takes=takes,
-                                                n_steps=n_steps, em_iterations=em,
-                                                grid_points=grid))
+        if not args.no_synthetic:
+            experiments.append(synthetic_experiment(work, n_subjects=n_subjects, takes=takes,
+                                                    **sizes))
         if bandai.is_dir() and not args.no_bandai:
-            experiments.append(bandai_experiment(work, bandai, takes=takes, n_steps=n_steps,
-                                                 em_iterations=em, grid_points=grid))
-            ex1 = dataset1_experiment(work, bandai, takes=takes, n_steps=n_steps,
-                                      em_iterations=em, grid_points=grid)
+            experiments.append(bandai_experiment(work, bandai, takes=takes, **sizes))
+            ex1 = dataset1_experiment(work, bandai, takes=takes, **sizes)
             if ex1 is not None:
                 experiments.append(ex1)
         else:

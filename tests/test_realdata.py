@@ -205,10 +205,11 @@ def test_bandai_speed_increases_along_interpolation(bandai, group):
 # Measured (2026-12-15, fractions per interp -1 .. 2): groupA 0.507 0.603 1.0 1.0 0.975 0.904
 # 0.784, groupB 0.98 0.979 0.985 1.0 1.0 1.0 1.0, groupC 0.992 1.0 1.0 1.0 1.0 1.0 0.993.
 # groupA's extrapolations (slow -> fast, far apart) put the stance foot above the swinging one:
-# reported to the lead, kept as strict xfails so that a fix shows up.
+# reported to the lead, kept as strict xfails so that a fix of the default path shows up; the
+# opt-in contact correction fixes them (test_bandai_stance_foot_is_lowest_with_contacts).
 _STANCE_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "groupA extrapolated beyond its anchors: the stance foot is the lowest in only 51-90 % of "
-    "frames (reported to the lead)"))
+    "groupA extrapolated beyond its anchors, default synthesis (contacts=False): the stance foot "
+    "is the lowest in only 51-90 % of frames (contacts='auto' gives 100 %)"))
 STANCE_CASES = [
     pytest.param(g, t, marks=_STANCE_XFAIL if g == "groupA" and not 0 <= t <= 1 else ())
     for g in BANDAI_GROUPS for t in INTERPS

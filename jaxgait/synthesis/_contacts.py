@@ -46,7 +46,8 @@ import numpy as np
 from .._linalg import inv
 from .._types import Array, Float
 from ..hsmm._features import window_valid_mask
-from ..motion._root import FootJoints, foot_joint_heights, foot_points
+from ..hsmm._mlpg import _shift  # out[t] = x[t + k], zero outside
+from ..motion._root import FootJoints, foot_joint_heights, foot_joints, foot_points
 
 __all__ = ["enforce_contacts", "contact_residuals", "band_of_normal_equations",
            "solve_block_banded", "foot_chain_dims"]
@@ -60,19 +61,6 @@ CONTACT_TOLERANCE = 0.01
 above the other foot in some frame (double support, both feet down, is a tie)."""
 GAUSS_NEWTON_STEPS = 10
 _STEP_SIZES = (1.0, 0.5, 0.25, 0.125, 0.0625)
-
-
-def _shift(x: Array, k: int) -> Array:
-    """``out[t] = x[t + k]`` along axis 0, zero outside (static ``k``)."""
-    n = x.shape[0]
-    if k == 0:
-        return x
-    if abs(k) >= n:
-        return jnp.zeros_like(x)
-    pad = jnp.zeros((abs(k),) + x.shape[1:], x.dtype)
-    if k > 0:
-        return jnp.concatenate([x[k:], pad], axis=0)
-    return jnp.concatenate([pad, x[:k]], axis=0)
 
 
 def band_of_normal_equations(
@@ -200,8 +188,6 @@ def enforce_contacts(
     `stance` `(frames, 2)` is the walk's stance weights; frames from `n_valid` on (padding) are
     left free. Frames that never violate a contact keep their trajectory unless a neighbour's
     correction reaches them through ``A``; a walk with no violation is returned unchanged."""
-    from ..motion._feet import foot_joints  # noqa: PLC0415  (the model's feet, host side)
-
     feet = foot_joints(model.joint_names, model.parents, model.end_site_parents, feet=model.feet)
     n, f = variance.shape
     n_win = len(model.windows)
@@ -245,7 +231,7 @@ def enforce_contacts(
         diag = band[:, 0, :, None] * eye + weight * jnp.einsum("tki,tkj->tij", g, g)
         rhs = -weight * jnp.einsum("tkj,tk->tj", g, r_lin)
         step = c_bar + solve_block_banded(diag, band[:, 1:], rhs) - sub
-        # backtracking on the merit: the best of the step sizes, 0 (keep) included
+        # backtracking on the merit: the best of the step sizes, kept only if it lowers it
         sizes = jnp.asarray(_STEP_SIZES, dtype=sub.dtype)
         values = jax.lax.map(lambda a: merit(sub + a * step), sizes)
         values = jnp.where(jnp.isfinite(values), values, jnp.inf)
