@@ -1143,7 +1143,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--contacts", choices=("off", "auto", "on"), default="off",
                    help="keep the stance foot the lowest foot by correcting the poses: 'auto' "
                    "where the stance foot is more than 1 cm above the other, 'on' always "
-                   "(meant for extrapolated walks; it changes the speed a little; default off)")
+                   "(meant for extrapolated walks; it can change the speed; default off)")
     s.add_argument("--seed", type=int, help="random seed of --sample (0)")
     s.add_argument("--out", required=True, help="BVH file to write")
     s.add_argument("--length-unit", type=_length_unit, default=None, metavar="UNIT",

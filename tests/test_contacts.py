@@ -204,5 +204,6 @@ def test_synthesize_contacts_option(walk):
         return float(np.max(contact_residuals(model, feet, w.motion.rotations, stance)))
 
     assert worst(plain) > 0.01 > worst(fixed)
-    with pytest.raises(ConfigurationError, match="contacts"):
-        synthesize(model, n_steps=4, contacts="yes")
+    for bad in ("yes", 1, None):
+        with pytest.raises(ConfigurationError, match="contacts"):
+            synthesize(model, n_steps=4, contacts=bad)

@@ -314,7 +314,7 @@ def synthesize_arrays(
     - `key`: draw the trajectory from the trajectory model instead of its mean.
     - `limits`: clamp the exponential maps into these :class:`JointLimits`.
     - `contacts`: move MLPG's trajectory the least (in its own metric) that keeps the stance
-      foot the lowest foot (:func:`jaxgait.synthesis._contacts.enforce_contacts`; static).
+      foot the lowest foot (:func:`jaxgait.internal.enforce_contacts`; static).
 
     **Returns:** :class:`SynthesisArrays`.
 
@@ -697,6 +697,8 @@ def synthesize(
     if model.batch_shape:
         raise ShapeError(f"synthesize takes one model; got a bank {model.batch_shape} "
                          "(use jaxgait.synthesize_batch)")
+    if not (isinstance(contacts, bool) or (isinstance(contacts, str) and contacts == "auto")):
+        raise ConfigurationError(f"contacts must be True, False or 'auto', got {contacts!r}")
     labels = model_walk_labels(model, n_steps, first_foot)
     d = _resolve_durations(model, labels, durations, total_frames, speed_factor)
     traj_key = None
@@ -718,8 +720,6 @@ def synthesize(
     if padded < n_frames:
         raise ConfigurationError(f"pad_to={pad_to} is shorter than the walk ({n_frames} frames)")
     _check_walk_size(padded, len(labels) * model.n_states, n_steps)
-    if contacts not in (True, False, "auto"):
-        raise ConfigurationError(f"contacts must be True, False or 'auto', got {contacts!r}")
     out = synthesize_arrays(model, labels, d, n_frames=padded, relaxed=relaxed,
                             temperature=temperature, key=traj_key, limits=limits,
                             contacts=contacts is True)
