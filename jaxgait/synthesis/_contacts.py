@@ -45,8 +45,10 @@ import numpy as np
 
 from .._linalg import inv
 from .._types import Array, Float
-from ..hsmm._features import window_valid_mask
-from ..hsmm._mlpg import _shift  # out[t] = x[t + k], zero outside
+from ..hsmm._mlpg import (
+    _precision,  # MLPG's window-row precisions, zero on cut rows
+    _shift,  # out[t] = x[t + k], zero outside
+)
 from ..motion._root import FootJoints, foot_joint_heights, foot_joints, foot_points
 
 __all__ = ["enforce_contacts", "contact_residuals", "band_of_normal_equations",
@@ -193,9 +195,7 @@ def enforce_contacts(
     n_win = len(model.windows)
     d = f // n_win
     dims = foot_chain_dims(model.parents, model.end_site_parents, feet)
-    valid = window_valid_mask(n, model.windows)[:, :, None]
-    var3 = variance.reshape(n, n_win, d)[:, :, dims]
-    precision = jnp.where(valid, 1.0 / jnp.where(valid, var3, 1.0), 0.0)
+    precision = _precision(variance.reshape(n, n_win, d)[:, :, dims], model.windows)
     band = band_of_normal_equations(precision, model.windows)  # (n, p+1, J)
     in_walk = jnp.arange(n) < n_valid
 
@@ -205,10 +205,12 @@ def enforce_contacts(
         rot = static.at[:, dims].set(sub).reshape(n, -1, 3)
         return contact_residuals(model, feet, rot, stance, joint_slack)
 
-    def jacobian(sub):  # (n, 2, J): frame t's residuals depend on frame t's dimensions only,
-        # so one JVP per dimension, every frame's tangent at once, gives every frame's row
-        tangent = lambda e: jax.jvp(residuals, (sub,), (jnp.broadcast_to(e, sub.shape),))[1]  # noqa: E731
-        return jnp.moveaxis(jax.vmap(tangent)(eye), 0, -1)
+    def linearised(sub):  # r (n, 2) and its Jacobian (n, 2, J): frame t's residuals depend on
+        # frame t's dimensions only, so one JVP per dimension, every frame's tangent at once,
+        # gives every frame's row (the primal computed once)
+        r, jvp = jax.linearize(residuals, sub)
+        g = jax.vmap(lambda e: jvp(jnp.broadcast_to(e, sub.shape)))(eye)
+        return r, jnp.moveaxis(g, 0, -1)
 
     c_bar = static[:, dims]
 
@@ -222,8 +224,7 @@ def enforce_contacts(
 
     def gauss_newton(_, carry):
         sub, value = carry
-        r = residuals(sub)
-        g = jacobian(sub)
+        r, g = linearised(sub)
         active = (r > 0) & in_walk[:, None]
         u = sub - c_bar
         r_lin = jnp.where(active, r - jnp.einsum("tkj,tj->tk", g, u), 0.0)
