@@ -624,16 +624,23 @@ def measure_slip(
     return stance_foot_slip(np.stack(cands, axis=1), boundaries, swing)
 
 
+@eqx.filter_jit
+def _worst_contact(model: GaitModel, feet, rotations, stance, n_valid) -> Array:
+    """The largest contact residual (metres) over a walk's first `n_valid` frames, on the
+    padded arrays (one compilation per frame bucket, as the synthesis itself)."""
+    r = contact_residuals(model, feet, rotations, stance)
+    valid = jnp.arange(rotations.shape[0]) < n_valid
+    return jnp.max(jnp.where(valid[:, None], r, -jnp.inf))
+
+
 def _violates_contacts(model: GaitModel, out: SynthesisArrays, n_frames: int) -> bool:
     """Whether a synthesized walk's stance foot is more than ``CONTACT_TOLERANCE`` above the
-    other foot in some frame (host side)."""
-    rot = np.asarray(out.rotations)
-    if not np.isfinite(rot).all():
+    other foot in some frame (:func:`jaxgait.internal.contact_residuals`)."""
+    if not np.isfinite(np.asarray(out.rotations)[:n_frames]).all():
         return False  # synthesize's own check reports it
     feet = foot_joints(model.joint_names, model.parents, model.end_site_parents, feet=model.feet)
-    stance = np.asarray(out.stance)[:n_frames]
-    r = np.asarray(contact_residuals(model, feet, rot[:n_frames], stance))
-    return bool(np.max(r, initial=-np.inf) > CONTACT_TOLERANCE)
+    worst = _worst_contact(model, feet, out.rotations, out.stance, jnp.asarray(n_frames))
+    return bool(float(worst) > CONTACT_TOLERANCE)
 
 
 def synthesize(
