@@ -447,3 +447,35 @@ def test_zero_frames_and_jittered_constant_channels(tmp_path, rng):
     path.write_text(_bvh_text(spec, values))
     motion = read_bvh(path, length_unit="m")
     np.testing.assert_allclose(motion.skeleton.offsets[1], [3.0, 10.0, 1.0], atol=2e-6)
+
+
+def test_six_channels_on_every_joint_with_exporter_round_off(tmp_path, rng):
+    """Exporters that write position channels on every joint compute them from world transforms
+    in float32: jitter of 1e-5 of the bones' length is an offset; a joint that really slides
+    (1 % of a bone) is still refused, naming the joint and the line."""
+    spec = _chain_spec(4)
+    six = ["Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"]
+    spec = [spec[0]] + [(n, p, off, six, es) for n, p, off, _, es in spec[1:]]
+    values = _random_values(spec, 8, rng)
+    col = 6
+    for _, _, off, _, _ in spec[1:]:
+        length = np.linalg.norm(off)
+        values[:, col:col + 3] = np.asarray(off) + rng.uniform(-1e-5, 1e-5, (8, 3)) * length
+        col += 6
+    path = tmp_path / "six.bvh"
+    path.write_text(_bvh_text(spec, values))
+    motion = read_bvh(path, length_unit="m")
+    clean = values.copy()
+    col = 6
+    for _, _, off, _, _ in spec[1:]:
+        clean[:, col:col + 3] = off
+        col += 6
+    (tmp_path / "clean.bvh").write_text(_bvh_text(spec, clean))
+    ref = read_bvh(tmp_path / "clean.bvh", length_unit="m")
+    scale = max(np.linalg.norm(o) for _, _, o, _, _ in spec[1:])
+    np.testing.assert_allclose(motion.positions(), ref.positions(), atol=1e-4 * scale)
+    for col in (12, 18):  # j2 and j3 slide (one sliding joint would be read as a dummy root)
+        values[:, col:col + 3] = np.asarray(spec[2][2]) * (1 + 0.01 * np.sin(np.arange(8)))[:, None]
+    path.write_text(_bvh_text(spec, values))
+    with pytest.raises(BVHError, match=rf"six\.bvh, line \d+: joint '{spec[2][0]}' has position"):
+        read_bvh(path, length_unit="m")

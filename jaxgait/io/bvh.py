@@ -653,9 +653,19 @@ def read_bvh(
             col += 1
         local[:, k] = m
 
+    # A bone's length: the median over non-root joints of its OFFSET or, for joints whose
+    # OFFSET is zero and whose position channels carry it, of its first frame's translation.
+    bones = [float(np.linalg.norm(j.offset)) for j in joints[1:]]
+    if n_frames:
+        bones = [b or float(np.linalg.norm(trans[0, k + 1])) for k, b in enumerate(bones)]
+    bone = float(np.median(bones)) if bones else 0.0
+
     def constant(a: np.ndarray, scale: float) -> bool:
-        # Constant up to printing round-off (1e-6 relative): such channels become an offset.
-        return n_frames == 0 or float(np.max(np.ptp(a, axis=0))) <= 1e-6 * max(1.0, scale)
+        # Constant up to printing round-off (1e-6 relative) or to an exporter's float32 round-off
+        # (local translations computed from world transforms: 1e-3 of a median bone, 0.15 mm on
+        # a 15 cm bone): such channels become an offset (their first frame).
+        tol = max(1e-6 * max(1.0, scale), 1e-3 * bone)
+        return n_frames == 0 or float(np.max(np.ptp(a, axis=0))) <= tol
 
     parents = [j.parent for j in joints]
     moving = [
