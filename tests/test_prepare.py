@@ -7,6 +7,8 @@ the curved one.
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -195,3 +197,24 @@ def test_contact_path_ratio_is_the_root_rebuilt_from_the_stance_feet(n_steps):
     np.testing.assert_allclose(rebuilt, path(root, inner), rtol=1e-5)
     np.testing.assert_allclose(recorded, path(motion.root_positions[b[0]:b[-1]], inner),
                                rtol=1e-12)
+
+
+_Key = namedtuple("_Key", "subject style take")
+_Take = namedtuple("_Take", "key motion steps")
+
+
+def test_takes_with_other_joint_frames_are_refused(take):
+    """One database of the same walk exported twice, once with the rig's own joint frames and
+    once with bones along X (another export's axes): the rotations of the two mean different
+    poses, so training refuses them, naming the take and a bone, instead of pooling them."""
+    motion, steps = take
+    takes = [_Take(_Key("s00", "normal", 0), motion, steps),
+             _Take(_Key("s00", "normal", 1), bones_along_x(motion, seed=0), steps)]
+    with pytest.raises(jaxgait.TrainingDataError,
+                       match=r"take s00/normal/1: bone '\w+' points \d+ degrees away from that "
+                             r"of take s00/normal/0"):
+        jaxgait.train_average_model(takes, max_iterations=1, progress=False)
+    # the same rig twice trains
+    same = [_Take(_Key("s00", "normal", k), motion, steps) for k in range(2)]
+    model = jaxgait.train_average_model(same, max_iterations=1, progress=False)
+    assert model.n_joints == motion.skeleton.n_joints

@@ -268,6 +268,36 @@ def convert_take(
     return static, b, aligned.skeleton
 
 
+MAX_BONE_ANGLE = 45.0
+"""degrees: the most a bone's rest direction (its OFFSET, in its parent's frame) may differ
+between takes of one database; people's proportions differ by far less, a re-export with other
+axes (Z-up, bones along X) by about 90."""
+
+
+def check_bone_directions(skeletons: Sequence[Skeleton], names: Sequence[str]) -> None:
+    """Refuse takes whose rest bones point different ways (:data:`MAX_BONE_ANGLE`) in their
+    parents' frames: their joint frames differ, so equal rotations would mean different
+    poses and the pooled model would average unrelated numbers."""
+    ref = skeletons[0]
+    for skel, name in zip(skeletons[1:], names[1:]):
+        a = np.asarray(ref.offsets, np.float64)[1:]
+        b = np.asarray(skel.offsets, np.float64)[1:]
+        na, nb = np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1)
+        ok = (na > 1e-3) & (nb > 1e-3)  # bones of at least a millimetre
+        cos = np.einsum("ja,ja->j", a, b) / np.where(ok, na * nb, 1.0)
+        angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        bad = np.nonzero(ok & (angle > MAX_BONE_ANGLE))[0]
+        if bad.size:
+            j = int(bad[np.argmax(angle[bad])]) + 1
+            raise TrainingDataError(
+                f"take {name}: bone {skel.names[j]!r} points {angle[j - 1]:.0f} degrees away "
+                f"from that of take {names[0]} in its parent's frame ({bad.size} bones differ by "
+                f"more than {MAX_BONE_ANGLE:.0f}): the takes' joint frames differ (exported "
+                "with other axes or another rest pose), so their rotations do not mean the same "
+                "poses; export every take of one database with the same rig settings"
+            )
+
+
 def warn_mapping(mapping: JointMapping, *, quiet_if_identical: bool = True) -> None:
     """Tell the user once which joints are modelled when takes lost joints."""
     if mapping.dropped or mapping.excluded:

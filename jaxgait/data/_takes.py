@@ -89,6 +89,7 @@ def as_training_takes(database, keys=None, *, style=None, subjects=None, step_na
 def convert_takes(raw, *, step_names, model=None, joints=None, feet=None):
     """Take-like objects (``.key``, ``.motion``, ``.steps``) -> TrainingTakes (see _prepare)."""
     from ..data._prepare import (
+        check_bone_directions,
         common_joint_set,
         contact_path_ratio,
         convert_take,
@@ -115,6 +116,7 @@ def convert_takes(raw, *, step_names, model=None, joints=None, feet=None):
         joint_names = mapping.joint_names
         selected = [select_take_joints(t.motion, joint_names, n) for t, n in zip(raw, names)]
         selected = [to_source(m) for m in selected]
+        check_bone_directions([m.skeleton for m in selected], names)
         frames = fit_reference_frames(
             selected[0].skeleton,
             [prepared_matrices(m, t.steps.boundaries)[0] for m, t in zip(selected, raw)],
