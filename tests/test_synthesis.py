@@ -70,6 +70,24 @@ def test_walk_labels():
         walk_labels(4, "middle")
 
 
+def test_untrained_start_and_stop_are_named_in_the_warning(data):
+    """A model trained without start_left and stop_* steps walks on its trained step models and
+    says which ones it left out, and how to use the start step it has."""
+    from jaxgait.internal import model_walk_labels
+
+    model = data.models[(SUBJECTS[0], "slow")].replace(
+        trained_steps=("start_right", "left", "right"))
+    with pytest.warns(UserWarning) as caught:
+        labels = model_walk_labels(model, 4, "left")
+    assert [model.step_names[i] for i in labels] == ["left", "right", "left", "right"]
+    text = str(caught[-1].message)
+    assert "no trained start_left or stop_right step model" in text, text
+    assert "first_foot='right' starts with the trained start_right" in text, text
+    with pytest.warns(UserWarning, match="no trained stop_left step model"):
+        labels = model_walk_labels(model, 4, "right")  # its start step: the stop is missing
+    assert [model.step_names[i] for i in labels] == ["start_right", "left", "right", "left"]
+
+
 def test_rate_control_hits_the_target_length(data):
     model = data.models[(0, "slow")]
     lab = walk_labels(N_STEPS)

@@ -140,11 +140,16 @@ def model_walk_labels(model: GaitModel, n_steps: int, first_foot: FirstFoot = "l
         _SAID.add(key)
         import warnings
 
-        which = "start" if not names[0].startswith("start_") else "stop"
+        wanted = ([f"start_{names[0]}"] if not names[0].startswith("start_") else []) + (
+            [f"stop_{names[-1]}"] if not names[-1].startswith("stop_") else [])
+        hint = ""
+        other = "right" if first_foot == "left" else "left"
+        if f"start_{first_foot}" in wanted and f"start_{other}" in model.trained_steps:
+            hint = f"; first_foot={other!r} starts with the trained start_{other}"
         warnings.warn(
-            f"the model's training data had no {which} steps (trained step models: "
+            f"the model has no trained {' or '.join(wanted)} step model (trained: "
             f"{', '.join(model.trained_steps)}): synthesizing the walk {names[0]}, ..., "
-            f"{names[-1]} from trained step models only",
+            f"{names[-1]} from trained step models only{hint}",
             stacklevel=3,
         )
     return labels
