@@ -680,14 +680,15 @@ def cmd_adapt(args) -> int:
     return 0
 
 
-def _speed_range(model_a, model_b, n_steps):
+def _speed_range(model_a, model_b, n_steps, first_foot="left"):
     """Relaxed speeds (m/s) at the ends of the interp range --speed searches."""
     import jax.numpy as jnp
 
     from .synthesis._control import relaxed_frames, relaxed_speed
     from .synthesis._synthesis import walk_labels
 
-    labels = jnp.asarray(walk_labels(n_steps, "left", model_a.step_names, model_a.trained_steps))
+    labels = jnp.asarray(walk_labels(n_steps, first_foot, model_a.step_names,
+                                     model_a.trained_steps))
     n_frames = relaxed_frames(model_a, model_b, labels, *SPEED_BOUNDS)
     return [float(relaxed_speed(model_a, model_b, jnp.asarray(t, model_a.mean.dtype), labels,
                                 n_frames=n_frames)) for t in SPEED_BOUNDS]
@@ -786,14 +787,14 @@ def cmd_synth(args) -> int:
         if single is not None:
             raise CLIError(f"--speed interpolates two models; {single}")
         _stage(f"fitting the interp of {what} to {args.speed:g} m/s")
-        lo, hi = sorted(_speed_range(model_a, model_b, n_steps))
+        lo, hi = sorted(_speed_range(model_a, model_b, n_steps, args.first_foot))
         if not lo <= args.speed <= hi:
             raise CLIError(
                 f"--speed {args.speed:g} m/s cannot be reached with {what}: the reachable range "
                 f"is {lo:.2f} to {hi:.2f} m/s (interp {SPEED_BOUNDS[0]:g} to "
                 f"{SPEED_BOUNDS[1]:g})")
         fit = fit_interp_to_speed(model_a, model_b, args.speed, n_steps=n_steps,
-                                  bounds=SPEED_BOUNDS)
+                                  bounds=SPEED_BOUNDS, first_foot=args.first_foot)
         interp = fit.interp
         _say(f"interp {interp:+.3f} reaches {args.speed:.2f} m/s")
     key = None
@@ -805,7 +806,7 @@ def cmd_synth(args) -> int:
     _stage(f"synthesizing {n_steps} steps at interp {interp:+.3f} ({how})")
     contacts = {"off": False, "auto": "auto", "on": True}[args.contacts]
     walk = synthesize(interpolate(model_a, model_b, interp), n_steps=n_steps, key=key,
-                      contacts=contacts)
+                      contacts=contacts, first_foot=args.first_foot)
     unit, up = _output_conventions(path, args)
     write_bvh(out, walk.motion, length_unit=unit, up_axis=up)
     _say(
@@ -842,7 +843,7 @@ def _synth_profile(args, model_a, model_b, profile, n_steps, what, out, gif) -> 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ConvergenceWarning)
         try:
-            fit = fit_speed_profile(model_a, model_b, targets)
+            fit = fit_speed_profile(model_a, model_b, targets, first_foot=args.first_foot)
         except ConfigurationError as e:
             if "outside what these models walk at" not in str(e):
                 raise
@@ -1138,6 +1139,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "per step")
     s.add_argument("--steps", type=_at_least(2), default=None,
                    help="number of steps (8; with a --speed-profile list, its length)")
+    s.add_argument("--first-foot", choices=("left", "right"), default="left",
+                   help="the foot that swings first (left); where the model has a trained start "
+                   "step of one foot only, choose that foot to start with it")
     s.add_argument("--sample", action="store_true",
                    help="sample durations and trajectory noise instead of the mean walk")
     s.add_argument("--contacts", choices=("off", "auto", "on"), default="off",

@@ -613,6 +613,28 @@ def test_synth_contacts(models, tmp_path, capsys):
     assert texts["auto"] in (texts["on"], texts["off"])
 
 
+def test_synth_first_foot(models, tmp_path, capsys):
+    """--first-foot right: the right foot is the first to leave the floor (read back from the
+    BVH file's own joints), the left one with the default."""
+    _, _, bank, _ = models
+    first = {}
+    for foot in ("left", "right"):
+        p = tmp_path / f"{foot}.bvh"
+        extra = () if foot == "left" else ("--first-foot", "right")
+        rc, _, err = run(capsys, "synth", bank, "--subject", "s01", "--steps", 4, "--out", p,
+                         *extra)
+        assert rc == 0, err
+        motion = jaxgait.read_bvh(p)
+        skel = motion.skeleton
+        ankles = [a for a, _, _ in jaxgait.foot_joints(skel.names, skel.parents,
+                                                       skel.end_site_parents)]
+        height = motion.positions()[:, ankles, 1]  # (frames, [left, right])
+        lifted = height - height[0] > 0.05 * (height.max() - height.min())
+        frames = [int(np.argmax(lifted[:, k])) if lifted[:, k].any() else 10**9 for k in (0, 1)]
+        first[foot] = ("left", "right")[int(np.argmin(frames))]
+    assert first == {"left": "left", "right": "right"}
+
+
 def test_synth_speed_and_gif(models, tmp_path, capsys):
     _, _, bank, _ = models
     walk = tmp_path / "walk.bvh"

@@ -138,7 +138,9 @@ def common_joint_set(
         if lost:
             dropped[name] = lost
     if not common:
-        raise TrainingDataError("the takes share no locomotion joint; pass joints=")
+        raise TrainingDataError(
+            "the takes share no locomotion joint (are they of different rigs?); name the joints "
+            "to model with joints= (jaxgait train --joints A,B,C)")
     return JointMapping(tuple(common), dropped, excluded)
 
 
