@@ -261,12 +261,33 @@ def test_moving_dummy_root_is_folded_and_moving_inner_joint_rejected(tmp_path, r
     ours = _positions_by_name(motion)
     for n in ("Hips", "Leg"):
         np.testing.assert_allclose(ours[n], ref[n] / 100.0, atol=1e-10)
-    # Now give the moving joint's parent a second child: it cannot be represented.
-    spec.append(("Other", 0, [5.0, 5.0, 5.0], ["Zrotation", "Xrotation", "Yrotation"], [0, 1, 0]))
+    # Give the moving joint's parent a second child (a prop, itself moving): the body is the
+    # moving joint with the larger subtree; the prop is left out, with a warning naming it.
+    spec.append(("Leg2", 2, [0.0, -40.0, 0.0], ["Zrotation", "Xrotation", "Yrotation"], None))
+    spec.append(("Prop", 0, [5.0, 5.0, 5.0], ["Xposition", "Yposition", "Zposition",
+                                               "Zrotation", "Xrotation", "Yrotation"], [0, 1, 0]))
     values = _random_values(spec, 11, rng)
     values[:, hips_cols] += rng.normal(size=(11, 3))
+    values[:, 18:21] += rng.normal(size=(11, 3))  # the prop moves too
     path.write_text(_bvh_text(spec, values))
-    with pytest.raises(BVHError, match=r"dummy\.bvh, line 6: joint 'Hips' has position channels"):
+    with pytest.warns(UserWarning, match=r"dummy\.bvh: joint 'Hips' moves and becomes the root; "
+                                         r"the joints beside it, \['Prop'\], are left out"):
+        motion = read_bvh(path, length_unit="cm")
+    assert motion.skeleton.names == ("Hips", "Leg", "Leg2")
+    ref = _scipy_fk(spec, values)
+    ours = _positions_by_name(motion)
+    for n in ("Hips", "Leg", "Leg2"):
+        np.testing.assert_allclose(ours[n], ref[n] / 100.0, atol=1e-10)
+    # A joint moving below the moving one cannot be represented.
+    spec[2] = ("Leg", 1, [10.0, -40.0, 0.0], ["Xposition", "Yposition", "Zposition",
+                                               "Zrotation", "Xrotation", "Yrotation"], None)
+    values = _random_values(spec, 11, rng)
+    values[:, hips_cols] += rng.normal(size=(11, 3))
+    values[:, 12:15] += rng.normal(size=(11, 3))  # Leg slides
+    path.write_text(_bvh_text(spec, values))
+    with pytest.raises(BVHError, match=r"dummy\.bvh, line \d+: joint 'Leg' has position "
+                                       r"channels that change over time, below the moving "
+                                       r"joint 'Hips'"):
         read_bvh(path)
 
 
@@ -477,5 +498,7 @@ def test_six_channels_on_every_joint_with_exporter_round_off(tmp_path, rng):
     for col in (12, 18):  # j2 and j3 slide (one sliding joint would be read as a dummy root)
         values[:, col:col + 3] = np.asarray(spec[2][2]) * (1 + 0.01 * np.sin(np.arange(8)))[:, None]
     path.write_text(_bvh_text(spec, values))
-    with pytest.raises(BVHError, match=rf"six\.bvh, line \d+: joint '{spec[2][0]}' has position"):
+    with pytest.raises(BVHError, match=rf"six\.bvh, line \d+: joint '{spec[3][0]}' has position "
+                                       rf"channels that change over time, below the moving "
+                                       rf"joint '{spec[2][0]}'"):
         read_bvh(path, length_unit="m")

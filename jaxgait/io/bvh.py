@@ -11,14 +11,16 @@ Position channels on non-root joints
 A :class:`jaxgait.Motion` carries a translation over time only for its root. So:
 
 - constant position channels on a non-root joint (e.g. the Bandai-Namco files, where every joint
-  has 6 channels and the non-root ones repeat the bone offset) become that joint's offset;
-- changing position channels on a joint whose ancestors form a plain chain (each has this one
-  child and no End Site, e.g. a dummy ``joint_Root`` above ``Hips``) make that joint the root:
-  the ancestors' transforms are folded, frame by frame, into its root position and rotation and
-  the ancestors are removed from the skeleton (they carry no other joint, so every remaining
-  joint keeps its world position exactly; only the removed ancestors' own positions are gone);
-- any other changing non-root translation cannot be represented and raises :class:`BVHError`
-  naming the joint (never silently dropped).
+  has 6 channels and the non-root ones repeat the bone offset) become that joint's offset
+  ("constant": within 1e-3 of a median bone, the round-off of exporters that compute them);
+- changing position channels on a non-root joint (e.g. ``Hips`` below a dummy ``joint_Root``)
+  make that joint the root: its ancestors' transforms are folded, frame by frame, into its root
+  position and rotation, and the ancestors are removed from the skeleton (every remaining joint
+  keeps its world position exactly). Where several joints move (a prop or an IK target beside
+  the body), the one with the largest subtree is the body; the joints outside its subtree are
+  left out with a warning naming them;
+- a changing translation below that joint (a stretching bone) cannot be represented and raises
+  :class:`BVHError` naming the joint (never silently dropped).
 
 Length unit
 -----------
@@ -73,6 +75,7 @@ import io
 import math
 import os
 import re
+import warnings
 from pathlib import Path
 from typing import Literal
 
@@ -675,30 +678,36 @@ def read_bvh(
     ]
     root = 0
     if moving:
-        k = moving[0]
+        # The moving joint that carries the body (the largest subtree; a prop or an IK target
+        # beside it may move too) becomes the root; everything outside its subtree is dropped.
+        size = [sum(1 for c in range(n_joints) if c == m or _below(parents, c, m))
+                for m in moving]
+        k = moving[int(np.argmax(size))]
+        inside = [m for m in moving if m != k and _below(parents, m, k)]
+        if inside:
+            raise BVHError(
+                f"joint {joints[inside[0]].name!r} has position channels that change over time, "
+                f"below the moving joint {joints[k].name!r} (joints "
+                f"{[joints[m].name for m in [k, *inside]]} all have changing positions); "
+                "jaxgait's Motion stores a translation over time only for the root. Remove "
+                "those channels or make that joint the ROOT.",
+                path=path,
+                line=joints[inside[0]].line,
+            )
         chain = []
         a = parents[k]
         while a >= 0:
             chain.append(a)
             a = parents[a]
         chain.reverse()  # root ... parent of k
-        reason = None
-        if len(moving) > 1:
-            reason = f"joints {[joints[m].name for m in moving]} all have changing positions"
-        for a in chain:
-            kids = [c for c in range(n_joints) if parents[c] == a]
-            if len(kids) != 1 or any(p == a for p, _, _ in end_sites):
-                reason = reason or f"its ancestor {joints[a].name!r} has other children"
-        if reason:
-            raise BVHError(
-                f"joint {joints[k].name!r} has position channels that change over time, and "
-                f"{reason}; jaxgait's Motion stores a translation over time only for the root. "
-                "Remove those channels or make that joint the ROOT.",
-                path=path,
-                line=joints[k].line,
-            )
-        # Fold the chain above k (joints with no other children) into k's root position and
-        # rotation, frame by frame (vectorised over frames).
+        dropped = [joints[c].name for c in range(n_joints)
+                   if c != k and not _below(parents, c, k) and c not in chain]
+        if dropped:
+            warnings.warn(
+                f"{path}: joint {joints[k].name!r} moves and becomes the root; the joints "
+                f"beside it, {dropped}, are left out (props or targets)", stacklevel=2)
+        # Fold the chain above k into k's root position and rotation, frame by frame
+        # (vectorised over frames).
         rot = np.broadcast_to(np.eye(3), (n_frames, 3, 3))
         pos = np.zeros((n_frames, 3))
         for a in chain:
