@@ -77,6 +77,45 @@ def test_to_source_undoes_the_alignment_and_keeps_positions(take):
         np.testing.assert_allclose(np.asarray(rb), np.asarray(rx), atol=1e-9)
 
 
+def _mid_stance_heel_above_sole(motion, steps, **fit):
+    """Per mid-stance frame (middle third of each step, the standing foot): the virtual heel's
+    height above the foot's lowest toe point (toe joint, toe tip), in the aligned convention."""
+    from jaxgait.internal import foot_points
+
+    sk = motion.skeleton
+    feet = jaxgait.foot_joints(sk.names, sk.parents, sk.end_site_parents)
+    mats, b = prepared_matrices(motion, steps.boundaries)
+    if fit:
+        fit = {"feet": feet, "steps": [(b, steps.labels)]}
+    static, b, ask = convert_take(motion, steps.boundaries,
+                                  fit_reference_frames(sk, [mats], **fit), sk.names)
+    rot = jnp.asarray(static.reshape(len(static), -1, 3))
+    pts = np.asarray(foot_points(ask.parents, ask.offsets, ask.end_site_parents,
+                                 ask.end_site_offsets, rot, feet))
+    out = []
+    for i, lab in enumerate(steps.labels):
+        stand = 1 if lab.endswith("left") else 0  # the label names the swinging foot
+        n = b[i + 1] - b[i]
+        mid = slice(b[i] + n // 3, b[i] + 2 * n // 3)
+        out.append(pts[mid, stand, 0, 1] - pts[mid, stand, 1:, 1].min(axis=-1))
+    return np.concatenate(out)
+
+
+def test_the_reference_pose_stands_on_flat_feet(take):
+    """The virtual heel (under the ankle at the rest pose's lowest foot point) is only right if
+    the rest pose stands on flat feet. With the feet and steps, the reference pose puts each
+    foot at its mid-stance world orientation, so at mid-stance, when a walking foot is flat on
+    the floor, the heel is level with the toes (the geometric oracle); with the mean pose the
+    swing phase pitches the reference foot and the heel sinks ~3 cm below the toes. Same on
+    a rig whose bones lie along X (joint frames do not matter)."""
+    motion, steps = take
+    for m in (motion, bones_along_x(motion, seed=4)):
+        flat = _mid_stance_heel_above_sole(m, steps, flat=True)
+        mean = _mid_stance_heel_above_sole(m, steps)
+        assert abs(np.median(flat)) < 0.003, np.median(flat)
+        assert np.median(mean) < -0.02, np.median(mean)  # the defect it removes
+
+
 def test_takes_are_cut_to_their_steps(take):
     motion, steps = take
     padded = with_tpose(motion)  # a rest-pose frame before the walk

@@ -20,7 +20,9 @@ estimating the interp of a recorded walk) converts them here, in this order:
    reference (mean) pose, ``R'_j = C_p^T R_j C_j``, as exponential maps of angle in
    ``[0, pi]``. The reference is the per-joint mean rotation of the average model's training
    frames, so features stay far from the branch cut at pi on any rig, on one branch across the
-   whole database.
+   whole database; at the ankles and toes it is their mean mid-stance pose instead, so that
+   the reference pose stands on flat feet (which the virtual heel of the foot contacts
+   assumes, :func:`fit_reference_frames`).
 """
 
 from __future__ import annotations
@@ -229,14 +231,78 @@ def prepared_matrices(
     return m, b - lo
 
 
-def fit_reference_frames(skeleton: Skeleton, matrices: Sequence[np.ndarray]) -> np.ndarray:
+def fit_reference_frames(
+    skeleton: Skeleton,
+    matrices: Sequence[np.ndarray],
+    *,
+    feet=None,
+    steps: Sequence[tuple[np.ndarray, Sequence[str]]] | None = None,
+) -> np.ndarray:
     """The aligned convention's frame changes ``C`` from the takes' prepared local rotations.
 
     ``A_j`` = the mean rotation of joint ``j`` over every frame of every take
-    (:func:`jaxgait.motion._rig.mean_rotations`), ``C = aligned_frames(parents, A)``.
+    (:func:`jaxgait.motion._rig.mean_rotations`), ``C = aligned_frames(parents, A)``; the
+    reference pose is the takes' mean pose, except at the feet.
+
+    **Feet flat in the reference pose.** With `feet` (:func:`jaxgait.foot_joints` of
+    `skeleton`) and `steps` (each take's ``(boundaries - boundaries[0], labels)``), the ankle's
+    and the toe's reference rotations are chosen so that, in the reference pose, each foot has
+    its mean *world* orientation of mid-stance (the middle third of the steps it stands on):
+    the foot flat on the floor. The foot's contact points (:func:`jaxgait.internal.foot_points`:
+    the virtual heel under the ankle at the level of the foot's lowest rest point) assume that
+    the rest pose stands on flat feet; a mean pose pitches the foot (its swing phase averaged
+    in) and put the virtual heel 1.5 cm (Bandai-Namco) to 4 cm (the CMU walks) below the floor
+    at mid-stance, so that the landing foot looked lower than the stance foot at the end of
+    every recorded step. The ankle and toe features stay within tens of degrees of zero.
     """
     stacked = np.concatenate([np.asarray(m) for m in matrices], axis=0)
-    return aligned_frames(skeleton.parents, mean_rotations(stacked))
+    reference = mean_rotations(stacked)
+    if feet is not None and steps is not None:
+        reference = _flat_feet_reference(skeleton.parents, reference, matrices, feet, steps)
+    return aligned_frames(skeleton.parents, reference)
+
+
+def _world_rotations(parents, local: np.ndarray, joint: int) -> np.ndarray:
+    """World rotations `(..., 3, 3)` of `joint` from local ones `(..., joints, 3, 3)`."""
+    chain = []
+    j = joint
+    while j >= 0:
+        chain.append(j)
+        j = parents[j]
+    out = local[..., chain[-1], :, :]
+    for k in reversed(chain[:-1]):
+        out = out @ local[..., k, :, :]
+    return out
+
+
+def _flat_feet_reference(parents, reference, matrices, feet, steps) -> np.ndarray:
+    """`reference` with each foot's ankle (and toe) rotation set to its mid-stance pose."""
+    parents = tuple(int(p) for p in parents)
+    reference = np.array(reference, np.float64)
+    for side, (ankle, toe, _) in enumerate(feet):  # side 0: left
+        joints = [ankle] + ([toe] if toe is not None else [])
+        flat = {j: [] for j in joints}
+        for m, (b, labels) in zip(matrices, steps):
+            b = np.asarray(b, np.int64)
+            mask = np.zeros(m.shape[0], bool)
+            for i, lab in enumerate(labels):
+                if str(lab).endswith("left") == (side == 0):
+                    continue  # this foot swings in step i
+                n = int(b[i + 1] - b[i])
+                mask[b[i] + n // 3 : b[i] + max(2 * n // 3, n // 3 + 1)] = True
+            if mask.any():
+                for j in joints:
+                    flat[j].append(_world_rotations(parents, m[mask], j))
+        if not flat[ankle]:
+            continue  # this foot never stands in the takes: keep its mean rotation
+        parent_rest = _world_rotations(parents, reference, parents[ankle])
+        world = {j: mean_rotations(np.concatenate(flat[j])[:, None])[0] for j in joints}
+        reference[ankle] = parent_rest.T @ world[ankle]
+        if toe is not None and parents[toe] == ankle:
+            reference[toe] = world[ankle].T @ world[toe]
+        elif toe is not None:  # joints between the ankle and the toe keep their mean
+            reference[toe] = _world_rotations(parents, reference, parents[toe]).T @ world[toe]
+    return reference
 
 
 def convert_take(

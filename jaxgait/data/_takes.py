@@ -98,6 +98,7 @@ def convert_takes(raw, *, step_names, model=None, joints=None, feet=None):
         select_take_joints,
         warn_mapping,
     )
+    from ..motion._feet import foot_joints
     from ..motion._rig import nearest_rotations, to_source
 
     names = ["/".join(str(x) for x in k) if isinstance(k := getattr(t, "key", None), tuple)
@@ -117,9 +118,12 @@ def convert_takes(raw, *, step_names, model=None, joints=None, feet=None):
         selected = [select_take_joints(t.motion, joint_names, n) for t, n in zip(raw, names)]
         selected = [to_source(m) for m in selected]
         check_bone_directions([m.skeleton for m in selected], names)
+        prepared = [prepared_matrices(m, t.steps.boundaries) for m, t in zip(selected, raw)]
+        sk0 = selected[0].skeleton
         frames = fit_reference_frames(
-            selected[0].skeleton,
-            [prepared_matrices(m, t.steps.boundaries)[0] for m, t in zip(selected, raw)],
+            sk0, [m for m, _ in prepared],
+            feet=foot_joints(sk0.names, sk0.parents, sk0.end_site_parents, feet=feet),
+            steps=[(b, t.steps.labels) for (_, b), t in zip(prepared, raw)],
         )
     else:
         if model.batch_shape:

@@ -27,13 +27,18 @@ root and of the legs' chains; the other dimensions do not move): a block ``L D L
 factorisation in one ``lax.scan``, ``O(frames * J^3)`` (:func:`solve_block_banded`), instead of
 a dense ``frames * J`` system.
 
-Measured (2026-12-24, tests/test_realdata.py, Bandai-Namco dataset-2, 3 takes per style, 8
-steps, ``synthesize(contacts="auto")``): the stance foot is the lowest (within 1 cm) in 100 % of
-frames for every group at interp -1 .. 2 (groupA before: 51 / 60 / 100 / 100 / 98 / 90 / 78 %),
-and the speeds stay increasing in interp; groupA's speed at -1 rises from 0.17 to 0.34 m/s and
-at 2 falls from 2.18 to 1.88 m/s, the anchors move by at most 3 %. On the CMU walks at their
-own models (no extrapolation) the correction changes the speed by -3 % to +19 %: it acts on the
-few frames around heel strike and moves the stance leg, which the root rebuild integrates.
+Measured (2026-12-24, tests/test_realdata.py, Bandai-Namco dataset-2, 10 takes per style, 8
+steps, ``synthesize(contacts="auto")``, the reference pose on flat feet): the stance foot is the
+lowest (within 1 cm) in 97-100 % of frames for every group at interp -1 .. 1.5 and 87 % for
+groupA at 2 (plain: 54 / 60 / 100 / 100 / 97 / 88 / 74 %), and the speeds stay increasing in
+interp; groupA's speed at -1 rises from 0.17 to 0.34 m/s and at 2 falls from 2.22 to 1.94 m/s,
+the anchors move by at most 3 %. At groupA's interp 2 the landing foot is flat 2-3 frames
+before the step boundary while the stance toe lifts by 6 cm a frame, and the last frame of
+every other step keeps the stance toes 1.3-1.9 cm above the other foot (a larger ``lambda``
+reaches 100 % there but makes groupB's speed at 2 fall below that at 1.5). On the CMU walks
+at their own models (no extrapolation) the correction changes the speed by -1 % to +9 % (it
+was -3 % to +19 % while the virtual heel sank 4 cm into the floor at mid-stance, see
+:func:`jaxgait.internal.fit_reference_frames`).
 Hence not the default.
 """
 

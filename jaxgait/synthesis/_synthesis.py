@@ -691,10 +691,11 @@ def synthesize(
       its own metric, that does (:func:`jaxgait.internal.enforce_contacts`): ``True`` always,
       ``"auto"`` when the plain walk's stance foot is more than 1 cm above the other foot in
       some frame, ``False`` (default) never. Meant for extrapolations far beyond the data: on
-      Bandai-Namco groupA (elderly -> active), 8 steps, the stance foot is the lowest in 51 /
-      60 / 78 % of frames at interp -1 / -0.5 / 2 without it and in 100 % with it. It moves the
-      stance leg, so the speed changes (there 0.17 -> 0.34, 0.33 -> 0.39, 2.18 -> 1.88 m/s; on
-      the CMU walks at their own models by -3 to +19 %), which is why it is not the default.
+      Bandai-Namco groupA (elderly -> active), 8 steps, the stance foot is the lowest in 54 /
+      60 / 74 % of frames at interp -1 / -0.5 / 2 without it and in 97 / 100 / 87 % with it. It
+      moves the stance leg, so the speed changes (there 0.17 -> 0.34, 0.34 -> 0.40, 2.22 ->
+      1.94 m/s; on the CMU walks at their own models by -1 to +9 %), which is why it is not
+      the default.
       The first corrected walk of a frame count compiles the correction (~10-25 s).
 
     **Returns:** a :class:`SynthesizedWalk`: its :class:`Motion` (``frames = sum of the state
