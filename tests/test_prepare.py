@@ -257,3 +257,23 @@ def test_takes_with_other_joint_frames_are_refused(take):
     same = [_Take(_Key("s00", "normal", k), motion, steps) for k in range(2)]
     model = jaxgait.train_average_model(same, max_iterations=1, progress=False)
     assert model.n_joints == motion.skeleton.n_joints
+
+
+def test_adapting_takes_with_other_joint_frames_is_refused(take):
+    """The same check between a trained model and the takes adapted to it: a take exported with
+    bones along X would be converted with the model's joint frames and adapt to wrong poses."""
+    from jaxgait.internal import convert_takes
+
+    motion, steps = take
+    model = jaxgait.train_average_model([_Take(_Key("s00", "normal", 0), motion, steps)],
+                                        max_iterations=1, progress=False)
+    other = [_Take(_Key("s01", "fast", 0), bones_along_x(motion, seed=0), steps)]
+    with pytest.raises(jaxgait.TrainingDataError,
+                       match=r"take s01/fast/0: bone '\w+' points \d+ degrees away from that "
+                             r"of the model"):
+        convert_takes(other, step_names=model.step_names, model=model)
+    same = [_Take(_Key("s01", "fast", 0), motion, steps)]
+    (converted,), _, _ = convert_takes(same, step_names=model.step_names, model=model)
+    assert converted.static.shape == (steps.boundaries[-1] - steps.boundaries[0],
+                                      3 * model.n_joints)
+

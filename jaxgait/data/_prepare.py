@@ -357,9 +357,10 @@ def check_bone_directions(skeletons: Sequence[Skeleton], names: Sequence[str]) -
         bad = np.nonzero(ok & (angle > MAX_BONE_ANGLE))[0]
         if bad.size:
             j = int(bad[np.argmax(angle[bad])]) + 1
+            first = names[0] if names[0] == "the model" else f"take {names[0]}"
             raise TrainingDataError(
                 f"take {name}: bone {skel.names[j]!r} points {angle[j - 1]:.0f} degrees away "
-                f"from that of take {names[0]} in its parent's frame ({bad.size} bones differ by "
+                f"from that of {first} in its parent's frame ({bad.size} bones differ by "
                 f"more than {MAX_BONE_ANGLE:.0f}): the takes' joint frames differ (exported "
                 "with other axes or another rest pose), so their rotations do not mean the same "
                 "poses; export every take of one database with the same rig settings"

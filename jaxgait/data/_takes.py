@@ -131,6 +131,12 @@ def convert_takes(raw, *, step_names, model=None, joints=None, feet=None):
         joint_names = model.joint_names
         selected = [t.motion for t in raw]
         frames = nearest_rotations(model.source_frames)
+        # the takes' rest bones against the model's, both in the source rig's frames
+        check_bone_directions(
+            [_source_skeleton(model)]
+            + [to_source(select_take_joints(m, joint_names, n)).skeleton
+               for m, n in zip(selected, names)],
+            ["the model", *names])
     out, skeleton, fps = [], None, None
     use_feet = model.feet if model is not None and feet is None else feet
     for t, m, name in zip(raw, selected, names):
@@ -149,6 +155,18 @@ def convert_takes(raw, *, step_names, model=None, joints=None, feet=None):
                 "resample takes with Motion.resample"
             )
     return out, skeleton, fps
+
+
+def _source_skeleton(model):
+    """A single model's skeleton in its source rig's joint frames."""
+    from ..motion._motion import Motion
+    from ..motion._rig import to_source
+
+    skel = Skeleton(model.joint_names, model.parents, np.asarray(model.offsets, np.float64),
+                    model.end_site_parents, np.asarray(model.end_site_offsets, np.float64),
+                    source_frames=np.asarray(model.source_frames, np.float64))
+    rest = Motion(skel, float(model.fps), np.zeros((1, 3)), np.zeros((1, skel.n_joints, 3)))
+    return to_source(rest).skeleton
 
 
 class _TakeList:
