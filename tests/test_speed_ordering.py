@@ -81,7 +81,8 @@ def ordering(tmp_path_factory):
 
 
 # Measured 2026-12-15 (notebooks/results/speed_ordering.md): groupA 0.919, groupB 0.726,
-# groupC 0.786; 2026-12-24 (reference pose on flat feet): 0.917, 0.744, 0.786. In B and C every take lands near its own style's model (interp about 0 or 1):
+# groupC 0.786; 2026-12-24 (reference pose on flat feet): 0.917, 0.744, 0.786. In B and C
+# every take lands near its own style's model (interp about 0 or 1):
 # the two styles differ in pose, not only in speed, so the estimate is close to a style
 # classifier, and those styles' recorded speeds overlap (a perfect style classifier would reach
 # only 0.780 and 0.642). Kept as strict xfails so that a fix shows up; the bar is not lowered.

@@ -75,8 +75,11 @@ def test_untrained_start_and_stop_are_named_in_the_warning(data):
     says which ones it left out, and how to use the start step it has."""
     from jaxgait.internal import model_walk_labels
 
+    # the warning is said once per process and trained set; the Bandai-Namco models of
+    # test_realdata (trained: start_right, left, right) may have said it in this worker, so
+    # this set is listed in an order no trained model has
     model = data.models[(SUBJECTS[0], "slow")].replace(
-        trained_steps=("start_right", "left", "right"))
+        trained_steps=("right", "start_right", "left"))
     with pytest.warns(UserWarning) as caught:
         labels = model_walk_labels(model, 4, "left")
     assert [model.step_names[i] for i in labels] == ["left", "right", "left", "right"]
