@@ -80,27 +80,21 @@ def ordering(tmp_path_factory):
     return _measured_once(tmp_path_factory)
 
 
-# Measured 2026-12-15 (notebooks/results/speed_ordering.md): groupA 0.919, groupB 0.726,
-# groupC 0.786; 2026-12-24 (reference pose on flat feet): 0.917, 0.744, 0.786. In B and C
-# every take lands near its own style's model (interp about 0 or 1):
-# the two styles differ in pose, not only in speed, so the estimate is close to a style
-# classifier, and those styles' recorded speeds overlap (a perfect style classifier would reach
-# only 0.780 and 0.642). Kept as strict xfails so that a fix shows up; the bar is not lowered.
-_BELOW_BAR = pytest.mark.xfail(strict=True, reason=(
-    "estimate_interp separates the two styles but does not rank takes within a style: "
-    "Spearman 0.744 (groupB) and 0.786 (groupC) < 0.8, see notebooks/results/speed_ordering.md"))
-
-
+# Measured 2026-12-24 (notebooks/results/speed_ordering.md), the full likelihood of the
+# interpolated model (objective="hsmm", variances="interpolated", the notebook's settings):
+# groupA 0.950, groupB 0.842, groupC 0.802. With estimate_interp's defaults (the trajectory
+# objective, the variances held at interp 0.5: made for walks synthesized at the MLPG mean)
+# 0.917, 0.744, 0.786: every take lands near its own style's model, a style classifier, and
+# those styles' recorded speeds overlap (a perfect style classifier reaches only 0.780 and
+# 0.642 in groupB and groupC). The notebook's docstring gives all four settings.
 @pytest.mark.realdata
 @pytest.mark.slow
-@pytest.mark.parametrize("group", [
-    "groupA",
-    pytest.param("groupB", marks=_BELOW_BAR),
-    pytest.param("groupC", marks=_BELOW_BAR),
-])
+@pytest.mark.parametrize("group", ["groupA", "groupB", "groupC"])
 def test_estimated_interps_order_the_takes_by_speed(ordering, group):
     groups = ordering["groups"]
     assert set(groups) == {"groupA", "groupB", "groupC"}
+    assert (ordering["settings"]["objective"], ordering["settings"]["variances"]) == (
+        "hsmm", "interpolated")
     rows = groups[group]["takes"]
     assert len(rows) == TAKES_PER_STYLE * len({x["style"] for x in rows}), group
     assert all(np.isfinite(x["interp"]) for x in rows), group

@@ -610,7 +610,12 @@ def estimate_interp(
       its log-determinant term and drifts towards whichever model has the tighter variances
       (measured on trained models: about 0.9 x the true interp, and the wrong basin at -1);
       with fixed variances the recovery error stays under 0.1 over -1 .. 2 (measured
-      numbers under `objective`).
+      numbers under `objective`). A *recorded* take varies as much as the training takes, and
+      there the full likelihood is the one to maximise: ``objective="hsmm",
+      variances="interpolated"`` orders Bandai-Namco dataset-2's takes by their recorded speed
+      with Spearman 0.95 / 0.84 / 0.80 in its three actor groups, against 0.92 / 0.74 / 0.79
+      with the defaults, which place each take near its own style's model
+      (notebooks/speed_ordering.py).
     - `objective`: ``"hsmm"``: the HSMM likelihood above, summed over every segmentation;
       ``"trajectory"``: the trajectory HMM's likelihood (Zen, Tokuda & Kitamura 2007) of the
       walk's static trajectory, ``log N(c; c_bar(t), R(t)^-1)`` with ``R = W^T P W`` and
