@@ -51,6 +51,7 @@ from .synthesis._contacts import foot_chain_dims as foot_chain_dims
 from .synthesis._contacts import solve_block_banded as solve_block_banded
 from .synthesis._profile import step_speeds as step_speeds
 from .synthesis._profile import walk_model as walk_model
+from .synthesis._synthesis import escalate_contact_weight as escalate_contact_weight
 from .synthesis._synthesis import frame_gaussians as frame_gaussians
 from .synthesis._synthesis import model_walk_labels as model_walk_labels
 from .synthesis._synthesis import walk_stance as walk_stance

@@ -24,6 +24,7 @@ from jaxgait import (
     mlpg,
     state_durations,
     synthesize,
+    synthesize_arrays,
     window_valid_mask,
 )
 from jaxgait.errors import ConfigurationError
@@ -31,6 +32,7 @@ from jaxgait.internal import (
     band_of_normal_equations,
     contact_residuals,
     enforce_contacts,
+    escalate_contact_weight,
     foot_chain_dims,
     frame_gaussians,
     model_walk_labels,
@@ -207,3 +209,48 @@ def test_synthesize_contacts_option(walk):
     for bad in ("yes", 1, None):
         with pytest.raises(ConfigurationError, match="contacts"):
             synthesize(model, n_steps=4, contacts=bad)
+
+
+def test_the_penalty_weight_of_the_correction(walk):
+    """The correction's weight is an argument of the compiled walk: too small a penalty leaves
+    the stance foot above the other; the default (1e6) keeps it within 1 cm; synthesize uses
+    the default where that suffices."""
+    model, feet = walk[0], walk[1]
+    labels = model_walk_labels(model, 4)
+    d = state_durations(model, labels)
+
+    def corrected(weight):
+        out = synthesize_arrays(model, labels, d, n_frames=128, contacts=True,
+                                contact_weight=None if weight is None else jnp.asarray(weight))
+        n = int(out.n_valid)
+        worst = float(np.max(contact_residuals(model, feet, out.rotations, out.stance)[:n]))
+        return out, n, worst
+
+    weak, _, weak_worst = corrected(1e4)
+    default, n, worst = corrected(None)
+    same, _, _ = corrected(1e6)
+    assert weak_worst > 0.01 > worst
+    np.testing.assert_array_equal(np.asarray(same.rotations), np.asarray(default.rotations))
+    walked = synthesize(model, n_steps=4, contacts=True)
+    np.testing.assert_allclose(walked.motion.rotations, np.asarray(default.rotations)[:n],
+                               atol=1e-12)
+
+
+def test_escalate_contact_weight_stops_at_the_first_fix_and_keeps_the_best():
+    calls = []
+
+    def run(weight):
+        calls.append(weight)
+        return f"walk at {weight:g}"
+
+    excess = {1e6: 0.004, 1e7: -0.001, 1e8: -0.002}
+    out = escalate_contact_weight(run, lambda o: excess[float(o.split()[-1])], (1e6, 1e7, 1e8))
+    assert out == "walk at 1e+07" and calls == [1e6, 1e7]  # 1e8 is never run
+    calls.clear()
+    # none reaches the tolerance: the least excess wins, not the last weight
+    excess = {1e6: 0.004, 1e7: 0.002, 1e8: 0.003}
+    out = escalate_contact_weight(run, lambda o: excess[float(o.split()[-1])], (1e6, 1e7, 1e8))
+    assert out == "walk at 1e+07" and calls == [1e6, 1e7, 1e8]
+    calls.clear()
+    assert escalate_contact_weight(run, lambda o: -1.0, (1e6, 1e7)) == "walk at 1e+06"
+    assert calls == [1e6]

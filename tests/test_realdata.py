@@ -207,10 +207,10 @@ def test_bandai_speed_increases_along_interpolation(bandai, group):
 # 2026-12-24 (reference pose on flat feet): groupA 0.535 0.596 1.0 1.0 0.966 0.877 0.736.
 # groupA's extrapolations (slow -> fast, far apart) put the stance foot above the swinging one:
 # reported to the lead, kept as strict xfails so that a fix of the default path shows up; the
-# opt-in contact correction fixes them but at 2 (test_bandai_stance_foot_is_lowest_with_contacts).
+# opt-in contact correction fixes them all (test_bandai_stance_foot_is_lowest_with_contacts).
 _STANCE_XFAIL = pytest.mark.xfail(strict=True, reason=(
     "groupA extrapolated beyond its anchors, default synthesis (contacts=False): the stance foot "
-    "is the lowest in only 54-88 % of frames (contacts='auto': 97-100 % from -1 to 1.5)"))
+    "is the lowest in only 54-88 % of frames (contacts='auto': 97-100 % from -1 to 2)"))
 STANCE_CASES = [
     pytest.param(g, t, marks=_STANCE_XFAIL if g == "groupA" and not 0 <= t <= 1 else ())
     for g in BANDAI_GROUPS for t in INTERPS
@@ -223,21 +223,14 @@ def test_bandai_stance_foot_is_lowest(bandai, group, t):
     assert row["stance"] >= 0.95, (group, t, row["stance"])
 
 
-_CONTACTS_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "groupA at interp 2 with contacts='auto': 87 % (the landing foot is flat 2-3 frames before "
-    "the step boundary and the stance toe lifts 6 cm a frame; README Known limitations)"))
-CONTACT_CASES = [
-    pytest.param(g, t, marks=_CONTACTS_XFAIL if g == "groupA" and t == 2.0 else ())
-    for g in BANDAI_GROUPS for t in INTERPS
-]
-
-
-@pytest.mark.parametrize(("group", "t"), CONTACT_CASES)
+@pytest.mark.parametrize("group", list(BANDAI_GROUPS))
+@pytest.mark.parametrize("t", INTERPS)
 def test_bandai_stance_foot_is_lowest_with_contacts(bandai, group, t):
     # synthesize(contacts="auto"): the correction of jaxgait.internal.enforce_contacts where
-    # the plain walk's stance foot is more than 1 cm above the other (measured 2026-12-24,
-    # reference pose on flat feet: groupA -1 .. 2: 0.97 1.0 1.0 1.0 1.0 1.0 0.87; before, with
-    # the virtual heel sunk 1.5 cm into the floor, 1.0 at 2)
+    # the plain walk's stance foot is more than 1 cm above the other, with a 10x (then 100x)
+    # larger penalty weight where the first correction leaves it so (measured 2026-12-24:
+    # groupA -1 .. 2: 0.97 1.0 1.0 1.0 1.0 1.0 1.0, groupB and groupC 1.0; with the one weight
+    # 1e6, groupA at 2 was 0.87)
     row = next(r for r in bandai["pairs"][group]["rows"] if r["t"] == t)
     assert row["stance_contacts"] >= 0.95, (group, t, row["stance_contacts"])
 

@@ -29,13 +29,19 @@ a dense ``frames * J`` system.
 
 Measured (2026-12-24, tests/test_realdata.py, Bandai-Namco dataset-2, 10 takes per style, 8
 steps, ``synthesize(contacts="auto")``, the reference pose on flat feet): the stance foot is the
-lowest (within 1 cm) in 97-100 % of frames for every group at interp -1 .. 1.5 and 87 % for
-groupA at 2 (plain: 54 / 60 / 100 / 100 / 97 / 88 / 74 %), and the speeds stay increasing in
-interp; groupA's speed at -1 rises from 0.17 to 0.34 m/s and at 2 falls from 2.22 to 1.94 m/s,
-the anchors move by at most 3 %. At groupA's interp 2 the landing foot is flat 2-3 frames
-before the step boundary while the stance toe lifts by 6 cm a frame, and the last frame of
-every other step keeps the stance toes 1.3-1.9 cm above the other foot (a larger ``lambda``
-reaches 100 % there but makes groupB's speed at 2 fall below that at 1.5). On the CMU walks
+lowest (within 1 cm) in 97-100 % of frames for every group at interp -1 .. 2 (groupA plain:
+54 / 60 / 100 / 100 / 97 / 88 / 74 %), and the speeds stay increasing in interp; groupA's
+speed at -1 rises from 0.17 to 0.34 m/s and at 2 falls from 2.22 to 2.07 m/s, the anchors
+move by at most 3 %. At groupA's interp 2 the landing foot is flat 2-3 frames before the step
+boundary while the stance toe lifts by 6 cm a frame: with ``lambda`` = 1e6 the last frame of
+every other step keeps the stance toes 1.3-1.9 cm above the other foot (87 % of frames), so
+``synthesize`` redoes a correction that leaves more than 1 cm with 10x and then 100x the
+weight (:data:`CONTACT_WEIGHTS`, each from MLPG's trajectory), there reaching 100 %. It is a
+local fit: on the models of ``notebooks/paper_experiments.py`` (8 EM iterations) groupA at 2
+only goes from 87 to 89 %, and starting the larger weights from the smaller one's solution
+(a continuation) stays at 87 % on both. A larger weight for every walk was measured and not
+adopted: 1e8 everywhere makes groupB's speed at 2 fall below that at 1.5, while groupB needs
+no more than 1e6. On the CMU walks
 at their own models (no extrapolation) the correction changes the speed by -1 % to +9 % (it
 was -3 % to +19 % while the virtual heel sank 4 cm into the floor at mid-stance, see
 :func:`jaxgait.internal.fit_reference_frames`).
@@ -61,6 +67,9 @@ __all__ = ["enforce_contacts", "contact_residuals", "band_of_normal_equations",
 
 CONTACT_WEIGHT = 1e6
 """``lambda`` (1/m^2): a residual of 1 mm costs 0.5, i.e. the constraint is nearly hard."""
+CONTACT_WEIGHTS = (CONTACT_WEIGHT, 1e7, 1e8)
+"""The weights ``synthesize(contacts=...)`` tries in turn, until the stance foot is within
+:data:`CONTACT_TOLERANCE` of the other foot (the best try is kept)."""
 JOINT_SLACK = 0.005
 """metres the stance foot's lowest joint may lie above the other foot's (heel strike)."""
 CONTACT_TOLERANCE = 0.01

@@ -68,7 +68,13 @@ from ..motion._root import (
     stance_foot_slip,
     stance_from_boundaries,
 )
-from ._contacts import CONTACT_TOLERANCE, contact_residuals, enforce_contacts
+from ._contacts import (
+    CONTACT_TOLERANCE,
+    CONTACT_WEIGHT,
+    CONTACT_WEIGHTS,
+    contact_residuals,
+    enforce_contacts,
+)
 from ._limits import JointLimits, apply_joint_limits
 
 __all__ = [
@@ -300,6 +306,7 @@ def synthesize_arrays(
     key: PRNGKeyArray | None = None,
     limits: JointLimits | None = None,
     contacts: bool = False,
+    contact_weight: Float[ArrayLike, ""] | None = None,
 ) -> SynthesisArrays:
     """The jittable synthesis core: one walk of a single model as padded arrays.
 
@@ -320,6 +327,9 @@ def synthesize_arrays(
     - `limits`: clamp the exponential maps into these :class:`JointLimits`.
     - `contacts`: move MLPG's trajectory the least (in its own metric) that keeps the stance
       foot the lowest foot (:func:`jaxgait.internal.enforce_contacts`; static).
+    - `contact_weight`: that correction's penalty weight ``lambda`` (default
+      :data:`jaxgait.synthesis._contacts.CONTACT_WEIGHT`; pass an array, so that other
+      weights reuse the compiled walk).
 
     **Returns:** :class:`SynthesisArrays`.
 
@@ -332,7 +342,8 @@ def synthesize_arrays(
     static = mlpg(mean, var, windows=model.windows)  # (T, D): one banded solve over the walk
     if contacts:
         stance = walk_stance(model, labels, ends, n_frames, tau)
-        static = enforce_contacts(model, static, var, stance, ends[-1])
+        weight = CONTACT_WEIGHT if contact_weight is None else contact_weight
+        static = enforce_contacts(model, static, var, stance, ends[-1], weight=weight)
     return finish_walk(model, labels, static, ends, tau=tau, limits=limits)
 
 
@@ -638,14 +649,33 @@ def _worst_contact(model: GaitModel, feet, rotations, stance, n_valid) -> Array:
     return jnp.max(jnp.where(valid[:, None], r, -jnp.inf))
 
 
-def _violates_contacts(model: GaitModel, out: SynthesisArrays, n_frames: int) -> bool:
-    """Whether a synthesized walk's stance foot is more than ``CONTACT_TOLERANCE`` above the
-    other foot in some frame (:func:`jaxgait.internal.contact_residuals`)."""
+def escalate_contact_weight(run, excess, weights):
+    """The contact correction as a penalty method with a growing weight: ``run(w)`` for each
+    weight of `weights` in turn (each from MLPG's trajectory: started from the smaller
+    weight's solution, Gauss-Newton stays in its basin) until ``excess(result) <= 0`` (the
+    stance foot nowhere more than the tolerance above the other); the result with the least
+    excess when none gets there (a larger weight is not always better for a fixed number of
+    Gauss-Newton steps)."""
+    best = None
+    for weight in weights:
+        tried = run(weight)
+        e = excess(tried)
+        if best is None or e < best[0]:
+            best = (e, tried)
+        if e <= 0:
+            break
+    return best[1]
+
+
+def _contact_excess(model: GaitModel, out: SynthesisArrays, n_frames: int) -> float:
+    """How far (metres) a synthesized walk's stance foot stands more than
+    ``CONTACT_TOLERANCE`` above the other foot in its worst frame (<= 0: nowhere;
+    :func:`jaxgait.internal.contact_residuals`)."""
     if not np.isfinite(np.asarray(out.rotations)[:n_frames]).all():
-        return False  # synthesize's own check reports it
+        return 0.0  # synthesize's own check reports it
     feet = foot_joints(model.joint_names, model.parents, model.end_site_parents, feet=model.feet)
     worst = _worst_contact(model, feet, out.rotations, out.stance, jnp.asarray(n_frames))
-    return bool(float(worst) > CONTACT_TOLERANCE)
+    return float(worst) - CONTACT_TOLERANCE
 
 
 def synthesize(
@@ -690,12 +720,15 @@ def synthesize(
     - `contacts`: keep the stance foot the lowest foot by moving MLPG's trajectory the least, in
       its own metric, that does (:func:`jaxgait.internal.enforce_contacts`): ``True`` always,
       ``"auto"`` when the plain walk's stance foot is more than 1 cm above the other foot in
-      some frame, ``False`` (default) never. Meant for extrapolations far beyond the data: on
+      some frame, ``False`` (default) never. Where the correction leaves the stance foot more
+      than 1 cm above, it is redone with a 10x, then a 100x larger penalty weight (the
+      best of the tries is kept). Meant for extrapolations far beyond the data: on
       Bandai-Namco groupA (elderly -> active), 8 steps, the stance foot is the lowest in 54 /
-      60 / 74 % of frames at interp -1 / -0.5 / 2 without it and in 97 / 100 / 87 % with it. It
-      moves the stance leg, so the speed changes (there 0.17 -> 0.34, 0.34 -> 0.40, 2.22 ->
-      1.94 m/s; on the CMU walks at their own models by -1 to +9 %), which is why it is not
-      the default.
+      60 / 74 % of frames at interp -1 / -0.5 / 2 without it and in 97 / 100 / 100 % with it
+      (tests/test_realdata.py's models; at 2 only 89 % with those of the paper experiments,
+      a local fit). It moves the stance leg, so the speed changes (there 0.17 -> 0.34,
+      0.34 -> 0.40, 2.22 -> 2.07 m/s; on the CMU walks at their own models by -1 to +9 %),
+      which is why it is not the default.
       The first corrected walk of a frame count compiles the correction (~10-25 s).
 
     **Returns:** a :class:`SynthesizedWalk`: its :class:`Motion` (``frames = sum of the state
@@ -733,13 +766,16 @@ def synthesize(
     if padded < n_frames:
         raise ConfigurationError(f"pad_to={pad_to} is shorter than the walk ({n_frames} frames)")
     _check_walk_size(padded, len(labels) * model.n_states, n_steps)
-    out = synthesize_arrays(model, labels, d, n_frames=padded, relaxed=relaxed,
-                            temperature=temperature, key=traj_key, limits=limits,
-                            contacts=contacts is True)
-    if contacts == "auto" and _violates_contacts(model, out, n_frames):
-        out = synthesize_arrays(model, labels, d, n_frames=padded, relaxed=relaxed,
-                                temperature=temperature, key=traj_key, limits=limits,
-                                contacts=True)
+    def run(weight=None):
+        return synthesize_arrays(
+            model, labels, d, n_frames=padded, relaxed=relaxed, temperature=temperature,
+            key=traj_key, limits=limits, contacts=weight is not None,
+            contact_weight=None if weight is None else jnp.asarray(weight, model.mean.dtype))
+
+    out = None if contacts is True else run()
+    excess = lambda o: _contact_excess(model, o, n_frames)  # noqa: E731
+    if contacts is True or (contacts == "auto" and excess(out) > 0):
+        out = escalate_contact_weight(run, excess, CONTACT_WEIGHTS)
     if not (np.isfinite(np.asarray(out.rotations)).all()
             and np.isfinite(np.asarray(out.root_positions)).all()):
         raise ConfigurationError(
