@@ -651,11 +651,11 @@ def _worst_contact(model: GaitModel, feet, rotations, stance, n_valid) -> Array:
 
 def escalate_contact_weight(run, excess, weights):
     """The contact correction as a penalty method with a growing weight: ``run(w)`` for each
-    weight of `weights` in turn (each from MLPG's trajectory: started from the smaller
-    weight's solution, Gauss-Newton stays in its basin) until ``excess(result) <= 0`` (the
-    stance foot nowhere more than the tolerance above the other); the result with the least
-    excess when none gets there (a larger weight is not always better for a fixed number of
-    Gauss-Newton steps)."""
+    weight of `weights` in turn, until ``excess(result) <= 0`` (the stance foot nowhere more
+    than the tolerance above the other); the result with the least excess when none gets
+    there (a larger weight is not always better for a fixed number of Gauss-Newton steps).
+    Every try starts from MLPG's trajectory: started from the smaller weight's solution,
+    Gauss-Newton stays in that solution's basin (measured on Bandai-Namco groupA)."""
     best = None
     for weight in weights:
         tried = run(weight)
