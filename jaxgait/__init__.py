@@ -100,8 +100,11 @@ if TYPE_CHECKING:
     from .motion._motion import Motion as Motion
     from .motion._motion import Skeleton as Skeleton
     from .motion._motion import normalize_heading as normalize_heading
+    from .motion._root import from_treadmill as from_treadmill
+    from .motion._root import is_treadmill_walk as is_treadmill_walk
     from .motion._root import root_trajectory as root_trajectory
     from .motion._root import stance_foot_slip as stance_foot_slip
+    from .motion._root import treadmill_belt as treadmill_belt
     from .motion._rotations import euler_to_matrix as euler_to_matrix
     from .motion._rotations import expmap_to_matrix as expmap_to_matrix
     from .motion._rotations import expmap_to_quaternion as expmap_to_quaternion

@@ -528,7 +528,7 @@ def cmd_import(args) -> int:
     out = _free(args.out, args.overwrite)
     entries = _read_mapping(mapping, folder)
 
-    from .io.database import build_database
+    from .io.database import build_database, treadmill_note
 
     if _Out.lines():
         _stage(f"importing {len(entries)} BVH files from {folder}")
@@ -537,13 +537,18 @@ def cmd_import(args) -> int:
     with contextlib.redirect_stdout(io.StringIO()):
         report = build_database(out, entries, length_unit=args.length_unit,
                                 up_axis=args.up_axis, fps=args.fps, feet=args.feet,
-                                overwrite=args.overwrite, progress=_Out.bars())
+                                treadmill={"auto": "auto", "on": True,
+                                           "off": False}[args.treadmill],
+                                overwrite=args.overwrite,
+                                progress=_Out.bars())
     for path, why in report.failures:
         why = _one_line(why)  # BVH errors name the file (and line) themselves
         print(why if why.startswith(str(path)) else f"{path}: {why}", file=sys.stderr)
     if not report.written:
         raise CLIError(f"none of the {len(entries)} files could be used; nothing written"
                        + (f" ({out} is kept as it was)" if out.exists() else ""))
+    for path, belt in report.treadmill:
+        _say(f"{path}: {treadmill_note(belt, '--treadmill off')}")
     _say(f"wrote {out}: {len(report.stored)} takes")
     if report.failures:
         raise CLIError(f"{len(report.failures)} of {len(entries)} files could not be used "
@@ -953,14 +958,19 @@ def _short(value) -> str:
 def _info_database(path: Path) -> int:
     from collections import Counter
 
+    import numpy as np
+
     from .io.database import GaitDatabase
 
     with GaitDatabase.open(path) as db:
         keys = db.takes()
         subjects, styles = db.subjects, db.styles
         frames, fps, units, ups, steps, labels = [], set(), set(), set(), [], Counter()
+        belts = []
         for k in keys:
             take = db.load(k)
+            if "treadmill_belt" in take.attrs:
+                belts.append(float(np.hypot(*take.attrs["treadmill_belt"])))
             frames.append(take.motion.n_frames)
             fps.add(float(take.motion.fps))
             units.add(take.motion.length_unit)
@@ -977,6 +987,9 @@ def _info_database(path: Path) -> int:
         _say(f"  length   : {', '.join(sorted(units))} (stored in metres)")
         _say(f"  up axis  : {', '.join(sorted(ups))} in the files (stored Y up)")
         _say(f"  steps    : {sum(steps)} in all, {_range(steps)} per take")
+        if belts:
+            _say(f"  treadmill: {len(belts)} takes recorded on a belt of "
+                 f"{_range(belts, '{:.2f}')} m/s (stored as overground walks)")
         _say("  labels   : " + ", ".join(f"{name} {n}" for name, n in sorted(labels.items())))
         counts = Counter((k.subject, k.style) for k in keys)
         width = max(len("subject"), *(len(s) for s in subjects))
@@ -1014,6 +1027,16 @@ def _info_bvh(path: Path, length_unit, up_axis=None) -> int:
     except JaxgaitError as e:
         _say(f"  feet    : not found ({_one_line(e)})")
         return 0
+    from .motion._root import from_treadmill, is_treadmill_walk, treadmill_belt
+
+    belt = treadmill_belt(motion)
+    if is_treadmill_walk(motion, belt):
+        import numpy as np
+
+        _say(f"  belt    : {float(np.hypot(*belt)):.2f} m/s under the stance feet: a treadmill "
+             "or in-place walk (jaxgait import stores it as the overground walk; the steps "
+             "and speed below are that walk's)")
+        motion = from_treadmill(motion, belt)
     try:
         steps = detect_steps(motion)
     except JaxgaitError as e:
@@ -1091,6 +1114,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="resample every take to this frame rate (default: keep each file's; "
                    "takes of different rates need it)")
     i.add_argument("--feet", type=_feet, help=feet_help)
+    i.add_argument("--treadmill", choices=("auto", "on", "off"), default="auto",
+                   help="takes recorded on a treadmill or exported in place are stored as the "
+                   "overground walk (the root moved so that the stance foot stands): 'auto' "
+                   "(default) the takes whose stance feet ride a belt, 'on' every take, 'off' "
+                   "none")
     i.set_defaults(func=cmd_import)
 
     t = sub.add_parser("train", parents=[common, writes],

@@ -13,6 +13,9 @@ joints (root, spine, arms, legs, feet, toe tips) and changes only how a rig expr
 - :func:`scaled`: another length unit of the file (cm, m, mm, in);
 - :func:`start_mid_walk`: the take cut to start and end mid-walk.
 
+:func:`on_treadmill` and :func:`in_place` are not rigs but capture set-ups: they move the world
+positions (the walk put on a belt, or its root held in place), so they do not keep them.
+
 They compose; apply the ones that look joints up by the walker's names (:func:`with_fingers`,
 :func:`dummy_root`) and the ones that need the take's frames (:func:`start_mid_walk`) first, e.g.
 ``rename(with_tpose(bones_along_x(dummy_root(with_fingers(start_mid_walk(m, s))))), "cc")``.
@@ -50,7 +53,9 @@ __all__ = [
     "bones_along_x",
     "compose",
     "dummy_root",
+    "in_place",
     "leg_points",
+    "on_treadmill",
     "rename",
     "scaled",
     "start_mid_walk",
@@ -479,6 +484,41 @@ def start_mid_walk(motion: Motion, steps) -> Motion:
     if b.size < 5:
         raise ValueError(f"need at least 4 steps to cut both ends, got boundaries {b.tolist()}")
     return motion.slice(int(b[2]), int(b[-2]) + 1)
+
+
+def on_treadmill(motion: Motion, heading_deg: float = 30.0, drift: float = 0.05) -> Motion:
+    """The same walk on a treadmill: every world position moves with a belt running at the
+    walk's mean speed against its direction of travel (the root stays near where it started).
+    With `drift`, the belt's speed varies so that everything moves ``drift`` metres back and
+    forth along it over the take (one full period, so the mean belt speed is the walk's). The
+    belt runs at ``heading_deg`` from +Z about the vertical: the lab's axes need not follow the
+    walk. The overground walk is the original one (turned)."""
+    root = np.array(motion.root_positions, dtype=np.float64)
+    n = motion.n_frames
+    t = np.arange(n) / motion.fps
+    travel = root[-1] - root[0]
+    speed = float(np.hypot(travel[0], travel[2])) / t[-1]
+    a = np.deg2rad(heading_deg)
+    q = Rotation.from_euler("y", a).as_matrix()  # +Z -> the belt's direction
+    # the walk turned to head along the belt's direction first (rotating its root)
+    heading = np.arctan2(travel[0], travel[2])
+    turn = Rotation.from_euler("y", a - heading).as_matrix()
+    rot = motion.rotations.copy()
+    r0 = motion.skeleton.parents.index(-1)
+    rot[:, r0] = _continuous_rotvecs((turn @ _matrices(rot[:, r0]))[:, None])[:, 0]
+    root = (root - root[0] * np.array([1.0, 0.0, 1.0])) @ turn.T
+    along = q @ np.array([0.0, 0.0, 1.0])
+    sway = drift * np.sin(2 * np.pi * t / t[-1])
+    root = root - np.outer(speed * t - sway, along)
+    return dataclasses.replace(motion, rotations=rot, root_positions=root)
+
+
+def in_place(motion: Motion) -> Motion:
+    """The walk as an "in place" export has it: the root's horizontal position held at its
+    first frame's (the stance foot then slides back at the body's changing speed)."""
+    root = np.array(motion.root_positions, dtype=np.float64)
+    root[:, [0, 2]] = root[0, [0, 2]]
+    return dataclasses.replace(motion, root_positions=root)
 
 
 def compose(*variants: Variant) -> Variant:

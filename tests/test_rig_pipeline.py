@@ -18,6 +18,7 @@ import pytest
 from _rigs import (
     bones_along_x,
     dummy_root,
+    on_treadmill,
     rename,
     scaled,
     start_mid_walk,
@@ -38,7 +39,7 @@ SPEED_TOLERANCE = 0.03
 
 def _pipeline(folder, variant, *, fps=30.0, length_unit=None):
     """build -> train -> adapt -> synthesize; returns (average model, {(subject, style): speed},
-    the stored takes' length units)."""
+    the stored takes' length units, the build report)."""
     entries = variant_database_entries(folder, variant, subjects=SUBJECTS, styles=STYLES,
                                        takes=TAKES, fps=fps, key=jax.random.key(0))
     db_path = folder / "db.h5"
@@ -54,7 +55,7 @@ def _pipeline(folder, variant, *, fps=30.0, length_unit=None):
             group_chunk=1, progress=False)
         speeds = {k: float(jaxgait.synthesize(jaxgait.select_model(bank, keys, *k),
                                                    n_steps=N_STEPS).speed) for k in keys}
-    return average, speeds, units
+    return average, speeds, units, report
 
 
 def x_bones_bandai_cm(m, s):
@@ -81,6 +82,13 @@ def mid_walk(m, s):
     return start_mid_walk(m, s)
 
 
+def treadmill_mid_walk(m, s):
+    """Steady walking on a treadmill (the root stays in place, swaying 1 cm along the belt: a
+    sway changes the walk's speed over the ground by its own velocity; the belt runs at 30
+    degrees from the lab's Z axis): stored as the overground walk."""
+    return on_treadmill(start_mid_walk(m, s), drift=0.01)
+
+
 def bip_in(m, s):
     """3ds Max Biped names, inches (written at 120 fps)."""
     return scaled(rename(m, "bip"), "in")
@@ -91,6 +99,7 @@ CASES = {
     "cc_rig_60fps_mm": dict(variant=cc_rig_mm, fps=60.0),
     "tpose_walker_rig": dict(variant=tpose_first),
     "mid_walk": dict(variant=mid_walk),
+    "treadmill_mid_walk": dict(variant=treadmill_mid_walk),
     "bip_120fps_in": dict(variant=bip_in, fps=120.0),
 }
 
@@ -101,21 +110,26 @@ def baseline(tmp_path_factory):
 
 @pytest.mark.parametrize("case", list(CASES))  # a rest-pose first frame: jaxgait.walk_span
 def test_variant_walks_at_baseline_speed(baseline, tmp_path, case):
-    _, base_speeds, _ = baseline
+    _, base_speeds, _, base_report = baseline
     options = dict(CASES[case])
-    average, speeds, units = _pipeline(tmp_path, **options)
+    average, speeds, units, report = _pipeline(tmp_path, **options)
     assert set(speeds) == set(base_speeds)
     ratios = {k: speeds[k] / base_speeds[k] for k in base_speeds}
     bad = {k: round(r, 4) for k, r in ratios.items() if abs(r - 1) > SPEED_TOLERANCE}
     assert not bad, (case, bad)
-    if case == "mid_walk":
+    if case in ("mid_walk", "treadmill_mid_walk"):
         assert average.trained_steps == ("left", "right")
+    # treadmill="auto" finds exactly the treadmill takes (none of the walker's own)
+    assert base_report.treadmill == []
+    on_belt = len({p for p, _ in report.treadmill})
+    assert on_belt == (len(report.stored) if case == "treadmill_mid_walk" else 0), report.treadmill
+    assert all(0.5 < v < 2.5 for _, v in report.treadmill), report.treadmill
     if case == "bip_120fps_in":  # inferred from the body's size, no length_unit= given
         assert {u.split()[0] for u in units} == {"in"}, units
 
 
 def test_baseline_trains_every_step_model(baseline):
-    average, speeds, _ = baseline
+    average, speeds, _, _ = baseline
     assert set(average.trained_steps) >= {"left", "right"}
     assert len(speeds) == SUBJECTS * len(STYLES)
     assert all(np.isfinite(v) and v > 0.5 for v in speeds.values()), speeds

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._types import UP_AXIS
-from ..errors import ConfigurationError, ShapeError, TrainingDataError
+from ..errors import ConfigurationError, JaxgaitError, ShapeError, TrainingDataError
 from ..motion._feet import FeetOverride, find_feet
 from ..motion._kinematics import world_transforms_numpy
 
@@ -260,6 +260,21 @@ def walk_span(motion, *, max_pose_frames: int = 10) -> tuple[int, int]:
     return lo, max(hi, lo + 1)
 
 
+def _treadmill_hint(motion, feet) -> str:
+    """What a step error adds when the take was recorded on a treadmill."""
+    from ..motion._root import is_treadmill_walk, treadmill_belt
+
+    try:
+        belt = treadmill_belt(motion, feet=feet)
+    except JaxgaitError:
+        return ""
+    if not is_treadmill_walk(motion, belt):
+        return ""
+    return (f"; its stance feet ride a belt at {float(np.hypot(*belt)):.2f} m/s, so it is a "
+            "treadmill walk: jaxgait.from_treadmill(motion) gives the overground walk "
+            "(build_database and jaxgait import do that by default)")
+
+
 def detect_steps(
     motion,
     *,
@@ -356,5 +371,6 @@ def detect_steps(
         raise TrainingDataError(
             f"a take of {n_frames} frames with heel strikes at {t.tolist()} has no complete "
             "step (a start step needs a later step, a cyclic step two strikes)"
+            + _treadmill_hint(motion, feet)
         )
     return StepSegmentation(np.asarray(bounds, np.int64), tuple(labels), contacts)

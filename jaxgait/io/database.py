@@ -30,7 +30,7 @@ import os
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import h5py
 import numpy as np
@@ -401,12 +401,21 @@ class BuildReport:
     stored: list[TakeKey]
     failures: list[tuple[str, str]]
     written: bool = True  # False when no file could be used: nothing written, nothing replaced
+    treadmill: list[tuple[str, float]] = field(default_factory=list)
+    """``(path, belt speed m/s)`` of the takes found (or declared) to be treadmill walks."""
 
     def __str__(self) -> str:
         lines = [f"{self.path}: stored {len(self.stored)} takes, {len(self.failures)} failed"
                  + ("" if self.written else "; nothing written (an existing file is kept)")]
         lines += [f"  {p}: {why}" for p, why in self.failures]
+        lines += [f"  {p}: {treadmill_note(v)}" for p, v in self.treadmill]
         return "\n".join(lines)
+
+
+def treadmill_note(speed: float, off: str = "treadmill=False") -> str:
+    """How a build reports a treadmill take (`off`: how to keep it as recorded)."""
+    return (f"a treadmill walk (belt {speed:.2f} m/s): stored as the overground walk, the root "
+            f"moved with the belt ({off} keeps it as recorded)")
 
 
 def _checked_entries(entries) -> list[tuple[str | os.PathLike, str, str]]:
@@ -438,10 +447,14 @@ def _checked_entries(entries) -> list[tuple[str | os.PathLike, str, str]]:
     return out
 
 
-def _check_build_options(length_unit, up_axis, fps) -> None:
+def _check_build_options(length_unit, up_axis, fps, treadmill="auto") -> None:
     """Refuse a bad option once, before any file is read (not once per file)."""
     from .bvh import _parse_unit, _parse_up_axis
 
+    if not (isinstance(treadmill, bool | np.bool_)
+            or (isinstance(treadmill, str) and treadmill == "auto")):
+        raise ConfigurationError(f"build_database: treadmill={treadmill!r} must be 'auto', True "
+                                 "or False")
     if length_unit is not None:
         _parse_unit(length_unit)
     if up_axis is not None:
@@ -464,6 +477,7 @@ def build_database(
     up_axis: str | None = None,
     fps: float | None = None,
     feet=None,
+    treadmill: bool | Literal["auto"] = "auto",
     overwrite: bool = False,
     progress: bool = True,
 ) -> BuildReport:
@@ -491,6 +505,14 @@ def build_database(
       (CMU's 120 fps beside 30 fps data) need it. Default: keep each file's rate.
     - `feet`: foot joints override for step detection, e.g. ``("LeftFoot", "RightFoot")``
       (default: found by name, see :func:`jaxgait.find_feet`).
+    - `treadmill`: takes recorded on a treadmill or exported "in place" (the root stays put
+      while the stance foot rides a belt) are stored as the overground walk
+      (:func:`jaxgait.from_treadmill`: the root moved so that the stance foot stands), so that
+      steps, speeds and training work as for walks over the floor. ``"auto"`` (default): the
+      takes :func:`jaxgait.is_treadmill_walk` finds; ``True``: every take; ``False``: none.
+      The report lists them, and each such take's ``treadmill_belt`` attribute holds the
+      belt's median velocity ``(v_x, v_z)`` (m/s, in the file's axes, before the heading is
+      normalised).
     - `overwrite`: replace an existing database.
     - `progress`: show a progress bar.
 
@@ -503,37 +525,53 @@ def build_database(
     from .._progress import progress_bar as tqdm
     from ..data._steps import detect_steps
     from ..motion._motion import normalize_heading
+    from ..motion._root import from_treadmill, is_treadmill_walk, treadmill_belt
     from .bvh import read_bvh
 
     entries = _checked_entries(entries)
-    _check_build_options(length_unit, up_axis, fps)
+    _check_build_options(length_unit, up_axis, fps, treadmill)
+    treadmill = treadmill if isinstance(treadmill, str) else bool(treadmill)
     stored: list[TakeKey] = []
+    on_belts: list[tuple[str, float]] = []
     failures: list[tuple[str, str]] = []
     counters: dict[tuple[str, str], int] = {}
     db = GaitDatabase.create(path, overwrite=overwrite)
     try:
         for bvh_path, subject, style in tqdm(entries, desc="importing BVH", disable=not progress):
+            on_belt = None
             try:
                 motion = read_bvh(bvh_path, length_unit=length_unit, up_axis=up_axis,
                                   feet=feet)
                 if fps is not None:
                     motion = motion.resample(fps)
+                attrs, on_belt = {"source": os.fspath(bvh_path)}, None
+                if treadmill is not False:
+                    belt = treadmill_belt(motion, feet=feet)
+                    if treadmill is True or is_treadmill_walk(motion, belt, feet=feet):
+                        motion = from_treadmill(motion, belt, feet=feet)
+                        attrs["treadmill_belt"] = [float(v) for v in belt]
+                        on_belt = (os.fspath(bvh_path), float(np.hypot(*belt)))
                 motion = normalize_heading(motion)
                 steps = detect_steps(motion, feet=feet)
                 k = (str(subject), str(style))
                 n = counters.get(k, 0)
                 stored.append(db.add_take(motion, steps, subject=subject, style=style, take=n,
-                                          attrs={"source": os.fspath(bvh_path)}))
+                                          attrs=attrs))
                 counters[k] = n + 1
+                if on_belt is not None:
+                    on_belts.append(on_belt)
             except JaxgaitError as e:
-                failures.append((os.fspath(bvh_path), str(e)))
+                moved = "" if on_belt is None else (
+                    f" (after it was moved off the belt as a treadmill walk, belt "
+                    f"{on_belt[1]:.2f} m/s; treadmill=False keeps it as recorded)")
+                failures.append((os.fspath(bvh_path), str(e) + moved))
             except OSError as e:
                 failures.append((os.fspath(bvh_path), f"cannot read: {e}"))
     except BaseException:
         db.close(commit=False)
         raise
     db.close(commit=bool(stored))
-    report = BuildReport(Path(path), stored, failures, written=bool(stored))
-    if failures:
+    report = BuildReport(Path(path), stored, failures, written=bool(stored), treadmill=on_belts)
+    if failures or on_belts:
         print(report)
     return report

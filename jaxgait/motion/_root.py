@@ -36,7 +36,8 @@ from ._kinematics import compose_levels
 from ._rotations import SMALL_ANGLE
 
 __all__ = ["foot_joints", "foot_points", "foot_joint_heights", "root_trajectory",
-           "stance_foot_slip", "FootJoints"]
+           "stance_foot_slip", "FootJoints", "treadmill_belt", "from_treadmill",
+           "is_treadmill_walk", "TREADMILL_MIN_SPEED"]
 
 _CONTACT_SOFTNESS = 0.001  # metres: temperature of the soft minimum over foot points
 
@@ -294,3 +295,178 @@ def stance_foot_slip(
         move = seg[idx + 1, k] - seg[idx, k]
         slips.append(float(np.sum(np.hypot(move[:, 0], move[:, 2]))))
     return np.asarray(slips)
+
+
+# ----------------------------------------------------------------------------- treadmills
+TREADMILL_MIN_SPEED = 0.2
+"""m/s: :func:`is_treadmill_walk` calls a walk a treadmill (or in-place) walk when its stance
+foot moves at more than this, and more than twice as fast as its root travels. Over the floor
+the stance foot's lowest joint creeps by 0.00-0.16 m/s (all 104 walks of ../shared/data,
+2026-12-24: the capture's foot slip), a treadmill's belt runs at walking speed."""
+
+
+def _contact_joints(motion, feet):
+    skel = motion.skeleton
+    fj = foot_joints(skel.names, skel.parents, skel.end_site_parents, feet=feet)
+    return [[j for j in (ankle, toe) if j is not None] for ankle, toe, _ in fj]
+
+
+def treadmill_belt(motion, *, feet=None) -> np.ndarray:
+    """The belt velocity ``(v_x, v_z)`` (m/s, horizontal, in the motion's world axes) under a
+    walk.
+
+    Overground the stance foot stands still; on a treadmill, or in an animation exported "in
+    place" (the root's travel removed), it rides a belt. In every frame the lowest of the
+    feet's ankle and toe joints is the contact, and its horizontal velocity (the same joint
+    from that frame to the next) is the belt's there; the median over the frames is robust to
+    heel strikes, toe-offs and the swing foot's dips (a take that mostly stands has a median
+    of standing feet: 0). About 0 for a walk recorded overground.
+
+    **Arguments:** `motion`: a :class:`jaxgait.Motion` (Y up, metres); `feet`: the foot joints
+    override of :func:`jaxgait.foot_joints`.
+
+    **Returns:** `(2,)` float64, the x and z components.
+    """
+    if motion.n_frames < 2:
+        return np.zeros(2)
+    joints = [j for side in _contact_joints(motion, feet) for j in side]
+    pos = motion.positions()[:, joints]  # (frames, candidates, 3)
+    lowest = np.argmin(pos[:-1, :, 1], axis=1)
+    rows = np.arange(motion.n_frames - 1)
+    step = pos[1:][rows, lowest][:, [0, 2]] - pos[:-1][rows, lowest][:, [0, 2]]
+    return np.median(step, axis=0) * float(motion.fps)
+
+
+def _root_travel(motion, window_s: float = 1.0) -> float:
+    """m/s: the median horizontal speed of the root over windows of `window_s` (the whole
+    take when shorter): its travel along the path, not its net displacement (a figure-eight
+    comes back to its start), with the sway of each step averaged out."""
+    root = np.asarray(motion.root_positions, dtype=np.float64)[:, [0, 2]]
+    w = min(max(1, int(round(window_s * motion.fps))), motion.n_frames - 1)
+    if w < 1:
+        return 0.0
+    return float(np.median(np.linalg.norm(root[w:] - root[:-w], axis=1))) * motion.fps / w
+
+
+def is_treadmill_walk(motion, belt=None, *, feet=None) -> bool:
+    """Whether `motion` was recorded on a treadmill (or exported in place): its belt
+    (:func:`treadmill_belt`) moves at more than :data:`TREADMILL_MIN_SPEED` and more than
+    twice as fast as the root travels (its median speed over 1 s windows)."""
+    if motion.n_frames < 2:
+        return False
+    belt = treadmill_belt(motion, feet=feet) if belt is None else np.asarray(belt, float)
+    speed = float(np.hypot(*belt))
+    return speed > TREADMILL_MIN_SPEED and speed > 2.0 * _root_travel(motion)
+
+
+def _belt_strikes(motion, contact, forward) -> list[tuple[int, int]]:
+    """``[(frame, foot), ...]`` heel strikes of a walk on a belt: a foot strikes where it
+    reaches furthest ahead of the root along the walking direction `forward` (the maximum
+    over +-0.2 s, in the upper half of its range), strikes alternating."""
+    pos = motion.positions()
+    root = np.asarray(motion.root_positions, dtype=np.float64)
+    w = max(1, int(round(0.2 * motion.fps)))
+    strikes = []
+    for side, joints in enumerate(contact):
+        reach = (pos[:, joints[0], :] - root)[:, [0, 2]] @ forward
+        lo, hi = np.percentile(reach, [10, 90])
+        for t in range(1, motion.n_frames - 1):
+            seg = reach[max(0, t - w):t + w + 1]
+            if reach[t] == seg.max() and reach[t] > 0.5 * (lo + hi) and reach[t] > reach[t - 1]:
+                strikes.append((t, side, float(reach[t])))
+    strikes.sort()
+    out: list[tuple[int, int, float]] = []
+    for s in strikes:  # alternate: of two strikes of one foot in a row, the further one
+        if out and out[-1][1] == s[1]:
+            if s[2] > out[-1][2]:
+                out[-1] = s
+            continue
+        out.append(s)
+    return [(t, side) for t, side, _ in out]
+
+
+def from_treadmill(motion, belt=None, *, feet=None):
+    """The overground walk of a treadmill (or in-place) walk: the root moved so that the
+    stance foot stands, the rotations unchanged.
+
+    The belt's velocity (`belt`, or :func:`treadmill_belt`) gives the walking direction. A
+    foot strikes the belt where it reaches furthest ahead of the root, and takes the stance
+    over at the first frame from there on where it is down and moves with the other foot
+    (double support on the belt); the root is then rebuilt from the stance feet as synthesis
+    rebuilds it (:func:`jaxgait.root_trajectory`: the stance foot's contact point, a soft
+    minimum of a virtual heel, the toe and the toe tip, stands still), the body's kinematics
+    unchanged.
+    That follows a belt whose speed varies from step to step, the body's sway over it, and an
+    in-place export whose root is held at one point (where the stance foot's speed varies
+    within each step). A walk with fewer than two strikes is moved by ``-belt * t`` instead.
+
+    **Arguments:** `motion`: a :class:`jaxgait.Motion` (Y up, metres); `belt`: ``(v_x, v_z)``
+    m/s (default: :func:`treadmill_belt` of the motion); `feet`: the foot joints override.
+
+    **Returns:** the :class:`jaxgait.Motion` with the new root positions.
+
+    ```python
+    import dataclasses
+    # a recorded walk exported "in place": its root held above the origin
+    in_place = dataclasses.replace(motion, root_positions=motion.root_positions * [0, 1, 0])
+    jaxgait.is_treadmill_walk(in_place)      # True: its stance feet ride a belt
+    walk = jaxgait.from_treadmill(in_place)
+    jaxgait.walking_speed(walk)              # the walk's own speed (not 0)
+    ```
+    """
+    from dataclasses import replace
+
+    belt = treadmill_belt(motion, feet=feet) if belt is None else np.asarray(belt, float)
+    if belt.shape != (2,) or not np.isfinite(belt).all():
+        raise ShapeError(f"belt must be a finite (v_x, v_z) pair in m/s, got {belt!r}")
+    n = motion.n_frames
+    root = np.array(motion.root_positions, dtype=np.float64, copy=True)
+    speed = float(np.hypot(*belt))
+    contact = _contact_joints(motion, feet)
+    strikes = _belt_strikes(motion, contact, -belt / speed) if speed > 1e-9 and n > 2 else []
+    if len(strikes) < 2:
+        t = np.arange(n) / float(motion.fps)
+        root[:, [0, 2]] -= np.outer(t, belt)
+    else:
+        skel = motion.skeleton
+        fj = foot_joints(skel.names, skel.parents, skel.end_site_parents, feet=feet)
+        # world contact points of each foot: a virtual heel under the ankle, toe, toe tip
+        rel = np.asarray(foot_points(skel.parents, skel.offsets, skel.end_site_parents,
+                                     skel.end_site_offsets, motion.rotations, fj), np.float64)
+        pts = rel + np.asarray(motion.root_positions, np.float64)[:, None, None, :]
+
+        def velocity(side, t):  # (2,): the motion from t to t + 1 of its contact point that
+            # stays lowest over both frames (the pivot: not the heel that lifts, nor the toe
+            # that comes down)
+            k = int(np.argmin(np.maximum(pts[t, side, :, 1], pts[t + 1, side, :, 1])))
+            return pts[t + 1, side, k, [0, 2]] - pts[t, side, k, [0, 2]]
+
+        # the furthest reach comes a frame or so before the foot lands: the stance passes to
+        # it at the first frame from there on where it is down (within 1 cm of the other
+        # foot's lowest point) and moves with the other foot (both on the belt: double
+        # support), at most 0.2 s later
+        wait = max(1, int(round(0.2 * motion.fps)))
+        switches = []
+        for t_peak, side in strikes:
+            # no match: 0.05 s after the reach, unless the take ends first (then it has not
+            # landed within the take)
+            t_on = t_peak + max(1, int(round(0.05 * motion.fps)))
+            for t in range(t_peak, min(t_peak + wait, n - 1)):
+                old = velocity(1 - side, t)
+                down = pts[t, side, :, 1].min() <= pts[t, 1 - side, :, 1].min() + 0.01
+                if down and np.linalg.norm(velocity(side, t) - old) <= 0.25 * np.linalg.norm(old):
+                    t_on = t
+                    break
+            else:
+                if t_peak + wait >= n - 1:
+                    continue
+            switches.append((t_on, side))
+        # the root rebuilt from the stance feet exactly as synthesis rebuilds it
+        # (root_trajectory: the stance foot's soft-lowest contact point stands), from where
+        # it started
+        stance = np.full(n, 1 - strikes[0][1])  # before the first strike: the other foot
+        for (t0, side), nxt in zip(switches, [*switches[1:], (n, -1)]):
+            stance[t0:nxt[0]] = side
+        rebuilt = np.asarray(root_trajectory(rel, np.eye(2)[stance]), np.float64)
+        root[:, [0, 2]] = root[0, [0, 2]] + rebuilt[:, [0, 2]]
+    return replace(motion, root_positions=root.astype(motion.root_positions.dtype))
