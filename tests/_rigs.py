@@ -52,6 +52,7 @@ __all__ = [
     "VARIANTS",
     "bones_along_x",
     "compose",
+    "curved_walk",
     "dummy_root",
     "in_place",
     "leg_points",
@@ -511,6 +512,21 @@ def on_treadmill(motion: Motion, heading_deg: float = 30.0, drift: float = 0.05)
     sway = drift * np.sin(2 * np.pi * t / t[-1])
     root = root - np.outer(speed * t - sway, along)
     return dataclasses.replace(motion, rotations=rot, root_positions=root)
+
+
+def curved_walk(motion: Motion, turn_per_metre: float) -> Motion:
+    """The take bent into an arc: heading ``psi = k * distance walked`` (the root's velocity and
+    rotation turned by ``psi``; a capture set-up too, it moves the world positions)."""
+    root = np.asarray(motion.root_positions, dtype=np.float64)
+    vel = np.diff(root, axis=0)
+    dist = np.concatenate([[0.0], np.cumsum(np.hypot(vel[:, 0], vel[:, 2]))])
+    turn = Rotation.from_euler("y", (turn_per_metre * dist)[:, None]).as_matrix()  # (frames, 3, 3)
+    new_vel = np.einsum("tab,tb->ta", turn[:-1], vel)
+    new_root = np.concatenate([root[:1], root[:1] + np.cumsum(new_vel, axis=0)])
+    rot = motion.rotations.copy()
+    r0 = motion.skeleton.parents.index(-1)
+    rot[:, r0] = _continuous_rotvecs((turn @ _matrices(rot[:, r0]))[:, None])[:, 0]
+    return dataclasses.replace(motion, root_positions=new_root, rotations=rot)
 
 
 def in_place(motion: Motion) -> Motion:

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from _rigs import bones_along_x, dummy_root, rename, with_fingers, with_tpose
+from _rigs import bones_along_x, curved_walk, dummy_root, rename, with_fingers, with_tpose
 
 import jaxgait
 from jaxgait import common_joint_set, duration_pmf_mean, walk_labels
@@ -137,27 +137,9 @@ def test_common_joint_set_drops_dummy_roots_and_fingers_with_a_report(take):
     assert "not modelled" in str(mapping)
 
 
-def _curved(motion: jaxgait.Motion, turn_per_metre: float) -> jaxgait.Motion:
-    """The take bent into an arc: heading psi = k * distance walked (rotate the velocity)."""
-    root = motion.root_positions
-    vel = np.diff(root, axis=0)
-    dist = np.concatenate([[0.0], np.cumsum(np.hypot(vel[:, 0], vel[:, 2]))])
-    psi = turn_per_metre * dist
-    c, s = np.cos(psi), np.sin(psi)
-    rot = np.zeros((len(psi), 3, 3))
-    rot[:, 0, 0], rot[:, 0, 2], rot[:, 1, 1], rot[:, 2, 0], rot[:, 2, 2] = c, s, 1, -s, c
-    new_vel = np.einsum("tab,tb->ta", rot[:-1], vel)
-    new_root = np.concatenate([root[:1], root[:1] + np.cumsum(new_vel, axis=0)])
-    r0 = np.asarray(jaxgait.expmap_to_matrix(jnp.asarray(motion.rotations[:, 0], jnp.float64)))
-    rotations = motion.rotations.copy()
-    with jax.enable_x64(True):
-        rotations[:, 0] = np.asarray(jaxgait.matrix_to_expmap(jnp.asarray(rot @ r0)))
-    return jaxgait.Motion(motion.skeleton, motion.fps, new_root, rotations)
-
-
 def test_curved_takes_give_straight_features_and_their_speed_along_the_path(take):
     motion, steps = take
-    curved = _curved(motion, turn_per_metre=0.6)  # ~0.6 rad per metre: a 1.7 m radius circle
+    curved = curved_walk(motion, turn_per_metre=0.6)  # ~0.6 rad per metre: a 1.7 m radius circle
     straight_speed = jaxgait.walking_speed(motion, steps)
     assert jaxgait.walking_speed(curved, steps) == pytest.approx(straight_speed, rel=0.01)
     d = curved.root_positions[steps.boundaries[-2]] - curved.root_positions[steps.boundaries[1]]

@@ -18,7 +18,7 @@ import h5py
 import jax
 import numpy as np
 import pytest
-from _rigs import in_place, on_treadmill, start_mid_walk
+from _rigs import curved_walk, in_place, on_treadmill, start_mid_walk
 
 import jaxgait
 from jaxgait.cli import main
@@ -49,6 +49,17 @@ def test_an_overground_walk_has_no_belt(walk):
     assert not jaxgait.is_treadmill_walk(walk)
     same = jaxgait.from_treadmill(walk)
     np.testing.assert_allclose(same.root_positions, walk.root_positions, atol=1e-12)
+
+
+def test_a_walk_in_a_circle_is_not_a_treadmill_walk():
+    """A walk that comes back to where it started (net displacement ~0) still travels."""
+    motion, _ = jaxgait.synthetic_take(0, "normal", key=jax.random.key(4), n_steps=12)
+    loop = curved_walk(motion, turn_per_metre=2 * np.pi / 5.0)  # a 5 m circle
+    assert _speed(loop) < 0.2  # net displacement over the take's duration: nearly none
+    assert np.hypot(*jaxgait.treadmill_belt(loop)) < 0.05
+    assert not jaxgait.is_treadmill_walk(loop)
+    # even with stance feet creeping at 0.6 m/s: its path, not its net displacement, counts
+    assert not jaxgait.is_treadmill_walk(loop, belt=[0.0, -0.6])
 
 
 @pytest.mark.parametrize("heading", [0.0, 30.0, -120.0])
