@@ -148,7 +148,7 @@ def test_build_database_stores_treadmill_takes_as_overground_walks(tmp_path, wal
     assert [p for p, _ in report.treadmill] == [str(p) for p, _, _ in entries]
     for _, v in report.treadmill:
         assert v == pytest.approx(_speed(walk), rel=1e-6)
-    assert "a treadmill walk (belt" in capsys.readouterr().out  # said, not silent
+    assert "a treadmill or in-place walk (belt" in capsys.readouterr().out  # said, not silent
     assert len(_belts(tmp_path / "db.h5")) == 2
     with jaxgait.GaitDatabase.open(tmp_path / "db.h5") as db:
         for key in db.takes():
@@ -249,7 +249,7 @@ def test_cli_import_treadmill(tmp_path, walk, capsys):
                str(tmp_path / "db.h5")])
     out, err = capsys.readouterr()
     assert rc == 0, err
-    assert "a treadmill walk (belt" in out + err and "--treadmill off" in out + err
+    assert "a treadmill or in-place walk (belt" in out + err and "--treadmill off" in out + err
     assert main(["info", str(tmp_path / "db.h5")]) == 0
     assert "treadmill: 1 takes recorded on a belt of" in capsys.readouterr().out
     assert main(["info", str(entries[0][0])]) == 0

@@ -414,8 +414,8 @@ class BuildReport:
 
 def treadmill_note(speed: float, off: str = "treadmill=False") -> str:
     """How a build reports a treadmill take (`off`: how to keep it as recorded)."""
-    return (f"a treadmill walk (belt {speed:.2f} m/s): stored as the overground walk, the root "
-            f"moved with the belt ({off} keeps it as recorded)")
+    return (f"a treadmill or in-place walk (belt {speed:.2f} m/s): stored as the overground "
+            f"walk, its root rebuilt from its stance feet ({off} keeps it as recorded)")
 
 
 def _checked_entries(entries) -> list[tuple[str | os.PathLike, str, str]]:
@@ -562,7 +562,7 @@ def build_database(
                     on_belts.append(on_belt)
             except JaxgaitError as e:
                 moved = "" if on_belt is None else (
-                    f" (after it was moved off the belt as a treadmill walk, belt "
+                    f" (after it was moved off the belt as a treadmill or in-place walk, belt "
                     f"{on_belt[1]:.2f} m/s; treadmill=False keeps it as recorded)")
                 failures.append((os.fspath(bvh_path), str(e) + moved))
             except OSError as e:
