@@ -544,7 +544,7 @@ def build_database(
                                   feet=feet)
                 if fps is not None:
                     motion = motion.resample(fps)
-                attrs, on_belt = {"source": os.fspath(bvh_path)}, None
+                attrs = {"source": os.fspath(bvh_path)}
                 if treadmill is not False:
                     belt = treadmill_belt(motion, feet=feet)
                     if treadmill is True or is_treadmill_walk(motion, belt, feet=feet):

@@ -305,10 +305,14 @@ the stance foot's lowest joint creeps by 0.00-0.16 m/s (all 104 walks of ../shar
 2026-12-24: the capture's foot slip), a treadmill's belt runs at walking speed."""
 
 
-def _contact_joints(motion, feet):
-    skel = motion.skeleton
-    fj = foot_joints(skel.names, skel.parents, skel.end_site_parents, feet=feet)
+def _contact_joints(fj: FootJoints) -> list[list[int]]:
+    """Each foot's ankle and (when there is one) toe joint."""
     return [[j for j in (ankle, toe) if j is not None] for ankle, toe, _ in fj]
+
+
+def _feet_of(motion, feet) -> FootJoints:
+    skel = motion.skeleton
+    return foot_joints(skel.names, skel.parents, skel.end_site_parents, feet=feet)
 
 
 def treadmill_belt(motion, *, feet=None) -> np.ndarray:
@@ -329,7 +333,7 @@ def treadmill_belt(motion, *, feet=None) -> np.ndarray:
     """
     if motion.n_frames < 2:
         return np.zeros(2)
-    joints = [j for side in _contact_joints(motion, feet) for j in side]
+    joints = [j for side in _contact_joints(_feet_of(motion, feet)) for j in side]
     pos = motion.positions()[:, joints]  # (frames, candidates, 3)
     lowest = np.argmin(pos[:-1, :, 1], axis=1)
     rows = np.arange(motion.n_frames - 1)
@@ -422,14 +426,14 @@ def from_treadmill(motion, belt=None, *, feet=None):
     n = motion.n_frames
     root = np.array(motion.root_positions, dtype=np.float64, copy=True)
     speed = float(np.hypot(*belt))
-    contact = _contact_joints(motion, feet)
-    strikes = _belt_strikes(motion, contact, -belt / speed) if speed > 1e-9 and n > 2 else []
+    fj = _feet_of(motion, feet)
+    strikes = (_belt_strikes(motion, _contact_joints(fj), -belt / speed)
+               if speed > 1e-9 and n > 2 else [])
     if len(strikes) < 2:
         t = np.arange(n) / float(motion.fps)
         root[:, [0, 2]] -= np.outer(t, belt)
     else:
         skel = motion.skeleton
-        fj = foot_joints(skel.names, skel.parents, skel.end_site_parents, feet=feet)
         # world contact points of each foot: a virtual heel under the ankle, toe, toe tip
         rel = np.asarray(foot_points(skel.parents, skel.offsets, skel.end_site_parents,
                                      skel.end_site_offsets, motion.rotations, fj), np.float64)
